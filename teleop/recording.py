@@ -1,0 +1,1012 @@
+"""Session recording to MCAP: a writer thread fed by a queue, and a tolerant reader.
+
+One ``.mcap`` file per session. The control step only converts its message to
+plain Python values and puts it on a queue; a writer thread encodes JSON
+(msgspec), fills zstd chunks and flushes them to the OS at least every
+``flush_interval`` seconds, so a crash (even SIGKILL) loses at most the last
+``flush_interval`` of data. ``fsync`` is not called: a killed process loses
+nothing the OS already has; only a power cut could.
+
+File layout (all standard MCAP, readable by Foxglove and the ``mcap`` library
+without this project):
+
+* metadata record ``teleop``: ``format_version``, software versions, start
+  time and the sha256 of everything else written at the start;
+* metadata record ``parameters``: the caller's metadata dict, one key per
+  entry, each value JSON-encoded (model sha256, every parameter, seeds);
+* metadata record ``initial_state``: the full MuJoCo integration state
+  (``mj_getState`` with ``mjSTATE_INTEGRATION``) as base64 of the raw
+  little-endian float64 bytes, so it is restored bit for bit;
+* one attachment per caller attachment (the MJCF files);
+* four JSON channels with jsonschema (draft 2020-12) schemas, see
+  :data:`CHANNEL_FIELDS`: ``/inputs``, ``/step``, ``/state``, ``/events``.
+
+Log time of every message is the session time ``t`` (in [ns]); publish time is
+the wall clock (Unix epoch, [ns]) at which the control thread handed it over.
+
+Non-finite values are never written silently: a message holding NaN or inf is
+written with those values as ``null`` and ``"nonfinite": true``, followed by an
+``/events`` message of kind ``nonfinite`` naming the channel and the fields.
+
+Reading (:func:`read_recording`) is a single streaming pass that needs no
+footer. The policy for damaged files:
+
+* not an MCAP file (empty, wrong magic, text): :class:`RecordingError`;
+* cut off (a crash, a full disk, a partial copy): the records that are
+  completely in the file are kept and ``Recording.truncated`` is true; only the
+  torn last record is lost;
+* damaged inside (any record that lies completely in the file but does not
+  parse, a chunk whose CRC or decompression fails, a data-section, summary or
+  attachment checksum mismatch): :class:`RecordingError` naming the byte
+  offset. In a finished file (one that ends with the MCAP magic) every byte is
+  covered by a CRC, so every flipped byte is detected. In a file without a
+  footer, chunks (all messages) and attachments are covered; a flip in a
+  record's length field can make the rest of the file look cut off (read as a
+  truncation), a flip in an unused index record is harmless;
+* unsupported ``format_version``: :class:`RecordingError`. Whether the file
+  fits a given model is for the replay layer (:attr:`Recording.model_sha256`).
+"""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+import io
+import json
+import math
+import platform
+import queue
+import struct
+import sys
+import tempfile
+import threading
+import time
+import zlib
+from collections import Counter
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Any, BinaryIO, Literal, Mapping
+
+import msgspec
+import numpy as np
+from mcap.records import Attachment, Chunk, DataEnd, Footer, Message, Metadata, Statistics
+from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.writer import CompressionType, Writer
+
+from teleop.errors import ConfigError, RecordingError
+
+__all__ = [
+    "CHANNEL_FIELDS",
+    "CHANNEL_SCHEMAS",
+    "EVENT_KINDS",
+    "FORMAT_VERSION",
+    "FieldSpec",
+    "RecordedMessage",
+    "Recorder",
+    "Recording",
+    "SUPPORTED_FORMAT_VERSIONS",
+    "bench_recording_overhead",
+    "read_recording",
+    "session_filename",
+    "summarize",
+]
+
+FORMAT_VERSION = 1
+"""Version of the file layout described in this module; bump on any incompatible change."""
+
+SUPPORTED_FORMAT_VERSIONS = frozenset({1})
+"""The ``format_version`` values :func:`read_recording` accepts."""
+
+_MAGIC = b"\x89MCAP0\r\n"
+
+FieldKind = Literal["int", "float", "bool", "str", "floats", "any"]
+
+
+@dataclass(frozen=True)
+class FieldSpec:
+    """One field of a channel's JSON message."""
+
+    name: str
+    """Key in the JSON object."""
+    kind: FieldKind
+    """``int``, ``float`` (a JSON number), ``bool``, ``str``, ``floats`` (a list of numbers) or ``any``."""
+    nullable: bool = False
+    """Whether ``None`` (JSON ``null``) is allowed."""
+    required: bool = True
+    """Whether every message must carry the field."""
+    doc: str = ""
+    """Meaning and unit, copied into the JSON schema's ``description``."""
+
+
+CHANNEL_FIELDS: Mapping[str, tuple[FieldSpec, ...]] = {
+    "/inputs": (
+        FieldSpec("step", "int", doc="control step index within the session"),
+        FieldSpec("t", "float", doc="session time [s] at the start of the step"),
+        FieldSpec("a", "floats", doc="action applied to the simulator, [vx, vz, grip] ([m/s], [m/s], [0, 1])"),
+        FieldSpec("reset", "bool", doc="the simulator was reset to the start of a trial before this step"),
+        FieldSpec("slot", "str", nullable=True, doc="target slot (upper, middle, lower) or null"),
+    ),
+    "/step": (
+        FieldSpec("t", "float", doc="session time [s]"),
+        FieldSpec("step", "int", required=False, doc="control step index within the session"),
+        FieldSpec("trial", "int", required=False, doc="trial index within the session"),
+        FieldSpec("s", "floats", doc="learner state s, (x [m], z [m], held)"),
+        FieldSpec("aS", "floats", nullable=True, doc="supervisor action, null when not supervising"),
+        FieldSpec("aA", "floats", doc="actor action aA = piA(s)"),
+        FieldSpec("aE", "floats", doc="exploration aE ~ N(0, sigma)"),
+        FieldSpec("k", "float", doc="gain k used in a = k(aA + aE) + (1 - k)aS (Figure 2)"),
+        FieldSpec("a", "floats", doc="composite action sent to the environment"),
+        FieldSpec("r", "float", doc="reward of the step"),
+        FieldSpec("delta", "float", doc="TD error delta"),
+        FieldSpec("supervisor_active", "bool", doc="the supervisor gave an action this step"),
+    ),
+    "/state": (
+        FieldSpec("t", "float", doc="session time [s]"),
+        FieldSpec("step", "int", required=False, doc="control step index within the session"),
+        FieldSpec("qpos", "floats", doc="MuJoCo qpos, (nq,)"),
+        FieldSpec("qvel", "floats", doc="MuJoCo qvel, (nv,)"),
+    ),
+    "/events": (
+        FieldSpec("t", "float", doc="session time [s]"),
+        FieldSpec("kind", "str", doc="one of EVENT_KINDS"),
+    ),
+}
+"""The fields of every channel. ``t`` is passed separately to the Recorder methods;
+every message may also carry ``nonfinite: true`` (set by the writer); ``/events``
+messages carry free extra fields."""
+
+EVENT_KINDS: Mapping[str, tuple[str, ...]] = {
+    "trial_start": (),
+    "trial_end": ("outcome", "slot"),
+    "k_change": (),
+    "operator_change": (),
+    "nonfinite": ("channel", "fields"),
+    "note": (),
+}
+"""Event kinds and the extra fields each requires (any other fields are free)."""
+
+_JSON_TYPES: Mapping[str, Any] = {
+    "int": {"type": "integer"},
+    "float": {"type": ["number", "null"]},  # null only where a non-finite value was replaced
+    "bool": {"type": "boolean"},
+    "str": {"type": "string"},
+    "floats": {"type": "array", "items": {"type": ["number", "null"]}},
+    "any": {},
+}
+
+
+def _json_schema(topic: str, fields: tuple[FieldSpec, ...]) -> dict[str, Any]:
+    """The jsonschema (draft 2020-12) of one channel, built from its :class:`FieldSpec` s."""
+    props: dict[str, Any] = {}
+    for f in fields:
+        prop = dict(_JSON_TYPES[f.kind])
+        if f.nullable:
+            t = prop.get("type", [])
+            t = [t] if isinstance(t, str) else list(t)
+            prop["type"] = t + (["null"] if "null" not in t else [])
+        if f.name == "kind" and topic == "/events":
+            prop["enum"] = sorted(EVENT_KINDS)
+        prop["description"] = f.doc
+        props[f.name] = prop
+    props["nonfinite"] = {
+        "type": "boolean",
+        "description": "set when non-finite values were written as null; see the nonfinite event",
+    }
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": "teleop" + topic.replace("/", "."),
+        "type": "object",
+        "properties": props,
+        "required": [f.name for f in fields if f.required],
+        "additionalProperties": topic == "/events",
+    }
+
+
+CHANNEL_SCHEMAS: Mapping[str, dict[str, Any]] = {
+    topic: _json_schema(topic, fields) for topic, fields in CHANNEL_FIELDS.items()
+}
+"""The jsonschema written for every channel (derived from :data:`CHANNEL_FIELDS`)."""
+
+_SCHEMA_NAMES = {"/inputs": "teleop.Inputs", "/step": "teleop.Step", "/state": "teleop.State",
+                 "/events": "teleop.Event"}
+
+# Python types allowed per kind, checked in the caller thread (cheap isinstance checks).
+_PY_TYPES: Mapping[str, tuple[type, ...]] = {
+    "int": (int,),
+    "float": (float, int),
+    "bool": (bool,),
+    "str": (str,),
+    "floats": (list,),
+    "any": (object,),
+}
+
+
+def _plain(value: Any) -> Any:
+    """A copy of ``value`` made of plain Python values (arrays become lists, numpy scalars Python)."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()  # a copy: later mutation of the array leaves the record alone
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    return value
+
+
+def _prepare(topic: str, spec: Mapping[str, FieldSpec], required: frozenset[str],
+             t: float, msg: Mapping[str, Any]) -> dict[str, Any]:
+    """Validate ``msg`` against the channel's fields and return a plain copy with ``t`` set."""
+    out: dict[str, Any] = {"t": t}
+    for key, value in msg.items():
+        if key == "t":
+            if value != t:
+                raise ValueError(f"{topic}: msg['t'] = {value!r} differs from t = {t!r}")
+            continue
+        f = spec.get(key)
+        if f is None:
+            raise ValueError(f"{topic}: unknown field {key!r}; allowed: {sorted(spec)}")
+        # Arrays are the common case (the session's vectors); lists are copied shallowly,
+        # their elements are floats already.
+        if isinstance(value, np.ndarray):
+            value = value.tolist()
+        elif isinstance(value, np.generic):
+            value = value.item()
+        elif isinstance(value, tuple):
+            value = list(value)
+        elif isinstance(value, list):
+            value = value.copy()
+        if value is None:
+            if not f.nullable:
+                raise ValueError(f"{topic}: field {key!r} may not be None")
+        elif not isinstance(value, _PY_TYPES[f.kind]) or (
+            f.kind in ("int", "float") and isinstance(value, bool)
+        ):
+            raise ValueError(f"{topic}: field {key!r} must be {f.kind}, got {type(value).__name__}")
+        out[key] = value
+    if not required <= out.keys():
+        raise ValueError(f"{topic}: missing fields {sorted(required - out.keys())}")
+    return out
+
+
+def _nonfinite_fields(data: Mapping[str, Any], prefix: str = "") -> list[str]:
+    """Names of the fields of ``data`` that hold NaN or inf anywhere inside."""
+    bad: list[str] = []
+    for key, value in data.items():
+        if type(value) is float:
+            if not math.isfinite(value):
+                bad.append(prefix + key)
+        elif type(value) is list:
+            try:
+                total = sum(value)  # fast path: finite elements give a finite sum (bar overflow)
+                if math.isfinite(total):
+                    continue
+            except TypeError:
+                pass
+            if _any_nonfinite(value):
+                bad.append(prefix + key)
+        elif type(value) is dict:
+            bad.extend(_nonfinite_fields(value, prefix + key + "."))
+    return bad
+
+
+def _any_nonfinite(value: Any) -> bool:
+    if isinstance(value, float):
+        return not math.isfinite(value)
+    if isinstance(value, (list, tuple)):
+        return any(_any_nonfinite(v) for v in value)
+    if isinstance(value, dict):
+        return any(_any_nonfinite(v) for v in value.values())
+    return False
+
+
+def _enc_hook(obj: Any) -> Any:
+    """msgspec fallback for values the caller thread left as numpy (e.g. inside event fields)."""
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise NotImplementedError(f"cannot encode {type(obj).__name__} as JSON")
+
+
+def _software_versions() -> dict[str, str]:
+    out = {"python_version": platform.python_version(), "platform": sys.platform}
+    for dist in ("teleop", "mujoco", "mcap", "numpy", "msgspec", "zstandard"):
+        try:
+            out[f"{dist}_version"] = version(dist)
+        except PackageNotFoundError:
+            out[f"{dist}_version"] = "unknown"
+    return out
+
+
+def _media_type(name: str) -> str:
+    return "application/xml" if name.lower().endswith((".xml", ".mjcf")) else "application/octet-stream"
+
+
+def _open_output(path: Path) -> BinaryIO:
+    """Open ``path`` for writing, never replacing an existing file (a seam for tests)."""
+    return open(path, "xb")
+
+
+def session_filename(directory: str | Path, start_time: datetime | float | None = None) -> Path:
+    """A fresh file name for a session, named by its local start time.
+
+    ``session-20261213-140501.mcap``; if that exists, ``session-20261213-140501-2.mcap``
+    and so on, so an existing file is never overwritten. The directory is not created.
+
+    Args:
+        directory: Folder for the recording.
+        start_time: Start of the session, a datetime or Unix time [s]; now when None.
+
+    Returns:
+        A path inside ``directory`` that does not exist yet.
+    """
+    if start_time is None:
+        start = datetime.now()
+    elif isinstance(start_time, datetime):
+        start = start_time
+    else:
+        start = datetime.fromtimestamp(float(start_time))
+    stem = start.strftime("session-%Y%m%d-%H%M%S")
+    directory = Path(directory)
+    candidate = directory / f"{stem}.mcap"
+    n = 2
+    while candidate.exists():
+        candidate = directory / f"{stem}-{n}.mcap"
+        n += 1
+    return candidate
+
+
+_CLOSE = object()
+
+
+class Recorder:
+    """Writes one session to an MCAP file from its own thread.
+
+    ``inputs``, ``step``, ``state`` and ``event`` validate and copy the message
+    in the calling thread (a few µs) and put it on a queue; they never touch
+    the disk and never raise because of it. The writer thread encodes, chunks
+    (zstd) and flushes so that every message is handed to the OS at most
+    ``flush_interval`` after it was queued (the writer aims at 0.8 of it to
+    leave room for compression). If writing fails (full disk, permissions,
+    I/O error), the thread records the error and stops writing; :attr:`error`
+    tells, and :meth:`close` raises :class:`RecordingError`. Calls after
+    :meth:`close` are ignored.
+
+    Args:
+        path: The file to create; an existing file is never replaced.
+        metadata: Session metadata (model sha256 under ``model_sha256``, every
+            parameter, seeds); JSON-encodable values (numpy allowed). Software
+            versions and ``format_version`` are added by the recorder.
+        attachments: Files to embed, ``{name: bytes}`` (the MJCF files).
+        initial_state: Full integration state, ``mj_getState(..., mjSTATE_INTEGRATION)``, (n,) float64.
+        flush_interval: Longest time [s] a message may wait before it is written to the OS.
+        chunk_size: Chunk size [bytes] above which a chunk is written before the flush is due.
+
+    Raises:
+        RecordingError: The file cannot be created or its start cannot be written.
+        ConfigError: ``flush_interval`` or ``chunk_size`` is out of range.
+    """
+
+    def __init__(self, path: str | Path, *, metadata: Mapping[str, Any],
+                 attachments: Mapping[str, bytes], initial_state: np.ndarray,
+                 flush_interval: float = 0.5, chunk_size: int = 1 << 20) -> None:
+        if not (isinstance(flush_interval, (int, float)) and 0.0 < flush_interval < math.inf):
+            raise ConfigError(f"flush_interval must be a positive number of seconds, got {flush_interval!r}")
+        if not (isinstance(chunk_size, int) and chunk_size >= 1):
+            raise ConfigError(f"chunk_size must be a positive number of bytes, got {chunk_size!r}")
+        state = np.asarray(initial_state)
+        if state.ndim != 1 or state.dtype != np.float64:
+            raise ValueError(f"initial_state must be a 1-D float64 array, got shape {state.shape} {state.dtype}")
+        for name, blob in attachments.items():
+            if not isinstance(name, str) or not isinstance(blob, (bytes, bytearray, memoryview)):
+                raise ValueError(f"attachments must map str to bytes, got {name!r}: {type(blob).__name__}")
+        self.path = Path(path)
+        self.flush_interval = float(flush_interval)
+        self._period = 0.8 * self.flush_interval
+        self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._error: str | None = None
+        self._closed = False
+        self._close_lock = threading.Lock()
+        self._messages_written = 0
+        self._topics = list(CHANNEL_FIELDS)
+        self._specs = {topic: {f.name: f for f in fields} for topic, fields in CHANNEL_FIELDS.items()}
+        self._required = {topic: frozenset(f.name for f in fields if f.required)
+                          for topic, fields in CHANNEL_FIELDS.items()}
+        self._encoder = msgspec.json.Encoder(enc_hook=_enc_hook)
+        self._sequence = dict.fromkeys(self._topics, 0)
+
+        params_json = {str(k): json.dumps(_plain(v), sort_keys=True) for k, v in metadata.items()}
+        raw_state = state.astype("<f8").tobytes()
+        att = {name: bytes(blob) for name, blob in attachments.items()}
+        software = _software_versions()
+        teleop_md = {
+            "format_version": str(FORMAT_VERSION),
+            **software,
+            "start_time_utc": datetime.now(timezone.utc).isoformat(timespec="milliseconds"),
+            "parameters_sha256": _sha256_of_mapping(params_json),
+            "initial_state_sha256": hashlib.sha256(raw_state).hexdigest(),
+            "attachments_sha256": json.dumps({n: hashlib.sha256(b).hexdigest() for n, b in att.items()},
+                                             sort_keys=True),
+        }
+        try:
+            self._file = _open_output(self.path)
+        except OSError as exc:
+            raise RecordingError(f"cannot create recording {str(self.path)!r}: {exc.strerror or exc}") from None
+        try:
+            self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD,
+                                  enable_crcs=True, enable_data_crcs=True)
+            self._writer.start(library=f"teleop/{software['teleop_version']}; "
+                                       f"mcap-python/{software['mcap_version']}")
+            self._writer.add_metadata("teleop", teleop_md)
+            self._writer.add_metadata("parameters", params_json)
+            self._writer.add_metadata("initial_state", {
+                "dtype": "<f8", "size": str(state.size),
+                "base64": base64.b64encode(raw_state).decode("ascii"),
+            })
+            now = time.time_ns()
+            for name, blob in att.items():
+                self._writer.add_attachment(create_time=now, log_time=0, name=name,
+                                            media_type=_media_type(name), data=blob)
+            self._channel_ids: dict[str, int] = {}
+            for topic in self._topics:
+                schema_id = self._writer.register_schema(
+                    name=_SCHEMA_NAMES[topic], encoding="jsonschema",
+                    data=json.dumps(CHANNEL_SCHEMAS[topic]).encode())
+                self._channel_ids[topic] = self._writer.register_channel(
+                    topic=topic, message_encoding="json", schema_id=schema_id)
+            self._writer.flush()  # the start of the file is on disk before the first step
+        except OSError as exc:
+            self._file.close()
+            raise RecordingError(f"cannot write recording {str(self.path)!r}: {exc.strerror or exc}") from None
+        self._thread = threading.Thread(target=self._run, name=f"recorder:{self.path.name}", daemon=True)
+        self._thread.start()
+
+    # ------------------------------------------------------------------ caller side
+
+    def inputs(self, t: float, msg: Mapping[str, Any]) -> None:
+        """Queue an ``/inputs`` message: what re-simulation needs for the step.
+
+        Args:
+            t: Session time [s] (log time of the message).
+            msg: ``step``, ``a`` (3,), ``reset``, ``slot``; see :data:`CHANNEL_FIELDS`.
+        """
+        self._put("/inputs", t, msg)
+
+    def step(self, t: float, msg: Mapping[str, Any]) -> None:
+        """Queue a ``/step`` message: the learner's view of the step (Figure 2).
+
+        Args:
+            t: Session time [s].
+            msg: ``s``, ``aS`` (or None), ``aA``, ``aE``, ``k``, ``a``, ``r``, ``delta``,
+                ``supervisor_active`` (optional ``step``, ``trial``).
+        """
+        self._put("/step", t, msg)
+
+    def state(self, t: float, msg: Mapping[str, Any]) -> None:
+        """Queue a ``/state`` message for playback.
+
+        Args:
+            t: Session time [s].
+            msg: ``qpos`` (nq,), ``qvel`` (nv,) (optional ``step``).
+        """
+        self._put("/state", t, msg)
+
+    def event(self, t: float, kind: str, **fields: Any) -> None:
+        """Queue an ``/events`` message.
+
+        Args:
+            t: Session time [s].
+            kind: One of :data:`EVENT_KINDS`.
+            **fields: Free JSON-encodable fields; ``trial_end`` needs ``outcome`` and ``slot``.
+        """
+        needed = EVENT_KINDS.get(kind)
+        if needed is None:
+            raise ValueError(f"unknown event kind {kind!r}; allowed: {sorted(EVENT_KINDS)}")
+        missing = [n for n in needed if n not in fields]
+        if missing:
+            raise ValueError(f"event {kind!r} needs fields {missing}")
+        if "t" in fields or "kind" in fields:
+            raise ValueError("event fields may not be named 't' or 'kind'")
+        self._enqueue("/events", t, {"t": t, "kind": kind, **{k: _plain(v) for k, v in fields.items()}})
+
+    def _put(self, topic: str, t: float, msg: Mapping[str, Any]) -> None:
+        if self._closed:
+            return
+        t = float(t)
+        self._enqueue(topic, t, _prepare(topic, self._specs[topic], self._required[topic], t, msg))
+
+    def _enqueue(self, topic: str, t: float, data: dict[str, Any]) -> None:
+        if self._closed:
+            return
+        if not (t >= 0.0 and t < 1.8e10):  # log time is an unsigned 64-bit count of ns
+            raise ValueError(f"{topic}: t must be a finite session time >= 0 [s], got {t!r}")
+        self._queue.put((topic, t, time.time_ns(), time.monotonic(), data))
+
+    @property
+    def error(self) -> str | None:
+        """Why writing stopped, or None while everything is fine."""
+        return self._error
+
+    @property
+    def messages_written(self) -> int:
+        """Messages handed to the MCAP writer so far (including writer-made nonfinite events)."""
+        return self._messages_written
+
+    def close(self) -> None:
+        """Write everything queued, the footer and close the file. Idempotent.
+
+        Raises:
+            RecordingError: Writing failed at some point; the file holds what was written before.
+        """
+        with self._close_lock:
+            if not self._closed:
+                self._closed = True
+                self._queue.put(_CLOSE)
+                self._thread.join()
+        if self._error is not None:
+            raise RecordingError(f"recording {str(self.path)!r} failed: {self._error}")
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, exc_type: Any, exc: BaseException | None, tb: Any) -> None:
+        if exc is None:
+            self.close()
+            return
+        try:
+            self.close()
+        except RecordingError as rec_exc:
+            exc.add_note(str(rec_exc))  # keep the original exception, mention the recording's
+
+    # ------------------------------------------------------------------ writer thread
+
+    def _run(self) -> None:
+        pending_since: float | None = None  # enqueue time of the oldest message not yet flushed
+        while True:
+            timeout = None if pending_since is None else max(0.0, pending_since + self._period - time.monotonic())
+            try:
+                item = self._queue.get(timeout=timeout)
+            except queue.Empty:
+                item = None
+            if item is _CLOSE:
+                break
+            if item is not None and self._error is None:
+                self._write(*item)
+                if pending_since is None:
+                    pending_since = item[3]
+            if pending_since is not None and time.monotonic() >= pending_since + self._period:
+                pending_since = None
+                self._guard(self._writer.flush)
+        if self._error is None:
+            self._guard(self._writer.finish)
+        try:
+            self._file.close()
+        except OSError as exc:
+            if self._error is None:
+                self._error = f"closing the file: {exc.strerror or exc}"
+
+    def _guard(self, fn: Any, *args: Any) -> None:
+        """Run a writer call; on failure remember the error and stop writing."""
+        try:
+            fn(*args)
+        except OSError as exc:
+            self._error = f"{exc.strerror or exc} (errno {exc.errno})" if exc.errno else str(exc)
+        except Exception as exc:  # noqa: BLE001 - the writer thread must never die silently
+            self._error = f"{type(exc).__name__}: {exc}"
+
+    def _write(self, topic: str, t: float, pub_ns: int, _mono: float, data: dict[str, Any]) -> None:
+        bad = _nonfinite_fields(data)
+        if bad:
+            data["nonfinite"] = True  # msgspec writes NaN and inf as null
+        try:
+            payload = self._encoder.encode(data)
+        except (TypeError, NotImplementedError, OverflowError) as exc:
+            self._add(topic="/events", t=t, pub_ns=pub_ns, payload=self._encoder.encode(
+                {"t": t, "kind": "note", "text": f"message on {topic} dropped: cannot encode: {exc}"}))
+            return
+        self._add(topic, t, pub_ns, payload)
+        if bad:
+            self._add("/events", t, pub_ns, self._encoder.encode(
+                {"t": t, "kind": "nonfinite", "channel": topic, "fields": bad,
+                 "sequence": self._sequence[topic] - 1}))
+
+    def _add(self, topic: str, t: float, pub_ns: int, payload: bytes) -> None:
+        seq = self._sequence[topic]
+        self._sequence[topic] = seq + 1
+        self._guard(self._writer.add_message, self._channel_ids[topic], round(t * 1e9), payload, pub_ns, seq)
+        if self._error is None:
+            self._messages_written += 1
+
+
+def _sha256_of_mapping(d: Mapping[str, str]) -> str:
+    return hashlib.sha256(json.dumps(dict(d), sort_keys=True).encode()).hexdigest()
+
+
+# ====================================================================== reading
+
+
+@dataclass(frozen=True)
+class RecordedMessage:
+    """One message read back from a recording."""
+
+    channel: str
+    """Topic, e.g. ``/step``."""
+    log_time_ns: int
+    """Session time [ns]."""
+    publish_time_ns: int
+    """Wall clock (Unix epoch) [ns] at which the control thread queued it."""
+    sequence: int
+    """Index of the message within its channel (0, 1, 2, ...)."""
+    data: dict[str, Any]
+    """The decoded JSON object."""
+
+    @property
+    def t(self) -> float:
+        """Session time [s] as recorded (exact float64)."""
+        return float(self.data["t"])
+
+
+@dataclass(frozen=True)
+class Recording:
+    """A session read back from its ``.mcap`` file."""
+
+    path: Path
+    """The file read."""
+    format_version: int
+    """Layout version of the file (one of :data:`SUPPORTED_FORMAT_VERSIONS`)."""
+    metadata: dict[str, Any]
+    """The metadata dict given to the Recorder (model sha256, parameters, seeds)."""
+    software: dict[str, str]
+    """Software versions and start time the Recorder added."""
+    attachments: dict[str, bytes]
+    """Embedded files (the MJCF), by name."""
+    initial_state: np.ndarray
+    """Full integration state at the start, (n,) float64, bit-exact."""
+    channels: dict[str, list[RecordedMessage]]
+    """Messages per topic in file order (the order they were queued)."""
+    truncated: bool
+    """The file has no complete footer (crash, full disk, partial copy); what was flushed is here."""
+    messages: list[RecordedMessage] = field(repr=False, default_factory=list)
+    """Every message of every channel in file order."""
+
+    @property
+    def model_sha256(self) -> str | None:
+        """The ``model_sha256`` entry of the metadata, for the replay layer's model check."""
+        value = self.metadata.get("model_sha256")
+        return value if isinstance(value, str) else None
+
+    @property
+    def inputs(self) -> list[RecordedMessage]:
+        """``/inputs`` messages."""
+        return self.channels.get("/inputs", [])
+
+    @property
+    def steps(self) -> list[RecordedMessage]:
+        """``/step`` messages."""
+        return self.channels.get("/step", [])
+
+    @property
+    def states(self) -> list[RecordedMessage]:
+        """``/state`` messages."""
+        return self.channels.get("/state", [])
+
+    @property
+    def events(self) -> list[RecordedMessage]:
+        """``/events`` messages."""
+        return self.channels.get("/events", [])
+
+
+def _torn(data: bytes, pos: int) -> bool:
+    """Whether the record starting at ``pos`` runs past the end of the file."""
+    if len(data) - pos < 9:
+        return True
+    _opcode, length = struct.unpack_from("<BQ", data, pos)
+    return pos + 9 + length > len(data)
+
+
+def _reason(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+def read_recording(path: str | Path) -> Recording:
+    """Read a recording, tolerating a missing footer (a crash).
+
+    Args:
+        path: A ``.mcap`` file written by :class:`Recorder`.
+
+    Returns:
+        The recording; ``truncated`` tells whether the file was cut off.
+
+    Raises:
+        RecordingError: The file cannot be read, is not a recording, is damaged
+            inside, or has an unsupported ``format_version`` (one line naming the file).
+    """
+    path = Path(path)
+    name = str(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise RecordingError(f"cannot read recording {name!r}: {exc.strerror or exc}") from None
+    if not data:
+        raise RecordingError(f"{name!r} is empty, not a recording")
+    if data[:8] != _MAGIC:
+        raise RecordingError(f"{name!r} is not an MCAP recording (it starts with {data[:8]!r})")
+    finished = len(data) >= 16 and data[-8:] == _MAGIC
+
+    def corrupt(pos: int, why: str) -> RecordingError:
+        return RecordingError(f"{name!r} is corrupted at byte {pos} of {len(data)}: {why}")
+
+    buf = io.BytesIO(data)
+    reader = StreamReader(buf, emit_chunks=True, validate_crcs=True, record_size_limit=len(data))
+    records = reader.records
+    md: dict[str, dict[str, str]] = {}
+    attachments: dict[str, bytes] = {}
+    schemas: dict[int, Any] = {}
+    channel_topics: dict[int, str] = {}
+    messages: list[RecordedMessage] = []
+    statistics: Statistics | None = None
+    footer: Footer | None = None
+    truncated = False
+    pos = 8
+    decode = msgspec.json.decode
+
+    def take(m: Message, at: int) -> None:
+        topic = channel_topics.get(m.channel_id)
+        if topic is None:
+            raise corrupt(at, f"message on unknown channel id {m.channel_id}")
+        try:
+            obj = decode(m.data)
+        except msgspec.DecodeError as exc:
+            raise corrupt(at, f"message on {topic} is not JSON ({exc})") from None
+        if not isinstance(obj, dict):
+            raise corrupt(at, f"message on {topic} is not a JSON object")
+        messages.append(RecordedMessage(topic, m.log_time, m.publish_time, m.sequence, obj))
+
+    def take_records(recs: list[Any], at: int) -> None:
+        for r in recs:
+            kind = type(r).__name__
+            if kind == "Schema":
+                schemas[r.id] = r
+            elif kind == "Channel":
+                channel_topics[r.id] = r.topic
+            elif kind == "Message":
+                take(r, at)
+
+    while True:
+        try:
+            rec = next(records)
+        except StopIteration:
+            break
+        except Exception as exc:  # noqa: BLE001 - parsing damaged bytes can raise anything
+            if footer is not None and len(data) - pos == 8:
+                raise corrupt(pos, "the closing MCAP magic is damaged") from None
+            if _torn(data, pos) and not finished:
+                truncated = True
+                break
+            raise corrupt(pos, _reason(exc)) from None
+        if isinstance(rec, Chunk):
+            try:
+                inner = breakup_chunk(rec, validate_crc=True)
+            except Exception as exc:  # noqa: BLE001 - CRC, zstd or parse errors of a damaged chunk
+                raise corrupt(pos, f"chunk does not decode ({_reason(exc)})") from None
+            take_records(inner, pos)
+        elif isinstance(rec, Message):
+            take(rec, pos)
+        elif isinstance(rec, Metadata):
+            md[rec.name] = dict(rec.metadata)
+        elif isinstance(rec, Attachment):
+            attachments[rec.name] = bytes(rec.data)
+        elif isinstance(rec, Statistics):
+            statistics = rec
+        elif isinstance(rec, Footer):
+            footer = rec
+        elif isinstance(rec, DataEnd):
+            pass
+        else:
+            take_records([rec], pos)  # schema and channel records outside chunks
+        pos = buf.tell()
+    if footer is None:
+        truncated = True
+
+    if footer is not None and not truncated:
+        _check_summary_crc(data, footer, corrupt)
+    if statistics is not None and statistics.message_count != len(messages):
+        raise corrupt(pos, f"summary counts {statistics.message_count} messages, the chunks hold {len(messages)}")
+
+    if "teleop" not in md:
+        if truncated:
+            raise RecordingError(f"{name!r} was cut off before its metadata; nothing recorded")
+        raise RecordingError(f"{name!r} is an MCAP file but not a teleop recording (no 'teleop' metadata)")
+    teleop_md = md["teleop"]
+    try:
+        fmt = int(teleop_md.get("format_version", ""))
+    except ValueError:
+        raise RecordingError(f"{name!r} has an unreadable format_version "
+                             f"{teleop_md.get('format_version')!r}") from None
+    if fmt not in SUPPORTED_FORMAT_VERSIONS:
+        raise RecordingError(f"{name!r} has format_version {fmt}; this teleop reads "
+                             f"{sorted(SUPPORTED_FORMAT_VERSIONS)}")
+    if "parameters" not in md or "initial_state" not in md:
+        if truncated:
+            raise RecordingError(f"{name!r} was cut off before its metadata; nothing recorded")
+        raise corrupt(pos, "the parameters or initial_state metadata is missing")
+    params_raw = md["parameters"]
+    if _sha256_of_mapping(params_raw) != teleop_md.get("parameters_sha256"):
+        raise corrupt(8, "the parameters metadata does not match its checksum")
+    try:
+        metadata = {k: json.loads(v) for k, v in params_raw.items()}
+        st = md["initial_state"]
+        raw = base64.b64decode(st["base64"], validate=True)
+        expected_att = json.loads(teleop_md.get("attachments_sha256", "{}"))
+    except (ValueError, KeyError) as exc:
+        raise corrupt(8, f"metadata does not decode ({_reason(exc)})") from None
+    if hashlib.sha256(raw).hexdigest() != teleop_md.get("initial_state_sha256"):
+        raise corrupt(8, "the initial state does not match its checksum")
+    initial_state = np.frombuffer(raw, dtype=st.get("dtype", "<f8")).astype(np.float64)
+    for att_name, digest in expected_att.items():
+        blob = attachments.get(att_name)
+        if blob is None:
+            if truncated:
+                raise RecordingError(f"{name!r} was cut off before its attachments; nothing recorded")
+            raise corrupt(8, f"attachment {att_name!r} is missing")
+        if hashlib.sha256(blob).hexdigest() != digest:
+            raise corrupt(8, f"attachment {att_name!r} does not match its checksum")
+
+    channels: dict[str, list[RecordedMessage]] = {topic: [] for topic in CHANNEL_FIELDS}
+    for m in messages:
+        channels.setdefault(m.channel, []).append(m)
+    software = {k: v for k, v in teleop_md.items() if not k.endswith("_sha256")}
+    return Recording(path=path, format_version=fmt, metadata=metadata, software=software,
+                     attachments=attachments, initial_state=initial_state, channels=channels,
+                     truncated=truncated, messages=messages)
+
+
+def _check_summary_crc(data: bytes, footer: Footer, corrupt: Any) -> None:
+    """Check the footer's summary CRC (the mcap Python reader does not)."""
+    if footer.summary_crc == 0:
+        return
+    footer_pos = len(data) - 8 - (9 + 20)
+    end = footer_pos + 1 + 8 + 8 + 8  # the CRC covers the footer up to its own crc field
+    start = footer.summary_start or footer_pos
+    if not 0 < start <= footer_pos:
+        raise corrupt(footer_pos, f"footer points at summary offset {start} outside the file")
+    if zlib.crc32(data[start:end]) != footer.summary_crc:
+        raise corrupt(start, "summary section fails its CRC")
+
+
+# ====================================================================== summary and bench
+
+
+def summarize(recording: Recording) -> dict[str, Any]:
+    """A short summary for ``teleop inspect``.
+
+    Returns:
+        ``path``, ``format_version``, ``truncated``, ``duration_s`` (first to last
+        message, session time [s]), ``messages`` (count per channel), ``trials``,
+        ``outcomes`` (count per outcome of ``trial_end``), ``supervisor_share``
+        (fraction of ``/step`` with the supervisor active, None without steps),
+        ``nonfinite`` (count of nonfinite events), ``model_sha256``, ``metadata``,
+        ``software``, ``attachments`` (name -> size [bytes]), ``initial_state_size``.
+    """
+    times = [m.log_time_ns for m in recording.messages]
+    duration = (max(times) - min(times)) / 1e9 if times else 0.0
+    trial_ends = [m.data for m in recording.events if m.data.get("kind") == "trial_end"]
+    outcomes = Counter(str(e.get("outcome")) for e in trial_ends)
+    steps = recording.steps
+    share = (sum(bool(m.data.get("supervisor_active")) for m in steps) / len(steps)) if steps else None
+    return {
+        "path": str(recording.path),
+        "format_version": recording.format_version,
+        "truncated": recording.truncated,
+        "duration_s": duration,
+        "messages": {topic: len(msgs) for topic, msgs in recording.channels.items()},
+        "trials": len(trial_ends),
+        "outcomes": dict(sorted(outcomes.items())),
+        "supervisor_share": share,
+        "nonfinite": sum(1 for m in recording.events if m.data.get("kind") == "nonfinite"),
+        "model_sha256": recording.model_sha256,
+        "metadata": recording.metadata,
+        "software": recording.software,
+        "attachments": {n: len(b) for n, b in recording.attachments.items()},
+        "initial_state_size": int(recording.initial_state.size),
+    }
+
+
+def _busy(n: int) -> int:
+    """Fixed GIL-holding work standing in for a control step (sim + learner)."""
+    acc = 0
+    for i in range(n):
+        acc += i * i
+    return acc
+
+
+def bench_recording_overhead(n_steps: int = 2000, *, work_us: float = 300.0,
+                             directory: str | Path | None = None) -> dict[str, float]:
+    """Measure what recording adds to a control step, against a baseline from the same run.
+
+    Each fake step does a fixed amount of GIL-holding work (about ``work_us``,
+    standing in for a headless session's step) and builds session-sized
+    messages; the baseline hands them to a no-op, the recording run to a
+    :class:`Recorder` (``inputs`` + ``step`` + ``state``). The writer thread
+    runs concurrently, so its share of the GIL shows up in the step time.
+
+    Args:
+        n_steps: Control steps per run.
+        work_us: Approximate work per step [µs].
+        directory: Where to write the temporary recordings; a temporary folder when None.
+
+    Returns:
+        ``baseline_us_per_step``, ``recording_us_per_step``, ``overhead_us_per_step``,
+        ``overhead_ratio`` (recording / baseline), ``caller_us_per_step`` (the three
+        calls alone, no work), ``writer_messages_per_s`` (messages written per second
+        of wall time when the caller queues as fast as it can, until the file is closed),
+        ``bytes_per_step``.
+    """
+    if n_steps < 1:
+        raise ConfigError(f"n_steps must be >= 1, got {n_steps}")
+    rng = np.random.default_rng(0)
+    qpos, qvel = rng.standard_normal(16), rng.standard_normal(15)
+    vec = [rng.standard_normal(3) for _ in range(5)]
+    # Calibrate the busy loop to about work_us.
+    n_work = 1000
+    t0 = time.perf_counter()
+    _busy(n_work)
+    per = (time.perf_counter() - t0) / n_work
+    n_work = max(1, int(work_us * 1e-6 / per))
+
+    def messages(i: int) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
+        return (
+            {"step": i, "a": vec[0], "reset": i == 0, "slot": "middle"},
+            {"step": i, "s": vec[1], "aS": vec[2], "aA": vec[3], "aE": vec[4], "k": 0.5, "a": vec[0],
+             "r": -1.0, "delta": 0.25, "supervisor_active": True},
+            {"step": i, "qpos": qpos, "qvel": qvel},
+        )
+
+    def noop(t: float, msg: Mapping[str, Any]) -> None:
+        return None
+
+    def run(rec: Recorder | None, work: int) -> float:
+        f_in, f_step, f_state = (rec.inputs, rec.step, rec.state) if rec else (noop, noop, noop)
+        t0 = time.perf_counter()
+        for i in range(n_steps):
+            _busy(work)
+            m_in, m_step, m_state = messages(i)
+            t = i * 0.05
+            f_in(t, m_in)
+            f_step(t, m_step)
+            f_state(t, m_state)
+        return (time.perf_counter() - t0) / n_steps * 1e6
+
+    with tempfile.TemporaryDirectory(dir=directory) as tmp:
+        def recorder(name: str) -> Recorder:
+            return Recorder(Path(tmp) / name, metadata={"bench": True}, attachments={},
+                            initial_state=np.zeros(4))
+        base, recd, bytes_per_step = [], [], 0.0
+        for rep in range(3):  # alternate and keep the best of each, against drift and noise
+            base.append(run(None, n_work))
+            rec = recorder(f"work{rep}.mcap")
+            recd.append(run(rec, n_work))
+            rec.close()
+            bytes_per_step = (Path(tmp) / f"work{rep}.mcap").stat().st_size / n_steps
+        caller_base = run(None, 0)
+        rec = recorder("caller.mcap")
+        t0 = time.perf_counter()
+        caller = run(rec, 0) - caller_base
+        rec.close()  # drains whatever the caller queued faster than the writer wrote
+        # Saturated: the producer queues as fast as it can, the writer keeps up or lags.
+        writer_rate = rec.messages_written / (time.perf_counter() - t0)
+    b, r = min(base), min(recd)
+    return {
+        "n_steps": float(n_steps),
+        "baseline_us_per_step": b,
+        "recording_us_per_step": r,
+        "overhead_us_per_step": r - b,
+        "overhead_ratio": r / b,
+        "caller_us_per_step": caller,
+        "writer_messages_per_s": writer_rate,
+        "bytes_per_step": bytes_per_step,
+    }
