@@ -1,0 +1,546 @@
+"""Supervised actor-critic learner: Figure 2 of the paper, numpy only.
+
+Critic: ``V(s) = sum(theta[active(s)])`` over a CMAC, trained by TD(lambda)
+with replacing eligibility traces (section 3: "each tile acts as a binary
+feature, and so we easily modified the algorithm in Figure 2 to take advantage
+of replacing eligibility traces"). Actor: one CMAC weight table per action
+dimension, ``pi_A(s)_j = sum(w[active(s), j])``, trained by Eq. 1 (default) or
+Eq. 2 (Benbrahim & Franklin). All step sizes are divided by the number of
+tilings, so ``alpha`` and ``beta`` are the step sizes of the CMAC output.
+
+One step of Figure 2, as the session drives it::
+
+    a_A = learner.act(s)
+    a_E = learner.explore()
+    a, k_used = learner.composite(a_A, a_E, a_S, scheduler.k(s))
+    ...apply a, observe r, s_next...
+    delta = learner.update(s, a_A, a_E, a_S, k_used, r, s_next, terminal)
+
+Eligibility traces: a dense trace vector plus the list of its nonzero entries,
+so a step touches only those. Traces that decay below ``trace_cutoff``
+(default 1e-4) are set to exactly 0 and leave the list; with gamma*lambda = 0.7
+that is about 26 steps after a tile was last active. The cut is deterministic
+(same inputs, same weights bit for bit); ``trace_cutoff = 0`` keeps every trace
+until it underflows, which is exact TD(lambda).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from teleop.errors import ConfigError
+from teleop.tiles import TileCoder, TileSpec
+
+__all__ = ["LearnerConfig", "SupervisedActorCritic"]
+
+_FORMAT = "teleop-learner-1"
+_RULES = ("eq1", "eq2")
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+    """Parameters of Figure 2 (defaults: section 3 of the paper)."""
+
+    alpha: float = 0.1
+    """Actor step size alpha (section 3: 0.1); divided by the actor's n_tilings."""
+    beta: float = 0.3
+    """Critic step size beta (section 3: 0.3); divided by the critic's n_tilings."""
+    gamma: float = 1.0
+    """Discount factor gamma in [0, 1]."""
+    lam: float = 0.7
+    """Eligibility-trace decay lambda in [0, 1] (section 3: 0.7)."""
+    sigma: tuple[float, ...] = (0.1,)
+    """Exploration std per action dim, in the units of the action; its length is n_actions."""
+    td_scale: float = 1.0
+    """Footnote 3: scale on the TD error delta in the actor update."""
+    rule: Literal["eq1", "eq2"] = "eq1"
+    """Actor update: "eq1" (the paper's) or "eq2" (Benbrahim & Franklin, delta modulates a_S - a_A)."""
+    stochastic_k: bool = False
+    """Footnote 2: k is the probability of choosing actor + exploration over the supervisor."""
+    critic_init: float = 0.0
+    """Initial V(s) for every s (spread as critic_init / n_tilings over the tilings)."""
+    actor_init: tuple[float, ...] = (0.0,)
+    """Initial pi_A(s) per action dim (length n_actions, or 1 to broadcast)."""
+    action_low: tuple[float, ...] | None = None
+    """Optional lower clip of a_A per action dim (length n_actions or 1), or None."""
+    action_high: tuple[float, ...] | None = None
+    """Optional upper clip of a_A per action dim (length n_actions or 1), or None."""
+    trace_cutoff: float = 1e-4
+    """Traces below this are set to 0 and no longer visited; 0 keeps them (exact TD(lambda))."""
+
+    def __post_init__(self) -> None:
+        # Accept lists/arrays for the tuple fields but store tuples of floats (hashable, frozen).
+        for name in ("sigma", "actor_init", "action_low", "action_high"):
+            value = getattr(self, name)
+            if value is None and name.startswith("action_"):
+                continue
+            object.__setattr__(self, name, _float_tuple(name, value))
+        for name in ("alpha", "beta", "td_scale", "critic_init", "trace_cutoff", "gamma", "lam"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+                raise ConfigError(f"learner: {name} must be a number, got {value!r}")
+            if not np.isfinite(value):
+                raise ConfigError(f"learner: {name} must be finite, got {value!r}")
+            object.__setattr__(self, name, float(value))
+        for name in ("alpha", "beta"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"learner: {name} must be >= 0, got {getattr(self, name)}")
+        for name in ("gamma", "lam"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ConfigError(f"learner: {name} must be in [0, 1], got {getattr(self, name)}")
+        if not 0.0 <= self.trace_cutoff < 1.0:
+            raise ConfigError(f"learner: trace_cutoff must be in [0, 1), got {self.trace_cutoff}")
+        if self.rule not in _RULES:
+            raise ConfigError(f"learner: unknown rule {self.rule!r}; allowed: {', '.join(_RULES)}")
+        if not isinstance(self.stochastic_k, (bool, np.bool_)):
+            raise ConfigError(f"learner: stochastic_k must be True or False, got {self.stochastic_k!r}")
+        object.__setattr__(self, "stochastic_k", bool(self.stochastic_k))
+        n = len(self.sigma)
+        if n == 0:
+            raise ConfigError("learner: sigma must have one entry per action dimension, got ()")
+        if any(s < 0 for s in self.sigma):
+            raise ConfigError(f"learner: sigma must be >= 0, got {self.sigma}")
+        for name in ("actor_init", "action_low", "action_high"):
+            value = getattr(self, name)
+            if value is not None and len(value) not in (1, n):
+                raise ConfigError(
+                    f"learner: {name} must have 1 or {n} entries (len(sigma)), got {len(value)}: {value}"
+                )
+        if self.action_low is not None and self.action_high is not None:
+            lo, hi = np.broadcast_arrays(np.array(self.action_low), np.array(self.action_high))
+            if np.any(lo >= hi):
+                raise ConfigError(
+                    f"learner: need action_low < action_high, got {self.action_low} and {self.action_high}"
+                )
+
+    @property
+    def n_actions(self) -> int:
+        """Number of action dimensions (``len(sigma)``)."""
+        return len(self.sigma)
+
+
+class SupervisedActorCritic:
+    """Figure 2 for deterministic policies and real-valued actions.
+
+    Attributes:
+        critic_tiles: CMAC of the critic V(s).
+        actor_tiles: CMAC of the actor pi_A(s) (may be the same object).
+        config: The frozen parameters.
+        rng: The only source of randomness (exploration, footnote 2's k draw).
+        n_actions: Number of action dimensions.
+    """
+
+    def __init__(
+        self,
+        critic_tiles: TileCoder,
+        actor_tiles: TileCoder,
+        config: LearnerConfig,
+        rng: np.random.Generator,
+    ) -> None:
+        """Allocates the weight tables, initialised as ``config`` asks.
+
+        Args:
+            critic_tiles: Tile coder over the state for V(s).
+            actor_tiles: Tile coder over the state for pi_A(s).
+            config: Learner parameters.
+            rng: Random generator for exploration and footnote 2's draw.
+        """
+        if not isinstance(critic_tiles, TileCoder) or not isinstance(actor_tiles, TileCoder):
+            raise TypeError("critic_tiles and actor_tiles must be TileCoder instances")
+        if not isinstance(config, LearnerConfig):
+            raise TypeError(f"config must be a LearnerConfig, got {type(config).__name__}")
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+        if critic_tiles.n_dims != actor_tiles.n_dims:
+            raise ConfigError(
+                f"learner: critic and actor tile coders must see the same state, got "
+                f"{critic_tiles.n_dims} and {actor_tiles.n_dims} dimensions"
+            )
+        self.critic_tiles = critic_tiles
+        self.actor_tiles = actor_tiles
+        self.config = config
+        self.rng = rng
+        self.n_actions: int = config.n_actions
+        n = self.n_actions
+
+        # Spread the initial outputs over the tilings so that V(s) = critic_init and
+        # pi_A(s) = actor_init at every s (each input activates n_tilings tiles).
+        self._theta = np.full(critic_tiles.n_features, config.critic_init / critic_tiles.n_tilings)
+        init = np.broadcast_to(np.array(config.actor_init, dtype=np.float64), (n,))
+        # Rows are features so that w[active(s)] gathers contiguous (n_tilings, n_actions) rows.
+        self._w = np.tile(init / actor_tiles.n_tilings, (actor_tiles.n_features, 1))
+        self._sigma = np.array(config.sigma, dtype=np.float64)
+        self._low = (
+            None
+            if config.action_low is None
+            else np.broadcast_to(np.array(config.action_low, dtype=np.float64), (n,)).copy()
+        )
+        self._high = (
+            None
+            if config.action_high is None
+            else np.broadcast_to(np.array(config.action_high, dtype=np.float64), (n,)).copy()
+        )
+        self._beta_n = config.beta / critic_tiles.n_tilings
+        self._alpha_n = config.alpha / actor_tiles.n_tilings
+        self._gl = config.gamma * config.lam
+        # Hash collisions can repeat an index within one active set; only then do
+        # the updates need the slower unbuffered np.add.at / np.unique.
+        self._critic_hashed = critic_tiles.memory_size is not None
+        self._actor_hashed = actor_tiles.memory_size is not None
+
+        # One control step encodes s for act() and update() and s_next again as the next
+        # step's s; a two-entry memo per coder removes those repeats.
+        self._critic_active = _ActiveMemo(critic_tiles)
+        self._actor_active = (
+            self._critic_active if actor_tiles is critic_tiles else _ActiveMemo(actor_tiles)
+        )
+
+        self._e = np.zeros(critic_tiles.n_features)
+        self._live = np.zeros(0, dtype=np.int64)  # indices with e != 0
+        self._in_live = np.zeros(critic_tiles.n_features, dtype=bool)
+
+    # -------------------------------------------------------------- access
+    @property
+    def critic_weights(self) -> np.ndarray:
+        """Critic weights theta, shape ``(critic_tiles.n_features,)`` (a view)."""
+        return self._theta
+
+    @property
+    def actor_weights(self) -> np.ndarray:
+        """Actor weights w, one table per action dim, shape ``(n_actions, actor_tiles.n_features)`` (a view)."""
+        return self._w.T
+
+    @property
+    def traces(self) -> np.ndarray:
+        """Eligibility traces e, shape ``(critic_tiles.n_features,)`` (a read-only view)."""
+        view = self._e.view()
+        view.flags.writeable = False
+        return view
+
+    @property
+    def n_live_traces(self) -> int:
+        """Number of nonzero traces (the entries one update touches)."""
+        return int(self._live.size)
+
+    # ---------------------------------------------------------- Figure 2
+    def begin_trial(self) -> None:
+        """Clears the eligibility traces, ``e <- 0`` (start of each trial in Figure 2)."""
+        self._e[self._live] = 0.0
+        self._in_live[self._live] = False
+        self._live = np.zeros(0, dtype=np.int64)
+
+    def value(self, s: ArrayLike) -> float:
+        """Critic value ``V(s)``.
+
+        Args:
+            s: State, shape ``(D,)``.
+
+        Returns:
+            V(s), in the units of the return.
+        """
+        return float(self._theta[self._critic_active(s)].sum())
+
+    def value_batch(self, states: ArrayLike) -> np.ndarray:
+        """``V`` of a batch of states, shape ``(n,)``, from states ``(n, D)``."""
+        return self._theta[self.critic_tiles.active_batch(states)].sum(axis=1)
+
+    def act(self, s: ArrayLike) -> np.ndarray:
+        """Actor action ``a_A = pi_A(s)``, clipped to the configured bounds.
+
+        Args:
+            s: State, shape ``(D,)``.
+
+        Returns:
+            a_A, shape ``(n_actions,)``, in the units of the action.
+        """
+        a = self._w[self._actor_active(s)].sum(axis=0)
+        return self._clip(a)
+
+    def act_batch(self, states: ArrayLike) -> np.ndarray:
+        """``pi_A`` of a batch of states, shape ``(n, n_actions)``, from states ``(n, D)``."""
+        a = self._w[self.actor_tiles.active_batch(states)].sum(axis=1)
+        return self._clip(a)
+
+    def explore(self) -> np.ndarray:
+        """Exploratory action ``a_E ~ N(0, sigma)``, shape ``(n_actions,)``."""
+        # Bit-identical to rng.normal(0.0, sigma) (loc + scale * z) at a fifth of the cost.
+        return self.rng.standard_normal(self.n_actions) * self._sigma
+
+    def composite(
+        self,
+        a_actor: ArrayLike,
+        a_explore: ArrayLike,
+        a_super: ArrayLike | None,
+        k: float,
+    ) -> tuple[np.ndarray, float]:
+        """The gain scheduler's blend ``a = k (a_A + a_E) + (1 - k) a_S`` (Figure 2).
+
+        Args:
+            a_actor: a_A, shape ``(n_actions,)``.
+            a_explore: a_E, shape ``(n_actions,)``.
+            a_super: a_S, shape ``(n_actions,)``, or None when nobody supervises
+                (then the actor is in full control and ``k_used = 1``).
+            k: Interpolation parameter in [0, 1].
+
+        Returns:
+            ``(a, k_used)``: the composite action, shape ``(n_actions,)``, and the
+            k to pass to :meth:`update`. With ``stochastic_k`` (footnote 2),
+            ``k_used`` is 1 with probability k and 0 otherwise, drawn from ``rng``.
+
+        Raises:
+            ConfigError: If k is outside [0, 1].
+        """
+        if not 0.0 <= k <= 1.0:
+            raise ConfigError(f"learner: k must be in [0, 1], got {k!r}")
+        mine = np.asarray(a_actor, dtype=np.float64) + np.asarray(a_explore, dtype=np.float64)
+        if a_super is None:
+            return mine, 1.0
+        if self.config.stochastic_k:
+            k_used = 1.0 if self.rng.random() < k else 0.0
+        else:
+            k_used = float(k)
+        return k_used * mine + (1.0 - k_used) * np.asarray(a_super, dtype=np.float64), k_used
+
+    def update(
+        self,
+        s: ArrayLike,
+        a_actor: ArrayLike,
+        a_explore: ArrayLike,
+        a_super: ArrayLike | None,
+        k_used: float,
+        r: float,
+        s_next: ArrayLike,
+        terminal: bool,
+    ) -> float:
+        """One learning step of Figure 2 after the transition ``s -> s_next``.
+
+        Critic (TD(lambda), replacing traces)::
+
+            e <- gamma lambda e;  e[active(s)] = 1
+            delta = r + gamma V(s_next) - V(s)      (V(s_next) = 0 if terminal)
+            theta <- theta + (beta / n_tilings) delta e
+
+        Actor, on the tiles active at s (Eq. 1, or Eq. 2 if ``rule == "eq2"``)::
+
+            Eq. 1: w += (alpha / n) [k td_scale delta a_E + (1 - k)(a_S - a_A)]
+            Eq. 2: w += (alpha / n) [k td_scale delta a_E + (1 - k) td_scale delta (a_S - a_A)]
+
+        Args:
+            s: State the action was taken in, shape ``(D,)``.
+            a_actor: a_A that was used, shape ``(n_actions,)``.
+            a_explore: a_E that was used, shape ``(n_actions,)``.
+            a_super: a_S, shape ``(n_actions,)``, or None (supervisory term 0).
+            k_used: The k returned by :meth:`composite`.
+            r: Reward received on the transition.
+            s_next: Next state, shape ``(D,)``.
+            terminal: Whether s_next ends the trial.
+
+        Returns:
+            The TD error delta.
+        """
+        cfg = self.config
+        idx = self._critic_active(s)
+        theta = self._theta
+        v_next = 0.0 if terminal else float(theta[self._critic_active(s_next)].sum())
+        delta = float(r) + cfg.gamma * v_next - float(theta[idx].sum())
+
+        # Replacing traces: decay the live ones, drop the negligible, set active(s) to 1.
+        e, live = self._e, self._live
+        if live.size:
+            decayed = e[live] * self._gl
+            keep = decayed >= cfg.trace_cutoff if cfg.trace_cutoff > 0 else decayed != 0.0
+            if not keep.all():
+                dropped = live[~keep]
+                e[dropped] = 0.0
+                self._in_live[dropped] = False
+                live = live[keep]
+                decayed = decayed[keep]
+            e[live] = decayed
+        new = idx[~self._in_live[idx]]
+        if new.size:
+            if self._critic_hashed:
+                new = np.unique(new)
+            self._in_live[new] = True
+            live = np.concatenate((live, new))
+        e[idx] = 1.0
+        self._live = live
+        theta[live] += (self._beta_n * delta) * e[live]
+
+        # Actor: the gradient of a CMAC output is 1 on its active tiles.
+        a_e = np.asarray(a_explore, dtype=np.float64)
+        k = float(k_used)
+        grad = (k * cfg.td_scale * delta) * a_e
+        if a_super is not None and k != 1.0:
+            err = np.asarray(a_super, dtype=np.float64) - np.asarray(a_actor, dtype=np.float64)
+            if cfg.rule == "eq1":
+                grad = grad + (1.0 - k) * err  # Eq. 1: supervised error, not modulated by delta
+            else:
+                grad = grad + ((1.0 - k) * cfg.td_scale * delta) * err  # Eq. 2
+        step = self._alpha_n * grad
+        a_idx = self._actor_active(s)
+        if self._actor_hashed:
+            np.add.at(self._w, a_idx, step)
+        else:
+            self._w[a_idx] += step
+        return delta
+
+    # ------------------------------------------------------------ storage
+    def save(self, path: str | Path) -> None:
+        """Writes weights, traces, config, tile coders and rng state to ``.npz``.
+
+        Args:
+            path: Output file (written as given, no suffix added).
+
+        Raises:
+            ConfigError: If the file cannot be written.
+        """
+        meta = {
+            "format": _FORMAT,
+            "config": dataclasses.asdict(self.config),
+            "critic_tiles": dataclasses.asdict(self.critic_tiles.spec),
+            "actor_tiles": dataclasses.asdict(self.actor_tiles.spec),
+            "same_tiles": self.critic_tiles is self.actor_tiles,
+            "rng": _rng_state(self.rng),
+        }
+        buf = io.BytesIO()
+        np.savez(
+            buf,
+            meta=np.array(json.dumps(meta)),
+            critic_weights=self._theta,
+            actor_weights=self._w,
+            traces=self._e,
+            live=self._live,
+        )
+        try:
+            Path(path).write_bytes(buf.getvalue())
+        except OSError as exc:
+            raise ConfigError(f"cannot write learner file {str(path)!r}: {exc.strerror or exc}") from None
+
+    @classmethod
+    def load(cls, path: str | Path, rng: np.random.Generator | None = None) -> SupervisedActorCritic:
+        """Reads a learner written by :meth:`save`.
+
+        Args:
+            path: The ``.npz`` file.
+            rng: Generator to use from now on; None restores the saved rng
+                state, so the loaded learner continues bit-identically.
+
+        Returns:
+            The learner, with weights, traces and config as saved.
+
+        Raises:
+            ConfigError: If the file is missing, not a learner file or inconsistent.
+        """
+        where = f"learner file {str(path)!r}"
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in ("meta", "critic_weights", "actor_weights", "traces", "live")}
+        except FileNotFoundError:
+            raise ConfigError(f"{where} does not exist") from None
+        except KeyError as exc:
+            raise ConfigError(f"{where} is not a teleop learner file (missing {exc})") from None
+        except (OSError, ValueError, EOFError) as exc:
+            raise ConfigError(f"{where} is not a readable .npz file: {exc}") from None
+        try:
+            meta = json.loads(str(arrays["meta"]))
+            if meta.get("format") != _FORMAT:
+                raise ConfigError(f"{where} has format {meta.get('format')!r}, expected {_FORMAT!r}")
+            config = LearnerConfig(**meta["config"])
+            critic = TileCoder.from_spec(TileSpec(**meta["critic_tiles"]))
+            actor = critic if meta["same_tiles"] else TileCoder.from_spec(TileSpec(**meta["actor_tiles"]))
+            gen = rng if rng is not None else _rng_from_state(meta["rng"])
+        except ConfigError:
+            raise
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise ConfigError(f"{where} has a malformed header: {exc}") from None
+        learner = cls(critic, actor, config, gen)
+        expected = {
+            "critic_weights": learner._theta.shape,
+            "actor_weights": learner._w.shape,
+            "traces": learner._e.shape,
+        }
+        for key, shape in expected.items():
+            if arrays[key].shape != shape or arrays[key].dtype != np.float64:
+                raise ConfigError(
+                    f"{where}: {key} has shape {arrays[key].shape} {arrays[key].dtype}, expected {shape} float64"
+                )
+        live = arrays["live"].astype(np.int64)
+        if live.size and (live.min() < 0 or live.max() >= critic.n_features):
+            raise ConfigError(f"{where}: trace indices out of range")
+        learner._theta[:] = arrays["critic_weights"]
+        learner._w[:] = arrays["actor_weights"]
+        learner._e[:] = arrays["traces"]
+        learner._live = live
+        learner._in_live[live] = True
+        return learner
+
+    # ------------------------------------------------------------ helpers
+    def _clip(self, a: np.ndarray) -> np.ndarray:
+        if self._low is not None:
+            a = np.maximum(a, self._low)
+        if self._high is not None:
+            a = np.minimum(a, self._high)
+        return a
+
+
+class _ActiveMemo:
+    """``tiles.active`` with the last two results remembered (keyed by the exact bytes)."""
+
+    def __init__(self, tiles: TileCoder) -> None:
+        self._tiles = tiles
+        # Each slot is one (key, indices) tuple, replaced whole, so a reader on another
+        # thread never sees a key paired with the wrong indices.
+        self._a: tuple[bytes, np.ndarray] = (b"", np.zeros(0, dtype=np.int64))
+        self._b: tuple[bytes, np.ndarray] = (b"", np.zeros(0, dtype=np.int64))
+
+    def __call__(self, s: ArrayLike) -> np.ndarray:
+        x = np.asarray(s, dtype=np.float64)
+        key = x.tobytes()
+        a = self._a
+        if a[0] == key:
+            return a[1]
+        b = self._b
+        if b[0] == key:
+            self._a, self._b = b, a
+            return b[1]
+        idx = self._tiles.active(x)
+        idx.flags.writeable = False  # shared by later hits
+        self._a, self._b = (key, idx), a
+        return idx
+
+
+def _float_tuple(name: str, value: Any) -> tuple[float, ...]:
+    """``value`` as a tuple of finite floats, or a ConfigError naming ``name``."""
+    try:
+        arr = np.array(value, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise ConfigError(f"learner: {name} must be a sequence of numbers, got {value!r}") from None
+    if np.ndim(value) > 1:
+        raise ConfigError(f"learner: {name} must be one-dimensional, got {value!r}")
+    if not np.all(np.isfinite(arr)):
+        raise ConfigError(f"learner: {name} must be finite, got {value!r}")
+    return tuple(float(v) for v in arr)
+
+
+def _rng_state(rng: np.random.Generator) -> dict[str, Any]:
+    """The bit generator's state (JSON-safe: Python ints are unbounded)."""
+    return rng.bit_generator.state
+
+
+def _rng_from_state(state: dict[str, Any]) -> np.random.Generator:
+    """A Generator whose bit generator continues from ``state``."""
+    name = state["bit_generator"]
+    kind = getattr(np.random, name, None)
+    if kind is None or not isinstance(kind, type) or not issubclass(kind, np.random.BitGenerator):
+        raise ConfigError(f"unknown bit generator {name!r} in learner file")
+    bit = kind()
+    bit.state = state
+    return np.random.Generator(bit)

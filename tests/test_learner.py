@@ -1,0 +1,349 @@
+"""Tests for teleop.learner: Figure 2, Eq. 1 / Eq. 2, traces, determinism, storage."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from teleop.errors import ConfigError
+from teleop.learner import LearnerConfig, SupervisedActorCritic
+from teleop.tiles import TileCoder
+
+
+def _coder(n_tilings: int = 25, memory_size: int | None = None) -> TileCoder:
+    return TileCoder([0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [0.2, 0.2, 1.0], n_tilings=n_tilings,
+                     memory_size=memory_size)
+
+
+def _learner(seed: int = 0, **kw: object) -> SupervisedActorCritic:
+    kw.setdefault("sigma", (0.1, 0.1, 0.2))
+    return SupervisedActorCritic(_coder(), _coder(), LearnerConfig(**kw), np.random.default_rng(seed))
+
+
+def _run(learner: SupervisedActorCritic, inputs: np.random.Generator, n_steps: int) -> list[float]:
+    """Drives Figure 2 on a random (but seeded) stream of states, rewards and a_S."""
+    deltas = []
+    s = inputs.random(3)
+    for i in range(n_steps):
+        if i % 40 == 0:
+            learner.begin_trial()
+        a_a = learner.act(s)
+        a_e = learner.explore()
+        a_s = None if i % 7 == 0 else inputs.normal(size=3)
+        _, k_used = learner.composite(a_a, a_e, a_s, float(inputs.random()))
+        s_next = np.clip(s + 0.05 * inputs.normal(size=3), 0, 1)
+        deltas.append(learner.update(s, a_a, a_e, a_s, k_used, float(inputs.normal()), s_next, i % 40 == 39))
+        s = s_next
+    return deltas
+
+
+# ---------------------------------------------------------- configuration
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"alpha": -0.1}, "alpha must be >= 0"),
+        ({"gamma": 1.5}, r"gamma must be in \[0, 1\]"),
+        ({"lam": -0.1}, r"lam must be in \[0, 1\]"),
+        ({"rule": "eq3"}, "allowed: eq1, eq2"),
+        ({"sigma": ()}, "sigma"),
+        ({"sigma": (0.1, -1.0)}, "sigma must be >= 0"),
+        ({"sigma": (0.1, 0.1), "actor_init": (0.0, 0.0, 0.0)}, "actor_init must have 1 or 2"),
+        ({"action_low": (1.0,), "action_high": (0.0,)}, "action_low < action_high"),
+        ({"beta": float("nan")}, "finite"),
+        ({"trace_cutoff": 1.0}, "trace_cutoff"),
+    ],
+)
+def test_config_validation(kwargs: dict, match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        LearnerConfig(**kwargs)
+
+
+def test_config_normalises_sequences() -> None:
+    cfg = LearnerConfig(sigma=[0.1, 0.2], actor_init=[1])
+    assert cfg.sigma == (0.1, 0.2) and cfg.actor_init == (1.0,) and cfg.n_actions == 2
+    hash(cfg)  # frozen and hashable
+
+
+def test_mismatched_state_dimensions() -> None:
+    with pytest.raises(ConfigError, match="same state"):
+        SupervisedActorCritic(_coder(), TileCoder([0], [1], [0.1]), LearnerConfig(), np.random.default_rng(0))
+
+
+# -------------------------------------------------------- initialisation
+
+
+def test_value_and_policy_initialisation() -> None:
+    learner = _learner(critic_init=-1000.0, actor_init=(0.5, -2.0, 3.0))
+    states = np.random.default_rng(0).uniform(-0.5, 1.5, (200, 3))
+    np.testing.assert_allclose(learner.value_batch(states), -1000.0, rtol=1e-12)
+    np.testing.assert_allclose(learner.act_batch(states), np.tile([0.5, -2.0, 3.0], (200, 1)), rtol=1e-12)
+    assert learner.value(states[0]) == pytest.approx(-1000.0, rel=1e-12)
+    np.testing.assert_allclose(learner.act(states[0]), [0.5, -2.0, 3.0])
+    np.testing.assert_allclose(learner.critic_weights, -1000.0 / 25)
+    assert learner.actor_weights.shape == (3, learner.actor_tiles.n_features)
+
+
+def test_actor_init_broadcasts_and_clips() -> None:
+    learner = _learner(actor_init=(2.0,), action_low=(-1.0,), action_high=(1.0, 1.5, 3.0))
+    np.testing.assert_allclose(learner.act([0.5, 0.5, 0.5]), [1.0, 1.5, 2.0])
+    np.testing.assert_allclose(learner.act_batch([[0.5, 0.5, 0.5]]), [[1.0, 1.5, 2.0]])
+
+
+# ---------------------------------------------------------------- critic
+
+
+def _random_walk_rmse(lam: float, episodes: int, seed: int) -> float:
+    """Sutton & Barto's 5-state random walk; true values 1/6 .. 5/6."""
+    tiles = TileCoder([1.0], [5.0], [0.5], n_tilings=25)  # integer states never share a tile
+    cfg = LearnerConfig(alpha=0.0, beta=0.05, gamma=1.0, lam=lam, sigma=(0.0,), critic_init=0.5)
+    learner = SupervisedActorCritic(tiles, tiles, cfg, np.random.default_rng(seed))
+    walk = np.random.default_rng(seed + 1)
+    zero = np.zeros(1)
+    for _ in range(episodes):
+        learner.begin_trial()
+        s = 3
+        while True:
+            s_next = s + (1 if walk.random() < 0.5 else -1)
+            terminal = s_next in (0, 6)
+            r = 1.0 if s_next == 6 else 0.0
+            learner.update([float(s)], zero, zero, None, 1.0, r, [float(min(max(s_next, 1), 5))], terminal)
+            if terminal:
+                break
+            s = s_next
+    values = learner.value_batch(np.arange(1, 6, dtype=float)[:, None])
+    return float(np.sqrt(np.mean((values - np.arange(1, 6) / 6) ** 2)))
+
+
+def test_td_lambda_random_walk_converges() -> None:
+    assert _random_walk_rmse(lam=0.7, episodes=1500, seed=0) < 0.06
+
+
+def test_td_lambda_deterministic_chain_exact() -> None:
+    # Chain 0 -> 1 -> ... -> 5 (terminal), reward -1 per step, gamma = 0.9:
+    # V(i) = -(1 - gamma^(5 - i)) / (1 - gamma).
+    tiles = TileCoder([0.0], [5.0], [0.5], n_tilings=5)
+    cfg = LearnerConfig(beta=0.3, gamma=0.9, lam=0.7, sigma=(0.0,), trace_cutoff=0.0)
+    learner = SupervisedActorCritic(tiles, tiles, cfg, np.random.default_rng(0))
+    zero = np.zeros(1)
+    for _ in range(400):
+        learner.begin_trial()
+        for i in range(5):
+            learner.update([float(i)], zero, zero, None, 1.0, -1.0, [float(i + 1)], i == 4)
+    expected = -(1 - 0.9 ** (5 - np.arange(5))) / (1 - 0.9)
+    np.testing.assert_allclose(learner.value_batch(np.arange(5.0)[:, None]), expected, atol=1e-9)
+
+
+def test_replacing_traces() -> None:
+    learner = _learner(gamma=1.0, lam=0.7)
+    s, other = np.array([0.1, 0.1, 0.0]), np.array([0.9, 0.9, 1.0])
+    z = np.zeros(3)
+    learner.update(s, z, z, None, 1.0, 0.0, s, False)
+    learner.update(s, z, z, None, 1.0, 0.0, s, False)  # revisit: trace 1, not 1.7 (accumulating)
+    idx = learner.critic_tiles.active(s)
+    np.testing.assert_array_equal(learner.traces[idx], 1.0)
+    learner.update(other, z, z, None, 1.0, 0.0, other, False)
+    np.testing.assert_allclose(learner.traces[idx], 0.7)
+    np.testing.assert_array_equal(learner.traces[learner.critic_tiles.active(other)], 1.0)
+    assert learner.n_live_traces == 50
+    learner.begin_trial()
+    assert learner.n_live_traces == 0 and not learner.traces.any()
+
+
+def _dense_reference(n_steps: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Figure 2 with dense traces and no cutoff, written independently."""
+    cfg = LearnerConfig(sigma=(0.1, 0.1, 0.2), gamma=0.95, trace_cutoff=0.0)
+    critic, actor = _coder(), _coder()
+    learner = SupervisedActorCritic(critic, actor, cfg, np.random.default_rng(seed))
+    theta = np.zeros(critic.n_features)
+    w = np.zeros((actor.n_features, 3))
+    e = np.zeros(critic.n_features)
+    inputs = np.random.default_rng(seed + 100)
+    s = inputs.random(3)
+    for i in range(n_steps):
+        if i % 40 == 0:
+            e[:] = 0
+        a_a = w[actor.active(s)].sum(0)
+        a_e = learner.explore()
+        a_s = None if i % 7 == 0 else inputs.normal(size=3)
+        k_drawn = float(inputs.random())  # drawn every step, as in _run
+        k = 1.0 if a_s is None else k_drawn
+        s_next = np.clip(s + 0.05 * inputs.normal(size=3), 0, 1)
+        r, term = float(inputs.normal()), i % 40 == 39
+        e *= cfg.gamma * cfg.lam
+        e[critic.active(s)] = 1.0
+        v_next = 0.0 if term else theta[critic.active(s_next)].sum()
+        delta = r + cfg.gamma * v_next - theta[critic.active(s)].sum()
+        theta += cfg.beta / 25 * delta * e
+        sup = 0.0 if a_s is None else (1 - k) * (a_s - a_a)
+        w[actor.active(s)] += cfg.alpha / 25 * (k * delta * a_e + sup)
+        s = s_next
+    return theta, w
+
+
+def test_sparse_traces_match_dense_reference() -> None:
+    theta_ref, w_ref = _dense_reference(600, seed=3)
+    for cutoff, tol in ((0.0, 1e-10), (1e-4, 1e-3)):
+        learner = _learner(seed=3, gamma=0.95, trace_cutoff=cutoff)
+        _run(learner, np.random.default_rng(103), 600)
+        np.testing.assert_allclose(learner.critic_weights, theta_ref, atol=tol)
+        np.testing.assert_allclose(learner.actor_weights, w_ref.T, atol=tol)
+
+
+# ----------------------------------------------------------------- actor
+
+
+def test_eq1_k0_regresses_onto_supervisor() -> None:
+    learner = _learner(alpha=0.1)
+    s = np.array([0.3, 0.6, 1.0])
+    a_s = np.array([0.4, -1.2, 2.0])
+    z = np.zeros(3)
+    for _ in range(150):
+        a_a = learner.act(s)
+        learner.update(s, a_a, learner.explore(), a_s, 0.0, 5.0, s, False)
+    np.testing.assert_allclose(learner.act(s), a_s, atol=1e-5)  # (1 - alpha)^150 ~ 1.4e-7
+    far = np.array([0.9, 0.05, 0.0])
+    np.testing.assert_array_equal(learner.act(far), z)  # no shared tile: untouched
+
+
+def test_eq1_k1_moves_along_delta_times_exploration() -> None:
+    learner = _learner(alpha=0.1, td_scale=0.5)
+    s = np.array([0.5, 0.5, 0.0])
+    a_e = np.array([0.2, -0.1, 0.05])
+    a_s = np.array([9.0, 9.0, 9.0])  # ignored at k = 1
+    delta = learner.update(s, learner.act(s), a_e, a_s, 1.0, 2.0, s, True)
+    assert delta == pytest.approx(2.0)
+    np.testing.assert_allclose(learner.act(s), 0.1 * 0.5 * delta * a_e)
+    delta = learner.update(s, learner.act(s), a_e, a_s, 1.0, -3.0, s, True)
+    assert delta < 0
+
+
+def test_eq2_pushes_away_from_supervisor_when_delta_negative() -> None:
+    s = np.array([0.5, 0.5, 0.0])
+    a_s = np.array([1.0, 1.0, 1.0])
+    z = np.zeros(3)
+    moved = {}
+    for rule in ("eq1", "eq2"):
+        learner = _learner(rule=rule, critic_init=0.0)
+        delta = learner.update(s, learner.act(s), z, a_s, 0.0, -1.0, s, True)
+        assert delta == pytest.approx(-1.0)
+        moved[rule] = learner.act(s)
+    assert np.all(moved["eq1"] > 0)  # Eq. 1: towards a_S regardless of delta
+    assert np.all(moved["eq2"] < 0)  # Eq. 2: delta < 0 ascends the supervised error
+    np.testing.assert_allclose(moved["eq2"], -moved["eq1"])
+
+
+def test_missing_supervisor_drops_supervised_term() -> None:
+    s = np.array([0.5, 0.5, 0.0])
+    a_e = np.array([1.0, 0.0, -1.0])
+    learner = _learner(alpha=0.1)
+    learner.update(s, learner.act(s), a_e, None, 0.25, 1.0, s, True)
+    np.testing.assert_allclose(learner.act(s), 0.1 * 0.25 * 1.0 * a_e)
+
+
+def test_composite_action() -> None:
+    learner = _learner()
+    a_a, a_e, a_s = np.array([1.0, 2, 3]), np.array([0.1, 0.1, 0.1]), np.array([-1.0, 0, 1])
+    a, k = learner.composite(a_a, a_e, a_s, 0.25)
+    assert k == 0.25
+    np.testing.assert_allclose(a, 0.25 * (a_a + a_e) + 0.75 * a_s)
+    a, k = learner.composite(a_a, a_e, None, 0.25)
+    assert k == 1.0
+    np.testing.assert_allclose(a, a_a + a_e)
+    with pytest.raises(ConfigError, match=r"k must be in \[0, 1\]"):
+        learner.composite(a_a, a_e, a_s, 1.5)
+
+
+def test_stochastic_k_footnote2() -> None:
+    learner = _learner(stochastic_k=True)
+    a_a, a_e, a_s = np.ones(3), np.zeros(3), -np.ones(3)
+    draws = []
+    for _ in range(4000):
+        a, k = learner.composite(a_a, a_e, a_s, 0.3)
+        assert k in (0.0, 1.0)
+        np.testing.assert_array_equal(a, a_a if k else a_s)
+        draws.append(k)
+    assert np.mean(draws) == pytest.approx(0.3, abs=0.03)
+    assert all(learner.composite(a_a, a_e, a_s, 0.0)[1] == 0.0 for _ in range(50))
+    assert all(learner.composite(a_a, a_e, a_s, 1.0)[1] == 1.0 for _ in range(50))
+
+
+def test_exploration_statistics() -> None:
+    learner = _learner(sigma=(0.1, 1.0, 0.0))
+    samples = np.stack([learner.explore() for _ in range(5000)])
+    assert samples.shape == (5000, 3)
+    np.testing.assert_allclose(samples.std(axis=0), [0.1, 1.0, 0.0], rtol=0.05, atol=1e-12)
+
+
+# ------------------------------------------------ determinism and storage
+
+
+def test_same_seed_is_bit_identical() -> None:
+    runs = []
+    for _ in range(2):
+        learner = _learner(seed=11, stochastic_k=True)
+        deltas = _run(learner, np.random.default_rng(5), 300)
+        runs.append((learner.critic_weights.copy(), learner.actor_weights.copy(), deltas))
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
+    assert runs[0][2] == runs[1][2]
+    other = _learner(seed=12, stochastic_k=True)
+    _run(other, np.random.default_rng(5), 300)
+    assert not np.array_equal(other.actor_weights, runs[0][1])
+
+
+def test_hashed_tables_learn_the_same_way() -> None:
+    cfg = LearnerConfig(sigma=(0.1, 0.1, 0.2))
+    hashed = SupervisedActorCritic(_coder(memory_size=4093), _coder(memory_size=4093), cfg,
+                                   np.random.default_rng(0))
+    deltas = _run(hashed, np.random.default_rng(1), 200)
+    assert np.all(np.isfinite(deltas))
+    s = np.array([0.3, 0.3, 0.0])
+    a_s = np.array([1.0, 2.0, 3.0])
+    for _ in range(200):
+        hashed.update(s, hashed.act(s), np.zeros(3), a_s, 0.0, 0.0, s, True)
+    np.testing.assert_allclose(hashed.act(s), a_s, atol=1e-4)
+
+
+def test_save_load_continues_bit_identically(tmp_path: Path) -> None:
+    learner = _learner(seed=2, stochastic_k=True, critic_init=-3.0, actor_init=(0.1, 0.2, 0.3))
+    _run(learner, np.random.default_rng(9), 130)  # stops mid-trial: traces are live
+    assert learner.n_live_traces > 0
+    path = tmp_path / "learner.npz"
+    learner.save(path)
+    loaded = SupervisedActorCritic.load(path)
+    assert loaded.config == learner.config
+    np.testing.assert_array_equal(loaded.traces, learner.traces)
+    tail_a = _run(learner, np.random.default_rng(10), 200)
+    tail_b = _run(loaded, np.random.default_rng(10), 200)
+    assert tail_a == tail_b
+    np.testing.assert_array_equal(loaded.critic_weights, learner.critic_weights)
+    np.testing.assert_array_equal(loaded.actor_weights, learner.actor_weights)
+    # A given generator is used as is (fresh randomness from the caller's seed).
+    again = SupervisedActorCritic.load(path, np.random.default_rng(123))
+    assert again.rng.bit_generator.state == np.random.default_rng(123).bit_generator.state
+
+
+def test_shared_tile_coder_round_trip(tmp_path: Path) -> None:
+    tiles = _coder(n_tilings=7)
+    learner = SupervisedActorCritic(tiles, tiles, LearnerConfig(), np.random.default_rng(0))
+    learner.save(tmp_path / "x.npz")
+    loaded = SupervisedActorCritic.load(tmp_path / "x.npz")
+    assert loaded.critic_tiles is loaded.actor_tiles
+    assert loaded.critic_tiles.n_tilings == 7
+
+
+def test_load_errors(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="does not exist"):
+        SupervisedActorCritic.load(tmp_path / "missing.npz")
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"not a zip file")
+    with pytest.raises(ConfigError, match="not a readable"):
+        SupervisedActorCritic.load(junk)
+    other = tmp_path / "other.npz"
+    np.savez(other, x=np.zeros(3))
+    with pytest.raises(ConfigError, match="not a teleop learner file"):
+        SupervisedActorCritic.load(other)
