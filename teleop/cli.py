@@ -64,6 +64,50 @@ def _cmd_ship(args: argparse.Namespace) -> int:
     return ship.cli_main(args)
 
 
+def k_value(text: str) -> float | str:
+    """argparse type: "auto" or a number in [0, 1]."""
+    if text == "auto":
+        return "auto"
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected 'auto' or a number in [0, 1], got {text!r}") from None
+    if not 0.0 <= value <= 1.0:  # also rejects NaN
+        raise argparse.ArgumentTypeError(f"expected 'auto' or a number in [0, 1], got {text}")
+    return value
+
+
+def existing_file(text: str) -> Path:
+    """argparse type: a path to an existing file."""
+    path = Path(text)
+    if not path.is_file():
+        raise argparse.ArgumentTypeError(f"no such file: {text}")
+    return path
+
+
+def _add_run(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", help="run a headless peg-insertion session")
+    p.add_argument("--supervisor", default="scripted", help="scripted, intermittent, or replay:FILE")
+    p.add_argument("--slot", default="upper", choices=["upper", "middle", "lower", "random"],
+                   help="target slot (hidden from the actor)")
+    p.add_argument("--trials", type=positive_int, default=10, help="trials to run")
+    p.add_argument("--k", type=k_value, default="auto", help="gain: auto (visitation histogram) or a value in [0, 1]")
+    p.add_argument("--seed", type=int, default=0, help="master seed")
+    p.add_argument("--eval", action="store_true", help="actor alone: no supervisor, exploration or learning")
+    p.add_argument("--load-learner", type=existing_file, default=None, metavar="F", help="start from a saved learner")
+    p.add_argument("--save-learner", type=Path, default=None, metavar="F", help="save the learner at the end")
+    p.add_argument("--record", type=Path, default=None, metavar="FILE", help="record the session to an .mcap file")
+    p.add_argument("--model", type=existing_file, default=None, metavar="XML", help="an MJCF scene other than the built-in one")
+    p.add_argument("--out", type=out_dir, default=Path("out/run"), help="output directory")
+    p.set_defaults(func=_cmd_run)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from teleop import headless
+
+    return headless.cli_run(args)
+
+
 def _add_bench(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="benchmarks, each printing a ratio to a baseline from the same run")
     p.add_argument("which", choices=["ship", "peg", "web", "replay"], help="what to measure")
@@ -81,6 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="teleop", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     _add_ship(sub)
+    _add_run(sub)
     _add_bench(sub)
     return parser
 
