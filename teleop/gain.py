@@ -1,0 +1,260 @@
+"""Gain schedulers: where the interpolation parameter k of Figure 2 comes from.
+
+``k in [0, 1]`` sets the actor's share of control, ``a = k (a_A + a_E) + (1 - k) a_S``,
+and the trade-off in Eq. 1. Every scheduler has the same small interface
+(:class:`GainScheduler`); the session calls ``k(s)`` and ``observe(s)`` once per
+control step and ``end_trial()`` once per trial.
+
+* :class:`ConstantGain` — a fixed k (or a slider the operator moves).
+* :class:`VisitationGain` — section 3.1's state-visitation histogram.
+* :class:`TrialSchedule` — the two-phase baseline of section 3.1 (k = 0 for the
+  first N trials, then k = 1).
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from teleop.errors import ConfigError
+from teleop.tiles import TileCoder
+
+__all__ = ["ConstantGain", "GainScheduler", "TrialSchedule", "VisitationGain"]
+
+
+@runtime_checkable
+class GainScheduler(Protocol):
+    """The interface every gain scheduler implements."""
+
+    def k(self, s: ArrayLike) -> float:
+        """k in [0, 1] for state s, shape ``(D,)``."""
+        ...
+
+    def observe(self, s: ArrayLike) -> None:
+        """Called once per control step with the state, shape ``(D,)``."""
+        ...
+
+    def end_trial(self) -> None:
+        """Trial bookkeeping (histogram update, trial count)."""
+        ...
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        """Everything needed to resume, as arrays (for ``.npz``)."""
+        ...
+
+    def load_state_dict(self, d: dict[str, np.ndarray]) -> None:
+        """Restores what :meth:`state_dict` returned."""
+        ...
+
+
+def _check_unit(name: str, value: float) -> float:
+    """``value`` as a float in [0, 1], or a ConfigError naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ConfigError(f"gain: {name} must be a number in [0, 1], got {value!r}")
+    if not 0.0 <= float(value) <= 1.0:  # also rejects NaN
+        raise ConfigError(f"gain: {name} must be in [0, 1], got {value!r}")
+    return float(value)
+
+
+def _get(d: dict[str, np.ndarray], key: str, shape: tuple[int, ...], who: str) -> np.ndarray:
+    """``d[key]`` checked against ``shape``, or a ConfigError."""
+    if key not in d:
+        raise ConfigError(f"{who} state: missing {key!r}; has {sorted(d)}")
+    value = np.asarray(d[key])
+    if value.shape != shape:
+        raise ConfigError(f"{who} state: {key!r} has shape {value.shape}, expected {shape}")
+    return value
+
+
+class ConstantGain:
+    """The same k everywhere; :meth:`set` moves it (an operator's slider)."""
+
+    def __init__(self, k: float) -> None:
+        """Creates the scheduler.
+
+        Args:
+            k: Interpolation parameter in [0, 1] (0 = supervisor, 1 = actor).
+
+        Raises:
+            ConfigError: If k is outside [0, 1].
+        """
+        self._k = _check_unit("k", k)
+
+    def set(self, k: float) -> None:
+        """Changes k (validated as in the constructor)."""
+        self._k = _check_unit("k", k)
+
+    def k(self, s: ArrayLike) -> float:
+        """The constant k, whatever the state."""
+        return self._k
+
+    def observe(self, s: ArrayLike) -> None:
+        """Nothing to record."""
+
+    def end_trial(self) -> None:
+        """Nothing to count."""
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        """``{"k": array(k)}``."""
+        return {"k": np.array(self._k)}
+
+    def load_state_dict(self, d: dict[str, np.ndarray]) -> None:
+        """Restores k."""
+        self._k = _check_unit("k", float(_get(d, "k", (), "ConstantGain")))
+
+    def __repr__(self) -> str:
+        return f"ConstantGain(k={self._k})"
+
+
+class VisitationGain:
+    """Section 3.1's state-visitation histogram, a CMAC whose output is k.
+
+    During a trial, :meth:`observe` marks the tiles active at each state. At the
+    end of the trial (:meth:`end_trial`), every weight decays by ``decay`` and
+    then every tile marked during the trial (the set: a tile counts once however
+    often it was visited) gains ``increment``. ``k(s) = min(k_max, sum of the
+    active weights)``. With 25 tilings the default increment of 0.0008 adds
+    0.02 to k per trial at a state visited in every trial; the decay makes
+    autonomy "leak away" from rarely visited regions.
+
+    Attributes:
+        tiles: The histogram's tile coder (section 3.1: 25 uniform tilings).
+        increment: Added to each visited tile per trial (0.0008).
+        decay: Factor on every weight once per trial (0.999).
+        k_max: Upper cut of k (1 = full autonomy).
+        n_trials: Number of completed trials.
+    """
+
+    def __init__(
+        self,
+        tiles: TileCoder,
+        *,
+        increment: float = 0.0008,
+        decay: float = 0.999,
+        k_max: float = 1.0,
+    ) -> None:
+        """Creates an empty histogram (k = 0 everywhere: full supervision).
+
+        Args:
+            tiles: Tile coder over the state.
+            increment: Per-trial increment of a visited tile, ``>= 0``.
+            decay: Per-trial decay factor in (0, 1].
+            k_max: Cap on k, in [0, 1].
+
+        Raises:
+            ConfigError: On a negative increment, decay outside (0, 1] or
+                k_max outside [0, 1].
+        """
+        if not isinstance(tiles, TileCoder):
+            raise TypeError(f"tiles must be a TileCoder, got {type(tiles).__name__}")
+        if not (np.isfinite(increment) and increment >= 0):
+            raise ConfigError(f"gain: increment must be >= 0, got {increment!r}")
+        if not (np.isfinite(decay) and 0.0 < decay <= 1.0):
+            raise ConfigError(f"gain: decay must be in (0, 1], got {decay!r}")
+        self.tiles = tiles
+        self.increment = float(increment)
+        self.decay = float(decay)
+        self.k_max = _check_unit("k_max", k_max)
+        self.n_trials = 0
+        self._weights = np.zeros(tiles.n_features)
+        self._visited = np.zeros(tiles.n_features, dtype=bool)
+
+    @property
+    def weights(self) -> np.ndarray:
+        """Histogram weights, shape ``(tiles.n_features,)`` (a view)."""
+        return self._weights
+
+    def k(self, s: ArrayLike) -> float:
+        """``min(k_max, sum of the weights active at s)``, s of shape ``(D,)``."""
+        return min(self.k_max, float(self._weights[self.tiles.active(s)].sum()))
+
+    def k_batch(self, states: ArrayLike) -> np.ndarray:
+        """k for a batch of states (for drawing the autonomy map).
+
+        Args:
+            states: Shape ``(n, D)``.
+
+        Returns:
+            k, shape ``(n,)``.
+        """
+        return np.minimum(self.k_max, self._weights[self.tiles.active_batch(states)].sum(axis=1))
+
+    def observe(self, s: ArrayLike) -> None:
+        """Marks the tiles active at s as visited in this trial."""
+        self._visited[self.tiles.active(s)] = True
+
+    def end_trial(self) -> None:
+        """Decays every weight, then adds the increment to this trial's visited tiles."""
+        # Decay first, so a tile visited in every trial converges to increment / (1 - decay).
+        self._weights *= self.decay
+        self._weights[self._visited] += self.increment
+        self._visited[:] = False
+        self.n_trials += 1
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        """Weights, the current trial's visited set and the trial count."""
+        return {
+            "weights": self._weights.copy(),
+            "visited": self._visited.copy(),
+            "n_trials": np.array(self.n_trials, dtype=np.int64),
+        }
+
+    def load_state_dict(self, d: dict[str, np.ndarray]) -> None:
+        """Restores :meth:`state_dict` (the tile coder must have the same size)."""
+        n = (self.tiles.n_features,)
+        weights = _get(d, "weights", n, "VisitationGain").astype(np.float64)
+        visited = _get(d, "visited", n, "VisitationGain").astype(bool)
+        n_trials = int(_get(d, "n_trials", (), "VisitationGain"))
+        self._weights[:] = weights
+        self._visited[:] = visited
+        self.n_trials = n_trials
+
+    def __repr__(self) -> str:
+        return (
+            f"VisitationGain({self.tiles!r}, increment={self.increment}, decay={self.decay}, "
+            f"k_max={self.k_max})"
+        )
+
+
+class TrialSchedule:
+    """Two-phase baseline of section 3.1: k = 0 for the first N trials, then ``k_after``."""
+
+    def __init__(self, n_supervised: int, k_after: float = 1.0) -> None:
+        """Creates the schedule at trial 0.
+
+        Args:
+            n_supervised: Number of fully supervised trials N, ``>= 0``.
+            k_after: k from trial N on (0-based), in [0, 1].
+
+        Raises:
+            ConfigError: On a negative or non-integer N or k_after outside [0, 1].
+        """
+        if isinstance(n_supervised, bool) or not isinstance(n_supervised, (int, np.integer)) or n_supervised < 0:
+            raise ConfigError(f"gain: n_supervised must be an integer >= 0, got {n_supervised!r}")
+        self.n_supervised = int(n_supervised)
+        self.k_after = _check_unit("k_after", k_after)
+        self.n_trials = 0
+
+    def k(self, s: ArrayLike) -> float:
+        """0 during the first N trials, ``k_after`` afterwards."""
+        return 0.0 if self.n_trials < self.n_supervised else self.k_after
+
+    def observe(self, s: ArrayLike) -> None:
+        """Nothing to record."""
+
+    def end_trial(self) -> None:
+        """Counts the trial."""
+        self.n_trials += 1
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        """The trial count."""
+        return {"n_trials": np.array(self.n_trials, dtype=np.int64)}
+
+    def load_state_dict(self, d: dict[str, np.ndarray]) -> None:
+        """Restores the trial count."""
+        self.n_trials = int(_get(d, "n_trials", (), "TrialSchedule"))
+
+    def __repr__(self) -> str:
+        return f"TrialSchedule(n_supervised={self.n_supervised}, k_after={self.k_after})"
