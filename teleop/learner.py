@@ -29,6 +29,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -447,7 +448,7 @@ class SupervisedActorCritic:
             raise ConfigError(f"{where} does not exist") from None
         except KeyError as exc:
             raise ConfigError(f"{where} is not a teleop learner file (missing {exc})") from None
-        except (OSError, ValueError, EOFError) as exc:
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
             raise ConfigError(f"{where} is not a readable .npz file: {exc}") from None
         try:
             meta = json.loads(str(arrays["meta"]))

@@ -343,6 +343,11 @@ def test_load_errors(tmp_path: Path) -> None:
     junk.write_bytes(b"not a zip file")
     with pytest.raises(ConfigError, match="not a readable"):
         SupervisedActorCritic.load(junk)
+    truncated = tmp_path / "truncated.npz"
+    _learner().save(truncated)
+    truncated.write_bytes(truncated.read_bytes()[:200])
+    with pytest.raises(ConfigError, match="not a readable"):
+        SupervisedActorCritic.load(truncated)
     other = tmp_path / "other.npz"
     np.savez(other, x=np.zeros(3))
     with pytest.raises(ConfigError, match="not a teleop learner file"):
