@@ -1,0 +1,375 @@
+"""The MuJoCo arm: model loading, the Cartesian controller and the kinematic predictor.
+
+Every controller (actor, scripted supervisor, mouse) speaks one action format,
+``a = [vx, vz, grip]``: the gripper's velocity in the arm's x-z plane [m/s] and
+a grip command in [0, 1] (>= 0.5 closes the fingers). :class:`ArmSim` turns it
+into joint targets with damped least squares on ``mj_jacSite`` (wrist held
+level), integrates them over one control period and steps the physics.
+
+:func:`predict` runs the same command through the controller's *ideal*
+kinematics (the gripper moves exactly at the limited velocity, no physics):
+this is the "projected forward in time by prediction through a kinematic
+model" of section 3.2, what the browser draws as bars (Figure 4).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import mujoco
+import numpy as np
+
+from teleop.errors import ConfigError, ModelError
+from teleop.paths import scene_path
+
+__all__ = ["ArmSim", "SimConfig", "StepInfo", "limit_velocity", "load_model", "predict"]
+
+_ARM_JOINTS = ("shoulder", "elbow", "wrist")
+_FINGER_JOINTS = ("left_finger", "right_finger")
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Controller and timing parameters of :class:`ArmSim` and :func:`predict`."""
+
+    control_dt: float = 0.05
+    """Control period [s]; must be a whole multiple of the physics timestep."""
+    physics_dt: float | None = None
+    """Physics timestep [s]; None keeps the model's ``<option timestep>`` (2 ms)."""
+    max_speed: float = 0.25
+    """Largest gripper speed in the plane [m/s]; longer commands are scaled down."""
+    workspace: tuple[float, float, float, float] = (0.12, 0.58, 0.10, 0.60)
+    """Box the gripper is kept in, (x_min, x_max, z_min, z_max) [m]."""
+    ik_damping: float = 0.02
+    """Damping lambda of the least-squares inverse kinematics [m]."""
+    wrist_gain: float = 10.0
+    """Feedback gain that keeps the gripper level [1/s]."""
+    max_lag: float = 0.15
+    """Largest gap between a joint target and the joint, against wind-up [rad]."""
+    finger_open: float = 0.0
+    """Finger joint target when open [m] (pads 5 cm apart)."""
+    finger_closed: float = 0.022
+    """Finger joint target when closed [m]; past the peg, so the pads squeeze it."""
+    max_qvel: float = 1e3
+    """A joint speed above this counts as unstable physics [m/s or rad/s]."""
+
+    def __post_init__(self) -> None:
+        if not (self.control_dt > 0 and math.isfinite(self.control_dt)):
+            raise ConfigError(f"control_dt must be a positive number of seconds, got {self.control_dt!r}")
+        if self.physics_dt is not None and not (self.physics_dt > 0 and math.isfinite(self.physics_dt)):
+            raise ConfigError(f"physics_dt must be positive or None, got {self.physics_dt!r}")
+        if not (self.max_speed > 0 and math.isfinite(self.max_speed)):
+            raise ConfigError(f"max_speed must be a positive speed in m/s, got {self.max_speed!r}")
+        if len(self.workspace) != 4:
+            raise ConfigError(f"workspace must be (x_min, x_max, z_min, z_max), got {self.workspace!r}")
+        x0, x1, z0, z1 = self.workspace
+        if not (x0 < x1 and z0 < z1):
+            raise ConfigError(f"workspace needs x_min < x_max and z_min < z_max, got {self.workspace!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class StepInfo:
+    """What happened during one control step."""
+
+    unstable: bool
+    """True if the physics blew up (non-finite state, MuJoCo warning, absurd speed)."""
+    reason: str | None = None
+    """Why it is unstable, one line; None when stable."""
+
+
+_STABLE = StepInfo(False, None)
+
+
+def load_model(path: str | Path) -> mujoco.MjModel:
+    """Loads an MJCF file.
+
+    Args:
+        path: The MJCF file.
+
+    Returns:
+        The compiled model.
+
+    Raises:
+        ModelError: The file does not exist or does not compile (one line).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ModelError(f"model file not found: {str(path)!r}")
+    try:
+        return mujoco.MjModel.from_xml_path(str(path))
+    except ValueError as exc:
+        first = " ".join(str(exc).split())  # MuJoCo's message spans lines
+        raise ModelError(f"cannot load model {str(path)!r}: {first}") from None
+
+
+def limit_velocity(x: float, z: float, vx: float, vz: float, config: SimConfig) -> tuple[float, float]:
+    """The velocity the controller actually commands for a requested one.
+
+    Non-finite requests become 0; the speed is capped at ``max_speed`` (keeping
+    the direction) and each component is cut so that one control period does
+    not leave the workspace (a gripper outside is pulled back in).
+
+    Args:
+        x: Gripper x [m].
+        z: Gripper z [m].
+        vx: Requested x velocity [m/s].
+        vz: Requested z velocity [m/s].
+        config: Speed, workspace and control period.
+
+    Returns:
+        The limited (vx, vz) [m/s].
+    """
+    vmax = config.max_speed
+    if not (math.isfinite(vx) and math.isfinite(vz)):
+        return 0.0, 0.0
+    speed = math.hypot(vx, vz)
+    if speed > vmax:
+        vx, vz = vx * vmax / speed, vz * vmax / speed
+    dt = config.control_dt
+    x0, x1, z0, z1 = config.workspace
+    vx = min(max(vx, (x0 - x) / dt), (x1 - x) / dt)
+    vz = min(max(vz, (z0 - z) / dt), (z1 - z) / dt)
+    vx = min(max(vx, -vmax), vmax)
+    vz = min(max(vz, -vmax), vmax)
+    return vx, vz
+
+
+def predict(
+    policy: Callable[[np.ndarray], np.ndarray],
+    state: np.ndarray,
+    config: SimConfig = SimConfig(),
+    horizon: int = 20,
+) -> np.ndarray:
+    """Rolls a policy forward through the controller's ideal kinematics.
+
+    The gripper moves exactly at the limited velocity (:func:`limit_velocity`)
+    for ``control_dt`` per step; ``held`` stays as it is; no physics. This is
+    the forecast drawn as bars in front of the gripper (section 3.2, Figure 4).
+
+    Args:
+        policy: Maps a learner state (3,) = (x [m], z [m], held) to an action (>= 2,)
+            whose first two entries are (vx, vz) [m/s]; the grip entry is ignored.
+        state: Start state (3,) = (x, z, held).
+        config: Controller limits and control period.
+        horizon: Number of control steps (20 = 1 s at the default 50 ms).
+
+    Returns:
+        Predicted gripper positions (horizon, 2) [m] after steps 1..horizon.
+    """
+    state = np.asarray(state, dtype=float)
+    if state.shape != (3,):
+        raise ConfigError(f"predict needs a state of shape (3,) = (x, z, held), got shape {state.shape}")
+    if horizon < 0:
+        raise ConfigError(f"horizon must be >= 0 steps, got {horizon}")
+    x, z, held = float(state[0]), float(state[1]), float(state[2])
+    dt = config.control_dt
+    out = np.empty((horizon, 2))
+    for i in range(horizon):
+        a = policy(np.array([x, z, held]))
+        vx, vz = limit_velocity(x, z, float(a[0]), float(a[1]), config)
+        x += vx * dt
+        z += vz * dt
+        out[i, 0] = x
+        out[i, 1] = z
+    return out
+
+
+def _id(model: mujoco.MjModel, kind: mujoco.mjtObj, name: str, plural: str, count: int) -> int:
+    """The id of a named element, or a ModelError listing the names there are."""
+    i = mujoco.mj_name2id(model, kind, name)
+    if i < 0:
+        names = [mujoco.mj_id2name(model, kind, j) for j in range(count)]
+        raise ModelError(f"model has no {plural[:-1]} {name!r}; available {plural}: {names}")
+    return i
+
+
+class ArmSim:
+    """The peg-insertion world with its Cartesian controller.
+
+    Attributes:
+        model: The compiled MuJoCo model.
+        data: Its simulation state.
+        config: The controller configuration.
+        n_substeps: Physics steps per control step.
+    """
+
+    def __init__(self, model_path: str | Path | None = None, config: SimConfig = SimConfig()) -> None:
+        """Loads the model and checks that it has every named element the controller needs.
+
+        Args:
+            model_path: MJCF scene; None for the built-in ``models/scene.xml``.
+            config: Controller configuration.
+
+        Raises:
+            ModelError: The file is missing, does not parse, or lacks a named element.
+            ConfigError: ``control_dt`` is not a whole multiple of the physics timestep.
+        """
+        self.config = config
+        self.model_path = Path(model_path) if model_path is not None else scene_path()
+        self.model = load_model(self.model_path)
+        m = self.model
+        if config.physics_dt is not None:
+            m.opt.timestep = config.physics_dt
+        ratio = config.control_dt / m.opt.timestep
+        if ratio < 1 or abs(ratio - round(ratio)) > 1e-6:
+            raise ConfigError(
+                f"control_dt {config.control_dt} s is not a whole multiple of the physics "
+                f"timestep {m.opt.timestep} s"
+            )
+        self.n_substeps = int(round(ratio))
+        self.data = mujoco.MjData(m)
+
+        obj = mujoco.mjtObj
+        self._site = _id(m, obj.mjOBJ_SITE, "gripper", "sites", m.nsite)
+        joints = [_id(m, obj.mjOBJ_JOINT, n, "joints", m.njnt) for n in _ARM_JOINTS]
+        fingers = [_id(m, obj.mjOBJ_JOINT, n, "joints", m.njnt) for n in _FINGER_JOINTS]
+        self._arm_qadr = np.array([m.jnt_qposadr[j] for j in joints])
+        self._arm_dof = np.array([m.jnt_dofadr[j] for j in joints])
+        self._arm_range = np.array([m.jnt_range[j] for j in joints])
+        self._finger_qadr = np.array([m.jnt_qposadr[j] for j in fingers])
+        acts = [_id(m, obj.mjOBJ_ACTUATOR, n, "actuators", m.nu) for n in _ARM_JOINTS]
+        self._arm_act = np.array(acts)
+        self._finger_act = np.array([_id(m, obj.mjOBJ_ACTUATOR, n, "actuators", m.nu) for n in _FINGER_JOINTS])
+        # Position servos lag a moving target by kv/kp seconds (their damping acts
+        # on the joint speed); leading the target by that much removes the lag.
+        self._lead = np.array([m.actuator_biasprm[a, 2] / m.actuator_biasprm[a, 1] for a in acts])
+        self._peg_body = _id(m, obj.mjOBJ_BODY, "peg", "bodies", m.nbody)
+        peg_joint = _id(m, obj.mjOBJ_JOINT, "peg", "joints", m.njnt)
+        self._peg_qadr = int(m.jnt_qposadr[peg_joint])
+        self._peg_geom = _id(m, obj.mjOBJ_GEOM, "peg", "geoms", m.ngeom)
+        self._pads = (
+            _id(m, obj.mjOBJ_GEOM, "left_pad", "geoms", m.ngeom),
+            _id(m, obj.mjOBJ_GEOM, "right_pad", "geoms", m.ngeom),
+        )
+        self._home = _id(m, obj.mjOBJ_KEY, "home", "keys", m.nkey)
+
+        self._jacp = np.zeros((3, m.nv))
+        self._jacr = np.zeros((3, m.nv))
+        self._jac = np.zeros((3, 3))
+        self._damp = (config.ik_damping**2) * np.eye(3)
+        self._q_ref = np.zeros(3)
+        self._xmat = self.data.site_xmat[self._site]
+        self._xpos = self.data.site_xpos[self._site]
+        self._warning_counts = self.data.warning.number  # live view, (mjNWARNING,)
+        self._warnings_seen = 0
+        self.reset()
+
+    # -- state -------------------------------------------------------------------------
+
+    def reset(self, *, peg_offset: tuple[float, float] = (0.0, 0.0)) -> None:
+        """Puts the world at keyframe ``home``: arm at rest, fingers open, peg on its stand.
+
+        Args:
+            peg_offset: Shift of the peg's start position along (x, y) [m], e.g. a
+                seeded jitter of a millimetre or two.
+        """
+        m, d = self.model, self.data
+        mujoco.mj_resetDataKeyframe(m, d, self._home)
+        d.qpos[self._peg_qadr] += peg_offset[0]
+        d.qpos[self._peg_qadr + 1] += peg_offset[1]
+        mujoco.mj_forward(m, d)
+        self._q_ref[:] = d.qpos[self._arm_qadr]
+        self._warnings_seen = int(self._warning_counts.sum())
+
+    @property
+    def time(self) -> float:
+        """Simulated time since the last reset [s]."""
+        return float(self.data.time)
+
+    def gripper_xz(self) -> np.ndarray:
+        """Position of the gripper site (between the finger pads) in the plane, (2,) [m]."""
+        return np.array([self._xpos[0], self._xpos[2]])
+
+    def gripper_pitch(self) -> float:
+        """Tilt of the gripper about y [rad]; 0 is level (fingers pointing down)."""
+        xm = self._xmat
+        return math.atan2(xm[2], xm[0])  # R = Ry(theta): R[0,2] = sin, R[0,0] = cos
+
+    def peg_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """The peg's centre position (3,) [m] and orientation quaternion (4,) (w, x, y, z)."""
+        q = self.data.qpos[self._peg_qadr : self._peg_qadr + 7]
+        return q[:3].copy(), q[3:].copy()
+
+    def peg_axis(self) -> np.ndarray:
+        """Unit vector along the peg's long axis (its body x) in world coordinates, (3,)."""
+        return self.data.xmat[self._peg_body].reshape(3, 3)[:, 0].copy()
+
+    def finger_gap(self) -> float:
+        """Distance between the inner faces of the finger pads [m] (0.05 open, 0.02 on the peg)."""
+        q = self.data.qpos[self._finger_qadr]
+        return 0.05 - float(q[0]) - float(q[1])
+
+    def held(self) -> bool:
+        """Whether the peg touches both finger pads (a physical grasp, from the contact list)."""
+        d = self.data
+        if d.ncon == 0:
+            return False
+        g1 = d.contact.geom1
+        g2 = d.contact.geom2
+        peg = self._peg_geom
+        other = np.where(g1 == peg, g2, np.where(g2 == peg, g1, -1))
+        return bool(np.any(other == self._pads[0]) and np.any(other == self._pads[1]))
+
+    def joint_qpos(self) -> np.ndarray:
+        """Shoulder, elbow and wrist angles (3,) [rad]."""
+        return self.data.qpos[self._arm_qadr].copy()
+
+    # -- control -----------------------------------------------------------------------
+
+    def step(self, action: np.ndarray) -> StepInfo:
+        """Applies one action for one control period.
+
+        Args:
+            action: (3,) = [vx [m/s], vz [m/s], grip in [0, 1]]; grip >= 0.5 closes.
+
+        Returns:
+            Whether the physics stayed sane. An unstable step leaves the world as
+            MuJoCo left it; call :meth:`reset`.
+        """
+        m, d, cfg = self.model, self.data, self.config
+        xpos = self._xpos
+        vx, vz = limit_velocity(float(xpos[0]), float(xpos[2]), float(action[0]), float(action[1]), cfg)
+        grip = float(action[2])
+
+        # Damped least squares (Wampler 1986): dq = J^T (J J^T + lambda^2 I)^-1 v,
+        # on the planar rows of the site Jacobian: x, z and rotation about y.
+        mujoco.mj_jacSite(m, d, self._jacp, self._jacr, self._site)
+        jac = self._jac
+        dof = self._arm_dof
+        jac[0] = self._jacp[0, dof]
+        jac[1] = self._jacp[2, dof]
+        jac[2] = self._jacr[1, dof]
+        wy = -cfg.wrist_gain * self.gripper_pitch()
+        dq = jac.T @ np.linalg.solve(jac @ jac.T + self._damp, np.array([vx, vz, wy]))
+
+        q = d.qpos[self._arm_qadr]
+        q_ref = self._q_ref
+        q_ref += dq * cfg.control_dt
+        np.clip(q_ref, q - cfg.max_lag, q + cfg.max_lag, out=q_ref)
+        np.clip(q_ref, self._arm_range[:, 0], self._arm_range[:, 1], out=q_ref)
+        d.ctrl[self._arm_act] = q_ref + self._lead * dq
+        d.ctrl[self._finger_act] = cfg.finger_closed if grip >= 0.5 else cfg.finger_open
+
+        mujoco.mj_step(m, d, self.n_substeps)
+        return self._check()
+
+    def _check(self) -> StepInfo:
+        """Detects unstable physics after a step."""
+        d = self.data
+        # MuJoCo counts its warnings (bad qacc, contact buffer full, ...); any new one
+        # means the step cannot be trusted. It may also have reset the state itself.
+        seen = int(self._warning_counts.sum())
+        if seen != self._warnings_seen:
+            self._warnings_seen = seen
+            names = [mujoco.mjtWarning(i).name for i, c in enumerate(self._warning_counts) if c > 0]
+            return StepInfo(True, f"MuJoCo warning {', '.join(names)} at t = {d.time:.3f} s")
+        total = float(np.sum(d.qpos)) + float(np.sum(d.qvel))
+        if not math.isfinite(total):
+            return StepInfo(True, f"non-finite state at t = {d.time:.3f} s")
+        vmax = float(np.max(np.abs(d.qvel)))
+        if vmax > self.config.max_qvel:
+            return StepInfo(True, f"joint speed {vmax:.3g} exceeds {self.config.max_qvel:g} at t = {d.time:.3f} s")
+        return _STABLE
