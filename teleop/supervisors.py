@@ -1,0 +1,235 @@
+"""Supervisors: whoever supplies aS, the supervisor's action (Figure 1).
+
+Every supervisor answers :meth:`Supervisor.act` with an action in the one
+format of :mod:`teleop.sim`, ``[vx [m/s], vz [m/s], grip in [0, 1]]``, or with
+None when it is not supervising right now (a person who let go of the mouse).
+
+:class:`ScriptedSupervisor` is the headless one: a waypoint feedback controller
+for the peg task that is deliberately sub-optimal (it moves along one axis at
+a time, at half the controller's top speed), so the learner has something to
+improve on, as the ship's steer-to-origin supervisor of section 3.1 does.
+Its decision is a pure function of the observation (:func:`waypoint_action`),
+so it can take over mid-trial from whatever state the actor left.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from teleop.errors import ConfigError
+from teleop.sim import SimConfig
+from teleop.tasks.peg import Observation, PegGeometry, check_slot
+
+__all__ = [
+    "PHASES",
+    "ScriptedConfig",
+    "ScriptedSupervisor",
+    "Supervisor",
+    "waypoint_action",
+]
+
+
+@runtime_checkable
+class Supervisor(Protocol):
+    """Anything that can supply the supervisor's action aS."""
+
+    def reset(self, slot: str) -> None:
+        """Called at the start of every trial with its target slot."""
+        ...
+
+    def act(self, observation: Observation) -> np.ndarray | None:
+        """The supervisor's action (3,) = [vx, vz, grip] for this step, or None if not supervising."""
+        ...
+
+
+# -- scripted ----------------------------------------------------------------------------
+
+PHASES: tuple[str, ...] = (
+    "approach",  # rise to the approach height, then move above the peg
+    "descend",  # fingers open, straight down onto the peg
+    "close",  # squeeze until the peg is held
+    "lift",  # straight up off the stand
+    "transport",  # along x to the stand-off in front of the board
+    "align",  # along z to the target slot's centre line
+    "insert",  # along x into the slot
+    "retract",  # back out of a wrong alignment
+    "open",  # let go: the peg stays in the slot
+)
+"""The phases of the scripted supervisor, in their usual order."""
+
+
+@dataclass(frozen=True)
+class ScriptedConfig:
+    """Parameters of the scripted waypoint supervisor."""
+
+    speed_fraction: float = 0.5
+    """Fraction of the controller's ``max_speed`` it moves at (sub-optimal on purpose)."""
+    gain: float = 8.0
+    """Proportional gain from waypoint error to velocity [1/s]."""
+    above: float = 0.06
+    """Approach height of the gripper above the peg's centre [m]."""
+    lift: float = 0.06
+    """Lift of the peg above its rest height before transport [m]."""
+    standoff: float = 0.03
+    """Distance of the peg's tip in front of the board while aligning [m]."""
+    insert_depth: float = 0.038
+    """Depth of the peg's tip past the board's front face before letting go [m]."""
+    tolerance: float = 0.002
+    """Waypoint reached within this distance per axis [m]."""
+    align_tolerance: float = 0.0015
+    """Largest height error of the peg's tip for entering the slot [m]."""
+
+    def __post_init__(self) -> None:
+        if not 0 < self.speed_fraction <= 1:
+            raise ConfigError(f"speed_fraction must be in (0, 1], got {self.speed_fraction!r}")
+        if not self.gain > 0:
+            raise ConfigError(f"gain must be positive [1/s], got {self.gain!r}")
+        if not (self.tolerance > 0 and self.align_tolerance > 0):
+            raise ConfigError(
+                f"tolerances must be positive [m], got {self.tolerance!r}, {self.align_tolerance!r}"
+            )
+
+
+def waypoint_action(
+    obs: Observation,
+    geometry: PegGeometry,
+    sim_config: SimConfig = SimConfig(),
+    config: ScriptedConfig = ScriptedConfig(),
+    slot: str | None = None,
+) -> tuple[str, np.ndarray]:
+    """The scripted supervisor's phase and action for one observation.
+
+    Stateless: the phase is read off the observation (where the gripper and the
+    peg are, whether the peg is held, how far the fingers are open), so the
+    controller can take over from any state.
+
+    Args:
+        obs: The current observation.
+        geometry: Slot, board and stand positions.
+        sim_config: The controller's limits (its ``max_speed`` sets the speed).
+        config: Supervisor parameters.
+        slot: Target slot; None takes ``obs.slot``.
+
+    Returns:
+        (phase, action): a name from :data:`PHASES` and the action (3,) =
+        [vx [m/s], vz [m/s], grip].
+    """
+    phase, action = _waypoint(obs, geometry, sim_config, config, slot)
+    # Small corrections on the other axis (descend, insert) must not add speed.
+    speed = config.speed_fraction * sim_config.max_speed
+    norm = float(np.hypot(action[0], action[1]))
+    if norm > speed:
+        action[:2] *= speed / norm
+    return phase, action
+
+
+def _waypoint(
+    obs: Observation,
+    geometry: PegGeometry,
+    sim_config: SimConfig,
+    config: ScriptedConfig,
+    slot: str | None,
+) -> tuple[str, np.ndarray]:
+    """The phase and raw action of :func:`waypoint_action` (each axis capped, not the norm)."""
+    speed = config.speed_fraction * sim_config.max_speed
+    gain, tol = config.gain, config.tolerance
+    target = slot if slot is not None else obs.slot
+
+    def p(err: float) -> float:
+        return min(max(gain * err, -speed), speed)
+
+    gx, gz = float(obs.gripper_xz[0]), float(obs.gripper_xz[1])
+    px, pz = float(obs.peg_pos[0]), float(obs.peg_pos[2])
+    depth = geometry.depth(float(obs.peg_tip[0]))
+    tip_z = float(obs.peg_tip[2])
+    peg_width = 2 * geometry.peg_half_width
+
+    if not obs.held:
+        if depth > 0 and geometry.slot_at(tip_z) == target:
+            return "open", np.array([0.0, 0.0, 0.0])  # released in the slot: stay clear
+        if abs(gx - px) > 4 * tol:
+            hover = pz + config.above
+            if gz < hover - tol:
+                return "approach", np.array([0.0, p(hover - gz), 0.0])
+            return "approach", np.array([p(px - gx), 0.0, 0.0])
+        if abs(gz - pz) > tol:
+            if obs.finger_gap < peg_width + 0.02 and gz < pz + config.above:
+                # Still closed from an earlier try: open before the pads reach the peg.
+                return "descend", np.array([0.0, 0.0, 0.0])
+            # Straight down; the small x term removes what is left of the approach error.
+            return "descend", np.array([p(px - gx), p(pz - gz), 0.0])
+        if obs.finger_gap < peg_width - 0.004:
+            return "descend", np.array([0.0, 0.0, 0.0])  # closed on nothing: open, retry
+        return "close", np.array([p(px - gx), p(pz - gz), 1.0])
+
+    if obs.finger_gap > peg_width + 0.002:
+        return "close", np.array([0.0, 0.0, 1.0])  # touching, not yet squeezing
+
+    slot_z = geometry.slot_z[target]
+    dz = slot_z - tip_z
+    in_target = geometry.slot_at(tip_z) == target
+    if depth >= config.insert_depth - tol and in_target:
+        return "open", np.array([0.0, 0.0, 0.0])
+    if depth > 0:
+        # The tip is in the board: push on inside the target slot, else pull out.
+        if in_target:
+            return "insert", np.array([p(config.insert_depth - depth), p(dz), 1.0])
+        return "retract", np.array([-speed, 0.0, 1.0])
+    clearance = geometry.slot_half_height[target] - geometry.peg_half_width
+    if depth > -config.standoff + tol:
+        # Between the stand-off and the board: go on while the tip stays well inside
+        # the opening (hysteresis over the tighter alignment tolerance), else back off.
+        if abs(dz) < clearance - 0.0005:
+            return "insert", np.array([p(config.insert_depth - depth), p(dz), 1.0])
+        return "retract", np.array([p(-config.standoff - depth), 0.0, 1.0])
+    lift_z = geometry.rest[2] + config.lift
+    near_stand = abs(gx - geometry.rest[0]) < geometry.peg_half_length + 0.02
+    if near_stand and gz < lift_z - 3 * tol:  # 3 tol: no relapse when the load sags
+        return "lift", np.array([0.0, p(lift_z - gz), 1.0])
+    if -config.standoff - depth > tol:
+        return "transport", np.array([p(-config.standoff - depth), 0.0, 1.0])
+    if abs(dz) > config.align_tolerance:
+        return "align", np.array([0.0, p(dz), 1.0])
+    return "insert", np.array([p(config.insert_depth - depth), p(dz), 1.0])
+
+
+class ScriptedSupervisor:
+    """The scripted waypoint supervisor for the peg task (always supervising).
+
+    Attributes:
+        geometry: Slot, board and stand positions.
+        sim_config: The controller's limits.
+        config: Supervisor parameters.
+        slot: Target slot given at :meth:`reset`; None follows ``observation.slot``.
+        phase: The phase of the last :meth:`act`, for display.
+    """
+
+    def __init__(
+        self,
+        geometry: PegGeometry,
+        sim_config: SimConfig = SimConfig(),
+        config: ScriptedConfig = ScriptedConfig(),
+    ) -> None:
+        """Args:
+        geometry: Slot, board and stand positions (``PegTask.geometry``).
+        sim_config: The controller's limits.
+        config: Supervisor parameters.
+        """
+        self.geometry = geometry
+        self.sim_config = sim_config
+        self.config = config
+        self.slot: str | None = None
+        self.phase = PHASES[0]
+
+    def reset(self, slot: str | None = None) -> None:
+        """Starts a trial aimed at ``slot`` (None: follow the observation's slot)."""
+        self.slot = check_slot(slot) if slot is not None else None
+        self.phase = PHASES[0]
+
+    def act(self, observation: Observation) -> np.ndarray:
+        """The waypoint action (3,) = [vx, vz, grip] for this observation."""
+        self.phase, action = waypoint_action(observation, self.geometry, self.sim_config, self.config, self.slot)
+        return action

@@ -1,0 +1,323 @@
+"""Peg insertion (section 3.2, Figure 4): grasp the peg, carry it, push it into the target slot.
+
+A trial starts at keyframe ``home`` with the peg on its stand. The learner sees
+only s = (x, z, held): the gripper's position in the plane [m] and whether the
+peg is held (it touches both finger pads). The target slot is hidden from it
+("the target slot is hidden state for the actor"); the supervisor is told.
+
+Reward is -1 per control step. A trial ends with one of :data:`OUTCOMES`:
+
+- ``success``: the peg's tip is at least ``success_depth`` past the board's
+  front face inside the target slot's opening, and (with ``require_release``,
+  the default) the fingers have let go of it (``held`` is false).
+- ``wrong_slot``: the tip is ``wrong_depth`` past the front face in another slot.
+- ``dropped``: the peg's centre fell below ``drop_height``, or the peg has been
+  neither held, nor on its stand, nor in a slot for ``lost_steps`` control steps.
+- ``timeout``: ``max_time`` of simulated time passed.
+- ``unstable``: the physics blew up (see :meth:`ArmSim.step`); the world is reset.
+
+Randomness: the physics and the controller are deterministic. A seed changes
+one thing, the peg's start position along x on its stand, uniform within
++-``peg_jitter`` (2 mm), drawn from the task's ``np.random.Generator``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import mujoco
+import numpy as np
+
+from teleop.errors import ConfigError, ModelError
+from teleop.sim import ArmSim
+
+__all__ = [
+    "OUTCOMES",
+    "SLOTS",
+    "Observation",
+    "Outcome",
+    "PegConfig",
+    "PegGeometry",
+    "PegTask",
+    "check_slot",
+]
+
+SLOTS: tuple[str, ...] = ("upper", "middle", "lower")
+"""Names of the board's slots, top to bottom."""
+
+Outcome = Literal["success", "wrong_slot", "dropped", "timeout", "unstable"]
+OUTCOMES: tuple[str, ...] = ("success", "wrong_slot", "dropped", "timeout", "unstable")
+"""Every way a trial can end."""
+
+
+def check_slot(slot: str) -> str:
+    """Returns ``slot`` if it names a slot, else raises ConfigError listing the valid ones."""
+    if slot not in SLOTS:
+        raise ConfigError(f"unknown slot {slot!r}; valid slots: {', '.join(SLOTS)}")
+    return slot
+
+
+@dataclass(frozen=True)
+class PegConfig:
+    """Parameters of the peg-insertion task."""
+
+    max_time: float = 30.0
+    """Trial length before ``timeout`` [s]."""
+    success_depth: float = 0.03
+    """Depth of the peg's tip past the board's front face that counts as inserted [m]."""
+    wrong_depth: float = 0.01
+    """Depth in a slot other than the target that ends the trial as ``wrong_slot`` [m]."""
+    require_release: bool = True
+    """Success needs the fingers to have let go of the inserted peg (else insertion suffices)."""
+    drop_height: float = 0.08
+    """A peg centre below this height has fallen [m]."""
+    lost_steps: int = 10
+    """Control steps the peg may be off its stand, unheld and outside every slot before ``dropped``."""
+    stand_radius: float = 0.02
+    """Distance from the rest position within which the peg still counts as on its stand [m]."""
+    peg_jitter: float = 0.002
+    """Half-range of the seeded uniform shift of the peg's start x [m]."""
+
+    def __post_init__(self) -> None:
+        if not self.max_time > 0:
+            raise ConfigError(f"max_time must be positive [s], got {self.max_time!r}")
+        if not self.success_depth > 0 or not self.wrong_depth > 0:
+            raise ConfigError(
+                f"success_depth and wrong_depth must be positive [m], got {self.success_depth!r}, {self.wrong_depth!r}"
+            )
+        if self.lost_steps < 1:
+            raise ConfigError(f"lost_steps must be >= 1, got {self.lost_steps!r}")
+        if not 0 <= self.peg_jitter <= 0.01:
+            raise ConfigError(f"peg_jitter must be in [0, 0.01] m, got {self.peg_jitter!r}")
+
+
+@dataclass(frozen=True)
+class PegGeometry:
+    """Where things are, read from the model's named sites and geoms (all in the world frame)."""
+
+    slot_z: dict[str, float]
+    """Height of each slot's centre line [m]."""
+    slot_half_height: dict[str, float]
+    """Half the height of each slot's opening [m]."""
+    wall_x: float
+    """x of the board's front face, where the slots open [m]."""
+    wall_depth: float
+    """Thickness of the board, the length of each slot [m]."""
+    peg_half_length: float
+    """Half the peg's length along its axis [m]."""
+    peg_half_width: float
+    """Half the peg's square cross-section [m]."""
+    rest: tuple[float, float, float]
+    """The peg centre's rest position on the stand, (x, y, z) [m]."""
+
+    @classmethod
+    def from_sim(cls, sim: ArmSim) -> PegGeometry:
+        """Reads the geometry from the model's ``slot_*``/``peg_rest`` sites and board geoms.
+
+        Raises:
+            ModelError: A needed site, body or geom is missing.
+        """
+        m, d = sim.model, sim.data
+        mujoco.mj_forward(m, d)
+
+        def site(name: str) -> np.ndarray:
+            i = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, name)
+            if i < 0:
+                raise ModelError(f"model has no site {name!r} (needed by the peg task)")
+            return d.site_xpos[i].copy()
+
+        board = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "board")
+        if board < 0:
+            raise ModelError("model has no body 'board' (needed by the peg task)")
+        # The solid pieces of the board that cross the centre plane y = 0 bound the slots.
+        spans = []
+        for g in range(m.ngeom):
+            if m.geom_bodyid[g] != board or m.geom_contype[g] == 0 or m.geom_type[g] != mujoco.mjtGeom.mjGEOM_BOX:
+                continue
+            c, h = d.geom_xpos[g], m.geom_size[g]
+            if abs(c[1]) <= h[1]:
+                spans.append((c[2] - h[2], c[2] + h[2], 2 * h[0]))
+        if not spans:
+            raise ModelError("body 'board' has no collision boxes crossing y = 0")
+        slot_z, half = {}, {}
+        for name in SLOTS:
+            z = float(site(f"slot_{name}")[2])
+            below = max((top for bottom, top, _ in spans if top <= z), default=z)
+            above = min((bottom for bottom, top, _ in spans if bottom >= z), default=z)
+            slot_z[name] = z
+            half[name] = float(above - below) / 2
+        peg = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "peg")
+        if peg < 0:
+            raise ModelError("model has no geom 'peg'")
+        rest = site("peg_rest")
+        return cls(
+            slot_z=slot_z,
+            slot_half_height=half,
+            wall_x=float(site("slot_middle")[0]),
+            wall_depth=float(spans[0][2]),
+            peg_half_length=float(m.geom_size[peg][0]),
+            peg_half_width=float(m.geom_size[peg][1]),
+            rest=(float(rest[0]), float(rest[1]), float(rest[2])),
+        )
+
+    def depth(self, tip_x: float) -> float:
+        """How far a peg tip at ``tip_x`` is past the board's front face [m] (negative: in front)."""
+        return tip_x - self.wall_x
+
+    def slot_at(self, tip_z: float) -> str | None:
+        """The slot whose opening contains height ``tip_z`` [m], or None."""
+        for name in SLOTS:
+            if abs(tip_z - self.slot_z[name]) < self.slot_half_height[name]:
+                return name
+        return None
+
+
+@dataclass(frozen=True, eq=False)
+class Observation:
+    """Everything observable after a control step; the learner uses only ``s``."""
+
+    s: np.ndarray
+    """Learner state (3,) = (x [m], z [m], held in {0., 1.})."""
+    gripper_xz: np.ndarray
+    """Gripper position in the plane (2,) [m]."""
+    held: bool
+    """The peg touches both finger pads."""
+    peg_pos: np.ndarray
+    """Peg centre (3,) [m]."""
+    peg_quat: np.ndarray
+    """Peg orientation (4,) quaternion (w, x, y, z)."""
+    peg_tip: np.ndarray
+    """The peg's leading end, the centre of its +x face (3,) [m]."""
+    finger_gap: float
+    """Distance between the finger pads [m]: 0.05 open, 0.02 on the peg."""
+    slot: str
+    """The target slot (hidden from the learner, known to the supervisor)."""
+    time: float
+    """Time since the trial started [s]."""
+    step: int = field(default=0)
+    """Control steps since the trial started."""
+
+
+class PegTask:
+    """One peg-insertion trial after another on an :class:`ArmSim`.
+
+    Attributes:
+        sim: The simulated world.
+        config: Task parameters.
+        geometry: Slot, board and stand positions read from the model.
+        slot: The current target slot.
+        unstable_reason: Why the last ``unstable`` trial ended, or None.
+    """
+
+    def __init__(
+        self,
+        sim: ArmSim,
+        slot: str = "middle",
+        config: PegConfig = PegConfig(),
+        *,
+        rng: np.random.Generator | None = None,
+    ) -> None:
+        """Sets up the task and resets the world.
+
+        Args:
+            sim: The world to act in.
+            slot: Target slot, one of :data:`SLOTS`.
+            config: Task parameters.
+            rng: Draws the peg's start jitter at every reset; None starts the peg
+                exactly at its rest position.
+
+        Raises:
+            ConfigError: ``slot`` is not one of :data:`SLOTS`.
+        """
+        self.sim = sim
+        self.config = config
+        self.slot = check_slot(slot)
+        self.rng = rng
+        self.geometry = PegGeometry.from_sim(sim)
+        self.unstable_reason: str | None = None
+        self._steps = 0
+        self._lost = 0
+        self.reset()
+
+    def reset(self, *, slot: str | None = None) -> Observation:
+        """Starts a trial: keyframe ``home``, peg on its stand (jittered by the rng).
+
+        Args:
+            slot: New target slot; None keeps the current one.
+
+        Returns:
+            The first observation.
+        """
+        if slot is not None:
+            self.slot = check_slot(slot)
+        dx = 0.0
+        if self.rng is not None and self.config.peg_jitter > 0:
+            dx = float(self.rng.uniform(-self.config.peg_jitter, self.config.peg_jitter))
+        self.sim.reset(peg_offset=(dx, 0.0))
+        self._steps = 0
+        self._lost = 0
+        return self.observe()
+
+    def observe(self) -> Observation:
+        """The current observation (no side effects)."""
+        sim = self.sim
+        xz = sim.gripper_xz()
+        held = sim.held()
+        pos, quat = sim.peg_pose()
+        tip = pos + self.geometry.peg_half_length * sim.peg_axis()
+        return Observation(
+            s=np.array([xz[0], xz[1], 1.0 if held else 0.0]),
+            gripper_xz=xz,
+            held=held,
+            peg_pos=pos,
+            peg_quat=quat,
+            peg_tip=tip,
+            finger_gap=sim.finger_gap(),
+            slot=self.slot,
+            time=sim.time,
+            step=self._steps,
+        )
+
+    def step(self, action: np.ndarray) -> tuple[Observation, float, str | None]:
+        """Applies one action for one control period and judges the result.
+
+        Args:
+            action: (3,) = [vx [m/s], vz [m/s], grip in [0, 1]].
+
+        Returns:
+            (observation, reward, outcome): reward is -1; outcome is one of
+            :data:`OUTCOMES` when the trial ended, else None. After ``unstable``
+            the world has already been reset and the observation is the reset one.
+        """
+        info = self.sim.step(action)
+        self._steps += 1
+        if info.unstable:
+            self.unstable_reason = info.reason
+            self.reset()
+            return self.observe(), -1.0, "unstable"
+        obs = self.observe()
+        return obs, -1.0, self._judge(obs)
+
+    def _judge(self, obs: Observation) -> str | None:
+        """The outcome the observation shows, or None while the trial goes on."""
+        cfg, geo = self.config, self.geometry
+        depth = geo.depth(float(obs.peg_tip[0]))
+        in_slot = geo.slot_at(float(obs.peg_tip[2])) if depth > 0 else None
+        if in_slot == self.slot and depth >= cfg.success_depth:
+            if not cfg.require_release or not obs.held:
+                return "success"
+        elif in_slot is not None and in_slot != self.slot and depth >= cfg.wrong_depth:
+            return "wrong_slot"
+        if obs.peg_pos[2] < cfg.drop_height:
+            return "dropped"
+        on_stand = float(np.linalg.norm(obs.peg_pos - np.asarray(geo.rest))) < cfg.stand_radius
+        if obs.held or on_stand or in_slot is not None:
+            self._lost = 0
+        else:
+            self._lost += 1
+            if self._lost >= cfg.lost_steps:
+                return "dropped"
+        if obs.time >= cfg.max_time - 1e-9:
+            return "timeout"
+        return None

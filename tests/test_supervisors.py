@@ -1,0 +1,124 @@
+"""The scripted supervisor: succeeds under full supervision, holds the peg at top speed, takes over anywhere."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from teleop.errors import ConfigError
+from teleop.sim import ArmSim
+from teleop.supervisors import PHASES, ScriptedConfig, ScriptedSupervisor, Supervisor, waypoint_action
+from teleop.tasks.peg import SLOTS, PegTask
+
+
+@pytest.fixture(scope="module")
+def sim() -> ArmSim:
+    return ArmSim()
+
+
+def _trial(task: PegTask, sup: ScriptedSupervisor, obs=None, max_steps: int = 1000):
+    """Runs the supervisor alone until the trial ends; returns (outcome, phases, actions, final obs)."""
+    obs = obs if obs is not None else task.observe()
+    phases, actions = [], []
+    for _ in range(max_steps):
+        a = sup.act(obs)
+        phases.append(sup.phase)
+        actions.append(a)
+        obs, _, outcome = task.step(a)
+        if outcome is not None:
+            return outcome, phases, np.array(actions), obs
+    return None, phases, np.array(actions), obs
+
+
+def test_scripted_is_a_supervisor(sim: ArmSim) -> None:
+    sup = ScriptedSupervisor(PegTask(sim, "upper").geometry, sim.config)
+    assert isinstance(sup, Supervisor)
+    with pytest.raises(ConfigError, match="valid slots"):
+        sup.reset("sideways")
+
+
+@pytest.mark.parametrize("kwargs", [{"speed_fraction": 0.0}, {"speed_fraction": 1.5}, {"gain": -1.0}])
+def test_bad_scripted_config(kwargs: dict) -> None:
+    with pytest.raises(ConfigError):
+        ScriptedConfig(**kwargs)
+
+
+@pytest.mark.parametrize("slot", SLOTS)
+def test_full_supervision_succeeds_first_trial_for_10_seeds(sim: ArmSim, slot: str) -> None:
+    sup = ScriptedSupervisor(PegTask(sim, slot).geometry, sim.config)
+    for seed in range(10):
+        task = PegTask(sim, slot, rng=np.random.default_rng(seed))
+        sup.reset(slot)
+        outcome, phases, _, obs = _trial(task, sup)
+        assert outcome == "success", f"slot {slot}, seed {seed}: {outcome} in phase {phases[-1]}"
+        assert obs.time < 12.0
+
+
+def test_phases_come_in_order(sim: ArmSim) -> None:
+    task = PegTask(sim, "upper")
+    sup = ScriptedSupervisor(task.geometry, sim.config)
+    _, phases, _, _ = _trial(task, sup)
+    order = [p for i, p in enumerate(phases) if i == 0 or p != phases[i - 1]]
+    expected = ["approach", "descend", "close", "lift", "transport", "align", "insert", "open"]
+    it = iter(order)
+    assert all(p in it for p in expected), order  # a subsequence, in this order
+    assert set(order) <= set(PHASES)
+
+
+def test_moves_axis_aligned_at_half_speed(sim: ArmSim) -> None:
+    task = PegTask(sim, "lower")
+    sup = ScriptedSupervisor(task.geometry, sim.config)
+    _, phases, actions, _ = _trial(task, sup)
+    speeds = np.hypot(actions[:, 0], actions[:, 1])
+    assert speeds.max() <= 0.5 * sim.config.max_speed + 1e-12
+    assert speeds.max() == pytest.approx(0.5 * sim.config.max_speed)
+    for phase, a in zip(phases, actions):
+        if phase in ("approach", "lift", "transport", "align"):
+            assert a[0] == 0.0 or a[1] == 0.0, (phase, a)
+
+
+def test_top_speed_transport_never_drops_the_peg(sim: ArmSim) -> None:
+    fast = ScriptedConfig(speed_fraction=1.0)
+    outcomes = []
+    for seed in range(20):
+        slot = SLOTS[seed % 3]
+        task = PegTask(sim, slot, rng=np.random.default_rng(100 + seed))
+        sup = ScriptedSupervisor(task.geometry, sim.config, fast)
+        outcome, _, actions, _ = _trial(task, sup)
+        outcomes.append(outcome)
+        assert np.hypot(actions[:, 0], actions[:, 1]).max() == pytest.approx(sim.config.max_speed)
+    assert "dropped" not in outcomes
+    assert outcomes == ["success"] * 20
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_takes_over_after_the_actor_wandered(sim: ArmSim, seed: int) -> None:
+    """A random 'actor' drives for a while (maybe with the peg in hand); the script then finishes."""
+    rng = np.random.default_rng(seed)
+    slot = SLOTS[seed % 3]
+    task = PegTask(sim, slot, rng=rng)
+    sup = ScriptedSupervisor(task.geometry, sim.config)
+    obs = task.observe()
+    if seed % 2:  # grasp and lift first, so the actor wanders with the peg
+        while not (obs.held and sup.phase == "transport"):
+            obs, _, _ = task.step(sup.act(obs))
+    grip = 1.0 if obs.held else 0.0
+    v = rng.uniform(-0.15, 0.15, size=2)
+    for _ in range(30):
+        if rng.uniform() < 0.2:
+            v = rng.uniform(-0.15, 0.15, size=2)
+        obs, _, outcome = task.step(np.array([v[0], v[1], grip]))
+        assert outcome is None, "the test's actor ended the trial itself; pick another seed"
+    outcome, phases, _, _ = _trial(task, sup, obs)
+    assert outcome == "success", f"{outcome} in phase {phases[-1]}"
+
+
+def test_waypoint_action_is_a_pure_function_of_the_observation(sim: ArmSim) -> None:
+    task = PegTask(sim, "middle")
+    obs = task.observe()
+    a1 = waypoint_action(obs, task.geometry, sim.config)
+    a2 = waypoint_action(obs, task.geometry, sim.config)
+    assert a1[0] == a2[0] == "approach"
+    np.testing.assert_array_equal(a1[1], a2[1])
+    phase, action = waypoint_action(obs, task.geometry, sim.config, slot="upper")
+    assert action.shape == (3,) and phase == "approach"
