@@ -55,6 +55,12 @@ def _add_ship(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="master seed")
     p.add_argument("--cases", default="sac,two_phase,rl_alone,eq2", help="comma-separated cases")
     p.add_argument("--out", type=out_dir, default=Path("out/ship"), help="output directory")
+    p.add_argument(
+        "--td-scale",
+        type=float,
+        default=None,
+        help="footnote 3's scale on the TD error in the actor update (default 0.04 = 1/25; 1 diverges)",
+    )
     p.set_defaults(func=_cmd_ship)
 
 

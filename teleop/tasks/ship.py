@@ -201,6 +201,9 @@ INTERPRETATIONS: tuple[str, ...] = (
     "inside the goal disc is redrawn) with k = 0; the RL trials then start at (3.66, -1.86) "
     "with k = 1. Seed trials learn exactly like other trials (critic TD(lambda), actor Eq. 1 "
     "with k = 0, i.e. pure supervised error).",
+    "td_scale (footnote 3) = 0.04 = 1/25 by default: delta is a sum of rewards in seconds and a "
+    "decision lasts 25 s, so delta / 25 is the TD error per decision-time unit; with td_scale = 1 "
+    "(Figure 2 taken literally) the actor's heading jumps by radians per update and diverges.",
     "td_scale (footnote 3) multiplies delta wherever it enters the actor update (both terms "
     "of Eq. 2); the critic uses the unscaled delta.",
     "Every trial of every run starts with cleared traces; weights persist across trials of a "
@@ -661,10 +664,11 @@ def plot_figure3(res: ExperimentResult, path: Path) -> None:
              label=f"{left_case} after {res.trials} trials ({t_last:.0f} s{'' if ok else ', failed'})")
     ax0.add_patch(Circle((0.0, 0.0), cfg.goal_radius, color="tab:green", zorder=5))
     ax0.plot(*cfg.start, "o", color="k", ms=5, zorder=6)
-    # Current arrows along the left edge: u = -C y.
+    # The current u = -C y [km/s], drawn as arrows of length 0.5 km per C.
     for yv in np.linspace(y0 + 0.5, y1 - 0.5, 6):
-        ax0.annotate("", xy=(x1 - 0.4 - 0.5 * yv, yv), xytext=(x1 - 0.4, yv),
-                     arrowprops={"arrowstyle": "->", "color": "tab:cyan", "lw": 1.0})
+        ax0.annotate("", xy=(8.0 - 0.5 * yv, yv), xytext=(8.0, yv),
+                     arrowprops={"arrowstyle": "->", "color": "tab:cyan", "lw": 1.2})
+    ax0.text(8.0, y1 - 0.25, "current", color="tab:cyan", ha="center", fontsize=8)
     ax0.set_xlim(x0, x1)
     ax0.set_ylim(y0, y1)
     ax0.set_xlabel("x [km]")
@@ -688,7 +692,7 @@ def plot_figure3(res: ExperimentResult, path: Path) -> None:
                 label=f"supervisor {res.supervisor_time_s:.0f} s")
     ax1.axhline(res.optimal.time_s, color="tab:blue", ls="-", lw=1.2, label=f"optimal {res.optimal.time_s:.1f} s")
     ax1.set_xlabel("trial (reinforcement-learning trials)")
-    ax1.set_ylabel("time to goal [s]")
+    ax1.set_ylabel(f"time to goal [s] (a failure counts {cfg.max_steps * cfg.dt:.0f} s)")
     ax1.set_ylim(400, 1500)
     ax1.set_xlim(1, res.trials)
     ax1.set_title("time to goal (line: mean; band: 10th-90th percentile over runs)")
@@ -705,7 +709,10 @@ def cli_main(args: argparse.Namespace) -> int:
     cases = parse_cases(args.cases)
     if args.seed < 0:
         raise ConfigError(f"ship: --seed must be >= 0, got {args.seed}")
-    config = ShipConfig()
+    td_scale = getattr(args, "td_scale", None)
+    if td_scale is not None and not (math.isfinite(td_scale) and td_scale >= 0.0):
+        raise ConfigError(f"ship: --td-scale must be a finite number >= 0, got {td_scale}")
+    config = ShipConfig() if td_scale is None else ShipConfig(td_scale=td_scale)
     total = sum(args.runs * (args.trials + (config.n_seed_trials if CASES[c].seeded else 0)) for c in cases)
     with tqdm(total=total, desc="ship", unit="trial", file=sys.stderr, leave=False) as bar:
         res = run_experiment(config, cases, args.runs, args.trials, args.seed, progress=bar.update)

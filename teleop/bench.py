@@ -1,0 +1,144 @@
+"""Benchmarks behind ``teleop bench``; each prints a ratio to a baseline measured in the same run.
+
+``teleop bench ship`` times the default reproduction of Figure 3 (cases ``sac``
+and ``two_phase``, 10 runs x 1000 trials, the 1000 seed trials of every
+two-phase run included) with the compiled kernel, then measures the
+straightforward per-step Python implementation of the same algorithm
+(:func:`teleop.tasks.ship.run_reference`: TileCoder + SupervisedActorCritic +
+VisitationGain/TrialSchedule, bit-identical results) on a small subset, and
+prints decisions per second of both and their ratio. One decision is one step
+of Figure 2 (25 Euler steps of Eq. 3 plus one learning update).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import dataclass
+
+from teleop.tasks import ship
+
+__all__ = ["ShipBench", "bench_ship", "cli_main"]
+
+
+@dataclass(frozen=True)
+class ShipBench:
+    """Measured speeds of the ship experiment."""
+
+    warmup_s: float
+    """Wall time of the first kernel call (loads or compiles the numba cache) [s]."""
+    full_wall_s: float
+    """Wall time of the full reproduction with the kernel [s]."""
+    full_decisions: int
+    """Decisions in the full reproduction."""
+    kernel_subset_dps: float
+    """Kernel decisions per second on the subset (one thread)."""
+    reference_subset_dps: float
+    """Per-step Python decisions per second on the same subset."""
+    subset_decisions: int
+    """Decisions in the subset."""
+
+    @property
+    def full_dps(self) -> float:
+        """Kernel decisions per second over the full reproduction (all threads)."""
+        return self.full_decisions / self.full_wall_s
+
+    @property
+    def ratio_subset(self) -> float:
+        """Kernel / reference decisions per second on the same subset (one thread each)."""
+        return self.kernel_subset_dps / self.reference_subset_dps
+
+    @property
+    def ratio_full(self) -> float:
+        """Full-run kernel (threads) / reference decisions per second."""
+        return self.full_dps / self.reference_subset_dps
+
+    @property
+    def reference_full_estimate_s(self) -> float:
+        """Estimated wall time of the full reproduction with the per-step Python version [s]."""
+        return self.full_decisions / self.reference_subset_dps
+
+
+def bench_ship(
+    *,
+    runs: int = 10,
+    trials: int = 1000,
+    subset_trials: int = 60,
+    subset_seed_trials: int = 60,
+    seed: int = 0,
+) -> ShipBench:
+    """Measures the kernel on the full reproduction and both implementations on a subset.
+
+    The subset is run 0 of ``sac`` for ``subset_trials`` trials plus run 0 of
+    ``two_phase`` with ``subset_seed_trials`` seed trials and ``subset_trials``
+    RL trials, so it contains both supervised and autonomous decisions.
+
+    Args:
+        runs: Runs per case of the full reproduction.
+        trials: RL trials per run of the full reproduction.
+        subset_trials: RL trials per case of the subset.
+        subset_seed_trials: Seed trials of the subset's two-phase run.
+        seed: Master seed.
+
+    Returns:
+        The measurements.
+    """
+    config = ship.ShipConfig()
+    t0 = time.perf_counter()
+    ship.run_case(config, "sac", 0, 1, seed)
+    warmup = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    res = ship.run_experiment(config, ["sac", "two_phase"], runs, trials, seed)
+    full_wall = time.perf_counter() - t0
+    full_dec = sum(int(r.decisions.sum()) for rs in res.cases.values() for r in rs)
+
+    small = ship.ShipConfig(n_seed_trials=subset_seed_trials)
+    kernel_s = reference_s = 0.0
+    n_dec = 0
+    for case in ("sac", "two_phase"):
+        t0 = time.perf_counter()
+        k = ship.run_case(small, case, 0, subset_trials, seed)
+        kernel_s += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        r = ship.run_reference(small, case, 0, subset_trials, seed)
+        reference_s += time.perf_counter() - t0
+        n_dec += int(r.decisions.sum())
+        if int(k.decisions.sum()) != int(r.decisions.sum()):  # same work, or the ratio means nothing
+            raise RuntimeError(f"bench ship: kernel and reference disagree on {case}")
+    return ShipBench(
+        warmup_s=warmup,
+        full_wall_s=full_wall,
+        full_decisions=full_dec,
+        kernel_subset_dps=n_dec / kernel_s,
+        reference_subset_dps=n_dec / reference_s,
+        subset_decisions=n_dec,
+    )
+
+
+def _print_ship(b: ShipBench, runs: int, trials: int) -> None:
+    print(f"teleop bench ship: sac + two_phase, {runs} runs x {trials} trials (+ seed trials)")
+    print(f"  kernel warm-up (numba cache load/compile): {b.warmup_s:.2f} s")
+    print(
+        f"  kernel, full reproduction: {b.full_wall_s:.2f} s wall, {b.full_decisions} decisions, "
+        f"{b.full_dps:,.0f} decisions/s"
+    )
+    print(f"  subset ({b.subset_decisions} decisions, same work in both, one thread):")
+    print(f"    kernel    {b.kernel_subset_dps:12,.0f} decisions/s")
+    print(f"    reference {b.reference_subset_dps:12,.0f} decisions/s (per-step Python: TileCoder + learner + gain)")
+    print(f"    ratio     {b.ratio_subset:12,.1f}x")
+    print(
+        f"  full reproduction vs reference: {b.ratio_full:,.1f}x "
+        f"(reference would take about {b.reference_full_estimate_s:.0f} s)"
+    )
+
+
+def cli_main(args: argparse.Namespace) -> int:
+    """``teleop bench <which>``: runs one benchmark and prints its ratio to the baseline."""
+    which = args.which
+    if which == "ship":
+        b = bench_ship()
+        _print_ship(b, 10, 1000)
+        return 0
+    print(f"teleop bench {which}: not available yet")
+    return 2

@@ -1,0 +1,30 @@
+"""Tests for teleop.bench: a tiny smoke run and the not-yet-available benchmarks."""
+
+from __future__ import annotations
+
+import argparse
+
+import pytest
+
+from teleop import bench
+
+
+def test_bench_ship_smoke_measures_both_implementations() -> None:
+    b = bench.bench_ship(runs=2, trials=5, subset_trials=3, subset_seed_trials=3)
+    assert b.full_decisions > 0 and b.subset_decisions > 0
+    assert b.full_wall_s > 0 and b.kernel_subset_dps > 0 and b.reference_subset_dps > 0
+    assert b.ratio_subset == pytest.approx(b.kernel_subset_dps / b.reference_subset_dps)
+    assert b.reference_full_estimate_s == pytest.approx(b.full_decisions / b.reference_subset_dps)
+
+
+def test_bench_ship_prints_decisions_per_second_and_ratio(capsys: pytest.CaptureFixture[str]) -> None:
+    b = bench.bench_ship(runs=1, trials=3, subset_trials=2, subset_seed_trials=2)
+    bench._print_ship(b, 1, 3)
+    out = capsys.readouterr().out
+    assert "decisions/s" in out and "ratio" in out and "reference" in out
+
+
+@pytest.mark.parametrize("which", ["peg", "web", "replay"])
+def test_other_benchmarks_say_not_available_yet(which: str, capsys: pytest.CaptureFixture[str]) -> None:
+    assert bench.cli_main(argparse.Namespace(which=which)) == 2
+    assert capsys.readouterr().out.strip() == f"teleop bench {which}: not available yet"
