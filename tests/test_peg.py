@@ -119,7 +119,7 @@ def test_dropped_when_released_in_the_air(sim: ArmSim) -> None:
 
     def carry_then_let_go(obs: Observation) -> np.ndarray:
         a = sup.act(obs)
-        if sup.phase == "transport":
+        if sup.phase == "transport" and obs.gripper_xz[0] > 0.45:  # clear of the stand
             return np.array([0.0, 0.0, 0.0])
         return a
 
