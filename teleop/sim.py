@@ -304,14 +304,14 @@ class ArmSim:
 
     def held(self) -> bool:
         """Whether the peg touches both finger pads (a physical grasp, from the contact list)."""
-        d = self.data
-        if d.ncon == 0:
-            return False
-        g1 = d.contact.geom1
-        g2 = d.contact.geom2
         peg = self._peg_geom
-        other = np.where(g1 == peg, g2, np.where(g2 == peg, g1, -1))
-        return bool(np.any(other == self._pads[0]) and np.any(other == self._pads[1]))
+        left, right = self._pads
+        touch_left = touch_right = False
+        for a, b in self.data.contact.geom.tolist():  # a plain loop beats numpy for ~10 contacts
+            other = b if a == peg else a if b == peg else -1
+            touch_left = touch_left or other == left
+            touch_right = touch_right or other == right
+        return touch_left and touch_right
 
     def joint_qpos(self) -> np.ndarray:
         """Shoulder, elbow and wrist angles (3,) [rad]."""
