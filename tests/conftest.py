@@ -1,0 +1,182 @@
+"""Real-browser fixtures: Debian's chromium driven by playwright, a teleop app on a free port.
+
+One chromium process serves the whole test run (launching it is the slow
+part); every test gets fresh browser contexts, each with its own pages. The
+scene is drawn without environment map and shadows, in a small viewport, so
+software WebGL keeps up.
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, Iterator, Sequence
+
+import numpy as np
+import pytest
+
+__all__ = ["CHROMIUM_ARGS", "Viewer", "wait_until"]
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+VIEWPORT = {"width": 640, "height": 480}
+READY_TIMEOUT_MS = 30_000
+
+
+def wait_until(predicate: Callable[[], Any], timeout: float = 10.0, interval: float = 0.02) -> Any:
+    """Poll ``predicate`` until it returns something truthy; fail the test after ``timeout`` [s]."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"condition not met within {timeout} s: {predicate}")
+        time.sleep(interval)
+
+
+def project(camera: Any, points: np.ndarray) -> np.ndarray:
+    """World points to pixel coordinates of the client's canvas (OpenCV camera convention).
+
+    Args:
+        camera: A viser ``CameraHandle`` (``wxyz`` camera-to-world, ``position``,
+            vertical ``fov`` [rad], ``image_width``/``image_height`` [px]).
+        points: World points, shape ``(n, 3)`` or ``(3,)`` [m].
+
+    Returns:
+        Pixel coordinates, shape ``(n, 2)`` or ``(2,)`` [px] from the canvas' top left.
+    """
+    import viser.transforms as vtf
+
+    p = np.atleast_2d(np.asarray(points, dtype=float))
+    rot = vtf.SO3(np.asarray(camera.wxyz)).as_matrix()
+    pc = (p - np.asarray(camera.position)) @ rot  # = R^T (p - c), row-wise
+    w, h = float(camera.image_width), float(camera.image_height)
+    f = (h / 2.0) / np.tan(float(camera.fov) / 2.0)
+    uv = np.stack([w / 2 + f * pc[:, 0] / pc[:, 2], h / 2 + f * pc[:, 1] / pc[:, 2]], axis=1)
+    return uv[0] if np.ndim(points) == 1 else uv
+
+
+@dataclass
+class Viewer:
+    """One browser page connected to the app, with its server-side client handle."""
+
+    page: Any
+    client: Any
+    server: Any
+
+    @property
+    def client_id(self) -> int:
+        return int(self.client.client_id)
+
+    def canvas_origin(self) -> tuple[float, float]:
+        """Top-left of the largest canvas on the page [px] (a 0x0 canvas may come first)."""
+        boxes = self.page.evaluate(
+            "() => [...document.querySelectorAll('canvas')].map(c => {"
+            "const r = c.getBoundingClientRect(); return [r.x, r.y, r.width, r.height]; })"
+        )
+        x, y, _, _ = max(boxes, key=lambda b: b[2] * b[3])
+        return float(x), float(y)
+
+    def to_page(self, world: np.ndarray) -> np.ndarray:
+        """World points [m] to page pixels, shape ``(n, 2)`` or ``(2,)``."""
+        ox, oy = self.canvas_origin()
+        return project(self.client.camera, world) + np.array([ox, oy])
+
+    def node_names(self) -> list[str]:
+        """Scene nodes the page has built (``window.__viserMutable.nodeRefFromName``)."""
+        return self.page.evaluate("() => Object.keys(window.__viserMutable.nodeRefFromName || {})")
+
+    def drag_start(self, grab: np.ndarray) -> None:
+        """Press the mouse at world point ``grab`` [m]."""
+        u, v = self.to_page(grab)
+        self.page.mouse.move(u, v)
+        self.page.mouse.down()
+
+    def drag_path(self, world_points: Sequence[np.ndarray], pause: float = 0.03) -> None:
+        """Move the pressed mouse through world points [m], pausing ``pause`` [s] at each."""
+        for q in world_points:
+            u, v = self.to_page(np.asarray(q))
+            self.page.mouse.move(u, v)
+            time.sleep(pause)
+
+    def drag_end(self) -> None:
+        self.page.mouse.up()
+
+    def send(self, message: dict[str, Any]) -> None:
+        """Send a raw viser message from the page (what a hand-crafted client could do)."""
+        self.page.evaluate("(m) => window.__viserMutable.sendMessage(m)", message)
+
+
+@pytest.fixture(scope="session")
+def browser() -> Iterator[Any]:
+    """One headless chromium for the whole run (fresh temporary profile)."""
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+        try:
+            yield b
+        finally:
+            b.close()
+
+
+@pytest.fixture
+def open_viewer(browser: Any) -> Iterator[Callable[..., Viewer]]:
+    """Factory: ``open_viewer(server)`` opens a page on a viser server and waits until it is live."""
+    contexts: list[Any] = []
+
+    def _open(server: Any, *, viewport: dict[str, int] | None = None) -> Viewer:
+        before = set(server.get_clients())
+        ctx = browser.new_context(viewport=viewport or VIEWPORT)
+        contexts.append(ctx)
+        page = ctx.new_page()
+        page.set_default_timeout(READY_TIMEOUT_MS)
+        page.goto(f"http://127.0.0.1:{server.get_port()}/")
+        page.wait_for_function(
+            "() => document.body && !document.body.innerText.includes('Connecting...')"
+            " && window.__viserMutable && window.__viserMutable.nodeRefFromName",
+            timeout=READY_TIMEOUT_MS,
+        )
+        new = wait_until(lambda: set(server.get_clients()) - before, timeout=10)
+        client = server.get_clients()[max(new)]
+        # The camera state arrives from the page a moment after connecting.
+        wait_until(lambda: client.camera.image_height > 0 and client.camera.update_timestamp > 0, timeout=10)
+        return Viewer(page=page, client=client, server=server)
+
+    yield _open
+    for ctx in contexts:
+        try:
+            ctx.close()
+        except Exception:
+            pass
+
+
+@pytest.fixture
+def make_app() -> Iterator[Callable[..., Any]]:
+    """Factory: a started :class:`web.app.TeleopApp` on a free loopback port, fast to draw."""
+    apps: list[Any] = []
+
+    def _make(**session_kwargs: Any) -> Any:
+        from web import app as webapp
+
+        session, mouse = webapp.make_session(**session_kwargs)
+        a = webapp.TeleopApp(
+            session, mouse, webapp.WebConfig(host="127.0.0.1", port=0, env_map=False, shadows=False)
+        )
+        apps.append(a)
+        a.start()
+        return a
+
+    yield _make
+    for a in apps:
+        a.stop()

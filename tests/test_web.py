@@ -1,0 +1,308 @@
+"""The browser teleoperation app (web/), tested headless and in a real chromium.
+
+Browser tests share one chromium (tests/conftest.py) and draw without
+environment map or shadows in a 640x480 viewport. Timing is never asserted as
+an absolute number; latencies are measured by ``teleop bench web``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from conftest import Viewer, wait_until
+from web.app import WebConfig, bar_segments
+from web.runner import RealTimeLoop
+
+# -- headless pieces ---------------------------------------------------------------
+
+
+def test_bar_segments_are_short_and_perpendicular_to_the_path() -> None:
+    t = np.linspace(0, 1, 20)
+    path = np.stack([0.2 + 0.3 * t, 0.4 - 0.1 * t**2], axis=1)
+    seg = bar_segments(path, 0.015, plane_y=-0.02)
+    assert seg.shape == (20, 2, 3)
+    mid = seg.mean(axis=1)
+    np.testing.assert_allclose(mid[:, [0, 2]], path, atol=1e-12)  # centred on the path
+    np.testing.assert_allclose(seg[:, :, 1], -0.02)
+    bar = seg[:, 0, [0, 2]] - seg[:, 1, [0, 2]]
+    np.testing.assert_allclose(np.linalg.norm(bar, axis=1), 0.03, rtol=1e-9)
+    tangent = np.gradient(path, axis=0)
+    cos = np.abs(np.sum(bar * tangent, axis=1)) / (np.linalg.norm(bar, axis=1) * np.linalg.norm(tangent, axis=1))
+    assert np.all(cos < 1e-9)
+
+
+def test_bar_segments_tolerate_bad_predictions() -> None:
+    path = np.array([[0.3, 0.3], [np.nan, 0.3], [0.3, np.inf], [0.3, 0.3]])
+    seg = bar_segments(path, 0.01, plane_y=0.0)
+    assert np.all(np.isfinite(seg))
+    assert bar_segments(np.zeros((0, 2)), 0.01, 0.0).shape == (1, 2, 3)
+    still = bar_segments(np.full((5, 2), 0.3), 0.01, 0.0)  # no motion: upright bars
+    np.testing.assert_allclose(still[:, 0, 2] - still[:, 1, 2], 0.02)
+
+
+def test_real_time_loop_counts_overruns_and_does_not_burst() -> None:
+    calls: list[float] = []
+
+    def slow_every_third() -> None:
+        calls.append(time.perf_counter())
+        if len(calls) % 3 == 0:
+            time.sleep(0.03)  # longer than the 0.02 s period: an overrun
+
+    loop = RealTimeLoop(slow_every_third, 0.02)
+    loop.start()
+    wait_until(lambda: loop.steps >= 12, timeout=20)
+    loop.stop()
+    st = loop.stats()
+    assert st.error is None
+    assert st.overruns >= st.steps // 3 - 1
+    assert st.overruns <= st.steps // 3 + 1
+    # After an overrun the schedule re-anchors: no two steps ever start closer
+    # than the work of one step (a burst would start them back to back).
+    gaps = np.diff(calls)
+    assert np.all(gaps > 0.005)
+
+
+def test_real_time_loop_reports_a_failing_step() -> None:
+    def boom() -> None:
+        raise RuntimeError("bad step")
+
+    loop = RealTimeLoop(boom, 0.01)
+    loop.start()
+    wait_until(lambda: not loop.running, timeout=10)
+    assert "bad step" in (loop.stats().error or "")
+
+
+def test_web_config_rejects_bad_values() -> None:
+    from teleop.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="port"):
+        WebConfig(port=70000)
+    with pytest.raises(ConfigError, match="render_hz"):
+        WebConfig(render_hz=float("nan"))
+
+
+# -- in the browser ----------------------------------------------------------------
+
+def _operator(app, open_viewer) -> Viewer:
+    v = open_viewer(app.server)
+    wait_until(lambda: app.operator_id == v.client_id, timeout=10)
+    wait_until(lambda: "/teleop/gizmo" in v.node_names(), timeout=15)
+    return v
+
+
+def _gripper(app) -> np.ndarray:
+    with app.session.lock:
+        return np.asarray(app.session.sim.gripper_xz(), dtype=float).copy()
+
+
+def _grab_point(app) -> np.ndarray:
+    """World point of the gizmo's x-z plane handle (drei PivotControls: 1.7/7 of the scale)."""
+    panel = app._panels[app.operator_id]
+    pos = np.asarray(panel.gizmo.position, dtype=float)
+    return pos + app.config.gizmo_scale * (1.7 / 7.0) * np.array([1.0, 0.0, 1.0])
+
+
+def _browser_bars(v: Viewer) -> np.ndarray:
+    arr = v.page.evaluate(
+        """() => { const r = window.__viserMutable.nodeRefFromName['/teleop/bars'];
+                   const o = r && (r.current || r); if (!o) return null; let out = null;
+                   o.traverse(c => { if (!out && c.geometry && c.geometry.attributes.instanceStart)
+                       out = Array.from(c.geometry.attributes.instanceStart.data.array); });
+                   return out; }"""
+    )
+    return np.asarray(arr if arr is not None else [], dtype=float).reshape(-1, 2, 3)
+
+
+@pytest.mark.browser
+def test_page_loads_and_scene_nodes_exist(make_app, open_viewer) -> None:
+    app = make_app()
+    v = _operator(app, open_viewer)
+    names = v.node_names()
+    assert any(n.startswith("/bodies/") for n in names), names  # mjviser's batched bodies
+    assert any(n.startswith("/fixed_bodies/") for n in names), names
+    for n in ("/teleop/bars", "/teleop/gizmo", "/teleop/slot_marker", "/teleop/probe"):
+        assert n in names
+    text = v.page.inner_text("body")
+    assert "You are the operator" in text and "k in force" in text and "Learning curve" in text
+    # The probe carries the last rendered control step: the scene is live.
+    probe = lambda: v.page.evaluate(  # noqa: E731
+        "() => { const r = window.__viserMutable.nodeRefFromName['/teleop/probe'];"
+        " return (r.current || r).position.x; }"
+    )
+    first = probe()
+    wait_until(lambda: probe() > first, timeout=10)
+
+
+@pytest.mark.browser
+def test_k_slider_changes_k_in_the_session(make_app, open_viewer) -> None:
+    app = make_app()
+    v = _operator(app, open_viewer)
+    v.page.get_by_text("k from").locator("xpath=ancestor::*[.//input][1]").locator("input").first.click()
+    v.page.get_by_role("option", name="slider").click()
+    wait_until(lambda: app._settings.k_mode == "slider", timeout=10)
+    slider = v.page.get_by_role("slider").first
+    slider.focus()
+    for _ in range(5):
+        v.page.keyboard.press("ArrowRight")
+    wait_until(lambda: math.isclose(app._settings.k, 0.55, abs_tol=1e-9), timeout=10)
+    wait_until(lambda: abs(app.session.status().k - 0.55) < 1e-9, timeout=10)
+    wait_until(lambda: "k in force: 0.55" in v.page.inner_text("body"), timeout=10)
+
+
+@pytest.mark.browser
+def test_drag_steers_the_gripper_and_release_ends_supervision(make_app, open_viewer) -> None:
+    app = make_app()
+    v = _operator(app, open_viewer)
+    op = v.client_id
+    app.on_k_mode(op, "slider")  # the callbacks' code path: k = 0, the person drives alone
+    app.on_k(op, 0.0)
+    app.on_when_released(op, "hold still")
+    start = _gripper(app)
+    goal = start + np.array([0.10, -0.08])
+    grab = _grab_point(app)
+    assert not app.mouse.active
+    v.drag_start(grab)
+    offsets = np.linspace(0, 1, 15)[1:, None] * np.array([goal[0] - start[0], 0.0, goal[1] - start[1]])
+    v.drag_path([grab + d for d in offsets])
+    wait_until(lambda: app.mouse.active, timeout=5)
+    target = app.mouse.target
+    assert target is not None
+    np.testing.assert_allclose(target, goal, atol=0.01)  # the gizmo maps to the x-z plane
+    d0 = np.linalg.norm(start - goal)
+    # Held still, the drag stays live and the arm closes in on the target.
+    wait_until(lambda: np.linalg.norm(_gripper(app) - goal) < 0.3 * d0, timeout=15)
+    assert app.mouse.active
+    assert app.session.status().supervisor_active
+    v.drag_end()
+    wait_until(lambda: not app.mouse.active, timeout=5)
+    wait_until(lambda: not app.session.status().supervisor_active, timeout=5)
+    # Between drags the gizmo follows the gripper again.
+    wait_until(
+        lambda: np.linalg.norm(np.asarray(app._panels[op].gizmo.position)[[0, 2]] - _gripper(app)) < 0.01,
+        timeout=5,
+    )
+
+
+@pytest.mark.browser
+def test_bars_are_drawn_and_move_when_the_actor_changes(make_app, open_viewer) -> None:
+    app = make_app()
+    v = _operator(app, open_viewer)
+    app.on_when_released(v.client_id, "hold still")  # the arm stands still; only the actor changes
+    wait_until(lambda: _browser_bars(v).size > 0, timeout=10)
+    bars = _browser_bars(v)
+    assert bars.shape[0] >= 5 and np.all(np.isfinite(bars))
+    before = _browser_bars(v).copy()
+    with app.session.lock:  # a different actor: +0.1 m/s in x everywhere
+        learner = app.session.learner
+        learner.actor_weights[0] += 0.1 / learner.actor_tiles.n_tilings  # 25 active tiles sum
+    wait_until(lambda: _browser_bars(v)[:, :, 0].mean() > before[:, :, 0].mean() + 0.02, timeout=10)
+
+
+@pytest.mark.browser
+def test_a_watching_browser_cannot_command(make_app, open_viewer) -> None:
+    app = make_app()
+    op = _operator(app, open_viewer)
+    watcher = open_viewer(app.server)
+    assert app.operator_id == op.client_id
+    wait_until(lambda: "Watching" in watcher.page.inner_text("body"), timeout=10)
+    assert "/teleop/gizmo" not in watcher.node_names()
+    k0 = app.session.status().k
+    settings0 = (app._settings.k, app._settings.k_mode, app._settings.slot)
+    # The controls are disabled in the page ...
+    thumb = watcher.page.locator("[role=slider]").first
+    wait_until(lambda: thumb.get_attribute("aria-disabled") == "true", timeout=10)
+    assert watcher.page.locator("[role=combobox][disabled]").count() >= 3  # dropdowns
+    # ... and a hand-made message is ignored: a slider update on the watcher's own
+    # (disabled) slider and a gizmo drag on the operator's gizmo.
+    k_uuid = app._panels[watcher.client_id].handles["k"]._impl.uuid
+    watcher.send({"type": "GuiUpdateMessage", "uuid": k_uuid, "updates": {"value": 0.93}})
+    for owner in (str(op.client_id), ""):
+        watcher.send({"type": "TransformControlsDragStartMessage", "name": "/teleop/gizmo", "owner": owner})
+        watcher.send({"type": "TransformControlsUpdateMessage", "name": "/teleop/gizmo", "owner": owner,
+                      "wxyz": [1, 0, 0, 0], "position": [0.5, 0.0, 0.5]})
+    time.sleep(0.5)
+    assert not app.mouse.active
+    assert (app._settings.k, app._settings.k_mode, app._settings.slot) == settings0
+    assert app.session.status().k == pytest.approx(k0, abs=0.2)  # only the learned schedule may move it
+    # Hand-over: the operator passes control; the watcher's controls come alive.
+    app.on_handover(op.client_id, f"browser {watcher.client_id}")
+    wait_until(lambda: app.operator_id == watcher.client_id, timeout=5)
+    wait_until(lambda: "/teleop/gizmo" in watcher.node_names(), timeout=10)
+    wait_until(lambda: "Watching" in op.page.inner_text("body"), timeout=10)
+
+
+@pytest.mark.browser
+def test_closing_the_operator_page_mid_drag_releases_the_supervisor(make_app, open_viewer) -> None:
+    # A long staleness window: only the disconnect itself can release the drag.
+    app = make_app(mouse_kwargs={"stale_after": 60.0})
+    v = _operator(app, open_viewer)
+    app.on_when_released(v.client_id, "hold still")
+    other = open_viewer(app.server)
+    grab = _grab_point(app)
+    v.drag_start(grab)
+    v.drag_path([grab + np.array([0.01 * i, 0.0, -0.01 * i]) for i in range(1, 6)])
+    wait_until(lambda: app.mouse.active, timeout=5)
+    t0 = time.monotonic()
+    v.page.close()
+    wait_until(lambda: not app.mouse.active, timeout=10)
+    print(f"released {1000 * (time.monotonic() - t0):.0f} ms after the page closed")
+    # The remaining browser becomes the operator.
+    wait_until(lambda: app.operator_id == other.client_id, timeout=5)
+
+
+@pytest.mark.browser
+def test_bad_input_from_a_browser_is_clamped_or_ignored(make_app, open_viewer) -> None:
+    app = make_app()
+    v = _operator(app, open_viewer)
+    owner = str(v.client_id)
+    x0, x1, z0, z1 = app.workspace
+    v.send({"type": "TransformControlsDragStartMessage", "name": "/teleop/gizmo", "owner": owner})
+    bad_positions = [
+        "[NaN, 0, 0.3]",
+        "[0.3, 0, Infinity]",
+        "[-Infinity, 0, 0.3]",
+        "[1e300, 0, -1e300]",  # far outside the workspace: clamped
+    ]
+    for pos in bad_positions:
+        v.page.evaluate(
+            "(o) => window.__viserMutable.sendMessage({type: 'TransformControlsUpdateMessage',"
+            f" name: '/teleop/gizmo', owner: o, wxyz: [1, 0, 0, 0], position: {pos}}})",
+            owner,
+        )
+    wait_until(lambda: app.rejected_inputs >= 3, timeout=5)
+    wait_until(lambda: app.mouse.target is not None, timeout=5)
+    target = app.mouse.target
+    assert np.all(np.isfinite(target))
+    np.testing.assert_allclose(target, [x1, z0])
+    # k from the slider's wire message: NaN, out of range, not a number.
+    k_uuid = app._panels[v.client_id].handles["k"]._impl.uuid
+    app.on_k_mode(v.client_id, "slider")
+    for value in ("NaN", "7.5", "-3", "'abc'", "Infinity"):
+        v.page.evaluate(
+            f"(u) => window.__viserMutable.sendMessage({{type: 'GuiUpdateMessage', uuid: u, updates: {{value: {value}}}}})",
+            k_uuid,
+        )
+        time.sleep(0.1)
+    time.sleep(0.3)
+    k = app.session.status().k
+    assert math.isfinite(k) and 0.0 <= k <= 1.0
+    # The same code paths, called directly, with values no widget could produce.
+    for value in (float("nan"), float("inf"), None, "x", 1e9):
+        app.on_k(v.client_id, value)
+    app.on_gizmo(v.client_id, v.client_id, "update", [float("nan")] * 3)
+    app.on_gizmo(v.client_id, v.client_id, "update", "garbage")
+    app.on_slot(v.client_id, "sideways")
+    app.on_k_mode(v.client_id, "both")
+    v.send({"type": "TransformControlsDragEndMessage", "name": "/teleop/gizmo", "owner": owner})
+    wait_until(lambda: not app.mouse.active, timeout=5)
+    steps = app.loop.steps
+    wait_until(lambda: app.loop.steps > steps + 5, timeout=10)
+    with app.session.lock:
+        data = app.session.sim.data
+        assert np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))
+    assert app.loop.stats().error is None
+    assert 0.0 <= app._settings.k <= 1.0

@@ -1,0 +1,860 @@
+"""The browser teleoperation app: a viser server around one :class:`Session`.
+
+Threads and who touches what:
+
+- the *control* thread (:class:`web.runner.RealTimeLoop`) calls ``session.step()``
+  once per control period; it is the only caller of the control step (Figure 2);
+- the *render* thread copies the MuJoCo state under ``session.lock`` and pushes
+  it to the browsers through mjviser (``ViserMujocoScene``), draws the
+  predictor's bars, keeps the gizmo on the gripper and refreshes the panels;
+- viser's callbacks (GUI and gizmo) only write the mouse inbox
+  (``MouseSupervisor``) and the session's settings (``Session.set_*``).
+
+The first browser to connect is the operator; later ones watch: their controls
+are per-client GUI elements created disabled, they get no gizmo, and every
+callback checks the sender's client id, so a watcher cannot command even by
+sending messages by hand. The operator may hand control to another browser.
+"""
+
+from __future__ import annotations
+
+import inspect
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Literal, Protocol
+
+import mujoco
+import numpy as np
+import viser
+from mjviser import ViserMujocoScene
+
+from teleop.errors import ConfigError, TeleopError
+from web.runner import LoopStats, RealTimeLoop
+
+__all__ = ["SLOTS", "TeleopApp", "WebConfig", "bar_segments", "make_session"]
+
+_log = logging.getLogger(__name__)
+
+SLOTS: tuple[str, ...] = ("upper", "middle", "lower")
+"""The board's slots, top to bottom."""
+
+_K_MODES = {"slider": "slider", "learned (visitation)": "auto"}
+_RELEASED = {"actor drives": "actor", "hold still": "hold"}
+_SLOT_COLOURS = {"upper": (230, 80, 60), "middle": (240, 170, 30), "lower": (60, 160, 230)}
+
+
+@dataclass(frozen=True)
+class WebConfig:
+    """How the browser app serves and draws."""
+
+    host: str = "127.0.0.1"
+    """Interface to bind; anything but loopback exposes the arm to the network."""
+    port: int = 8080
+    """TCP port; 0 picks a free one (see ``TeleopApp.port``)."""
+    env_map: bool = True
+    """Light the scene with an environment map (costly in software WebGL)."""
+    shadows: bool = True
+    """Let the default lights cast shadows (costly in software WebGL)."""
+    render_hz: float = 30.0
+    """Scene updates per second sent to the browsers [Hz]."""
+    bars_hz: float = 15.0
+    """Predictor-bar updates per second [Hz]."""
+    status_hz: float = 4.0
+    """Status-panel refreshes per second [Hz]."""
+    keepalive_hz: float = 5.0
+    """While a drag is held still the held target is re-sent this often [Hz], so the
+    mouse inbox's staleness timer only releases browsers that really went away."""
+    bar_half_length: float = 0.015
+    """Half the length of one predictor bar, perpendicular to the path [m]."""
+    gizmo_scale: float = 0.12
+    """Size of the drag gizmo [m]."""
+    verbose: bool = False
+    """Let viser print its own banner and connection log."""
+
+    def __post_init__(self) -> None:
+        if not (0 <= self.port <= 65535):
+            raise ConfigError(f"port must be in 0..65535, got {self.port}")
+        for name in ("render_hz", "bars_hz", "status_hz", "keepalive_hz"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 0.1 <= value <= 240):
+                raise ConfigError(f"{name} must be in [0.1, 240] Hz, got {value!r}")
+
+
+class _SessionLike(Protocol):
+    """The parts of ``teleop.session.Session`` the app uses (see the contract)."""
+
+    lock: Any
+    sim: Any
+    config: Any
+    learning_curve: list[tuple[int, float]]
+
+    def step(self) -> Any: ...
+    def reset_trial(self) -> None: ...
+    def predict(self) -> np.ndarray: ...
+    def status(self) -> Any: ...
+    def set_k_mode(self, mode: Literal["slider", "auto"]) -> None: ...
+    def set_k(self, k: float) -> None: ...
+    def set_slot(self, slot: str) -> None: ...
+    def set_learning(self, on: bool) -> None: ...
+    def set_exploration(self, on: bool) -> None: ...
+    def set_when_released(self, m: Literal["actor", "hold"]) -> None: ...
+    def save_learner(self, path: Any) -> None: ...
+    def load_learner(self, path: Any) -> None: ...
+
+
+def bar_segments(points_xz: np.ndarray, half_length: float, plane_y: float) -> np.ndarray:
+    """Short bars perpendicular to a predicted path, like the paper's Figure 4.
+
+    Args:
+        points_xz: Predicted gripper positions, shape ``(H, 2)`` [m] (x, z).
+        half_length: Half a bar's length [m].
+        plane_y: The arm plane's y coordinate [m].
+
+    Returns:
+        Segment end points, shape ``(H, 2, 3)`` [m]. Non-finite predictions give
+        zero-length bars at the origin rather than poisoning the scene.
+    """
+    p = np.asarray(points_xz, dtype=float).reshape(-1, 2)
+    n = len(p)
+    out = np.zeros((max(n, 1), 2, 3))
+    if n == 0:
+        return out
+    finite = np.all(np.isfinite(p), axis=1)
+    p = np.where(finite[:, None], p, 0.0)
+    # Tangent by central differences (one-sided at the ends); a stationary path
+    # has no direction, so its bars stand upright.
+    if n >= 2:
+        tangent = np.gradient(p, axis=0)
+    else:
+        tangent = np.zeros_like(p)
+    norm = np.linalg.norm(tangent, axis=1)
+    still = norm < 1e-9
+    tangent = np.where(still[:, None], np.array([1.0, 0.0]), tangent / np.where(still, 1.0, norm)[:, None])
+    normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
+    a = p + half_length * normal
+    b = p - half_length * normal
+    out[:, 0, 0], out[:, 0, 2] = a[:, 0], a[:, 1]
+    out[:, 1, 0], out[:, 1, 2] = b[:, 0], b[:, 1]
+    out[:, :, 1] = plane_y
+    out[~finite] = 0.0
+    return out
+
+
+def _finite_float(value: Any) -> float | None:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+def _find_named(model: mujoco.MjModel, obj: mujoco.mjtObj, words: tuple[str, ...]) -> int | None:
+    """First element of type ``obj`` whose name contains every word (case-insensitive)."""
+    count = {mujoco.mjtObj.mjOBJ_SITE: model.nsite, mujoco.mjtObj.mjOBJ_BODY: model.nbody}[obj]
+    for i in range(count):
+        name = (mujoco.mj_id2name(model, obj, i) or "").lower()
+        if all(w in name for w in words):
+            return i
+    return None
+
+
+def make_session(
+    slot: str = "upper",
+    *,
+    seed: int = 0,
+    load_learner: str | Path | None = None,
+    mouse_kwargs: dict[str, Any] | None = None,
+) -> tuple[Any, Any]:
+    """Build the session the browser drives, with a mouse supervisor.
+
+    Args:
+        slot: Target slot, one of :data:`SLOTS`.
+        seed: Master seed of the session.
+        load_learner: Optional ``.npz`` learner to start from.
+        mouse_kwargs: Extra keyword arguments of ``MouseSupervisor`` (e.g. ``stale_after``).
+
+    Returns:
+        ``(session, mouse)``: the ``teleop.session.Session`` and its ``MouseSupervisor``.
+
+    Raises:
+        ConfigError: An unknown slot.
+    """
+    if slot not in SLOTS:
+        raise ConfigError(f"unknown slot {slot!r}; allowed: {', '.join(SLOTS)}")
+    from teleop.session import Session, SessionConfig
+    from teleop.sim import SimConfig
+    from teleop.supervisors import MouseSupervisor
+
+    sim_config = SimConfig()
+    kwargs: dict[str, Any] = {"max_speed": float(sim_config.max_speed)}
+    if "workspace" in inspect.signature(MouseSupervisor).parameters:
+        kwargs["workspace"] = tuple(float(v) for v in sim_config.workspace)
+    kwargs.update(mouse_kwargs or {})
+    mouse = MouseSupervisor(**kwargs)
+    session = Session(SessionConfig(slot=slot, seed=seed), supervisor=mouse)
+    if load_learner is not None:
+        session.load_learner(load_learner)
+    return session, mouse
+
+
+@dataclass
+class _Settings:
+    """The person's settings as last chosen (the app's copy, to fill new panels)."""
+
+    k: float = 0.5
+    k_mode: str = "auto"
+    slot: str = "upper"
+    when_released: str = "actor"
+    learning: bool = True
+    exploration: bool = True
+    grip: bool = False
+
+
+@dataclass
+class _Panel:
+    """One browser's controls (client-scoped GUI) and, for the operator, its gizmo."""
+
+    client: viser.ClientHandle
+    inputs: list[Any] = field(default_factory=list)
+    handles: dict[str, Any] = field(default_factory=dict)
+    gizmo: Any = None
+    dragging: bool = False
+    last_target: np.ndarray | None = None
+    last_keepalive: float = 0.0
+
+
+class TeleopApp:
+    """The viser server, its panels and its threads around one session.
+
+    Args:
+        session: A ``teleop.session.Session`` (or anything with its interface).
+        mouse: The ``MouseSupervisor`` the session was built with.
+        config: Serving and drawing settings.
+    """
+
+    def __init__(self, session: _SessionLike, mouse: Any, config: WebConfig = WebConfig()) -> None:
+        self.session = session
+        self.mouse = mouse
+        self.config = config
+        sim_config = session.sim.config
+        self.workspace = tuple(float(v) for v in sim_config.workspace)
+        self.loop = RealTimeLoop(session.step, float(sim_config.control_dt))
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._lock = threading.RLock()  # panels, operator, settings
+        self._panels: dict[int, _Panel] = {}
+        self._operator: int | None = None
+        self._settings = self._initial_settings()
+        self.rejected_inputs = 0
+        """Bad values from browsers that were ignored (NaN, inf, wrong type)."""
+        self.render_times: list[float] = []
+        """Durations of the last scene updates [s] (bounded), for the benchmark."""
+
+        model = session.sim.model
+        self._grip_site = _find_named(model, mujoco.mjtObj.mjOBJ_SITE, ("grip",))
+        if self._grip_site is None:
+            self._grip_site = _find_named(model, mujoco.mjtObj.mjOBJ_SITE, ("tcp",))
+        with session.lock:
+            data = session.sim.data
+            self.plane_y = float(data.site_xpos[self._grip_site][1]) if self._grip_site is not None else 0.0
+            self._slot_xyz = self._slot_positions(model, data)
+
+        self.server = viser.ViserServer(host=config.host, port=config.port, verbose=config.verbose)
+        self.server.gui.configure_theme(control_width="medium", show_share_button=False, brand_color=(40, 90, 170))
+        self.server.gui.main_panel.dock_right()
+        self.server.gui.set_panel_label("teleop")
+        self.scene = ViserMujocoScene(self.server, model, num_envs=1)
+        # The gizmo, bars and slot marker live in world coordinates; mjviser's
+        # tracking would shift the whole scene under them.
+        self.scene.camera_tracking_enabled = False
+        if not config.env_map:
+            self.server.scene.configure_environment_map(None)
+        self.server.scene.configure_default_lights(True, cast_shadow=config.shadows)
+        self._set_initial_camera()
+        self._build_scene_overlays()
+        self._build_shared_gui()
+        self.server.on_client_connect(self._on_connect)
+        self.server.on_client_disconnect(self._on_disconnect)
+
+    # -- lifecycle -----------------------------------------------------------
+    @property
+    def port(self) -> int:
+        """The TCP port actually bound."""
+        return int(self.server.get_port())
+
+    @property
+    def url(self) -> str:
+        """Where a browser should go."""
+        host = self.config.host
+        shown = "127.0.0.1" if host in ("", "0.0.0.0") else host
+        return f"http://{shown}:{self.port}"
+
+    def start(self) -> None:
+        """Start the control loop and the render thread."""
+        self.loop.start()
+        t = threading.Thread(target=self._render_loop, name="teleop-render", daemon=True)
+        t.start()
+        self._threads.append(t)
+
+    def stop(self) -> None:
+        """Stop the threads and the server; saves nothing."""
+        self._stop.set()
+        self.loop.stop()
+        for t in self._threads:
+            t.join(2.0)
+        self.mouse.end_drag(None)
+        self.server.stop()
+
+    @property
+    def operator_id(self) -> int | None:
+        """Client id of the browser in control, or None."""
+        with self._lock:
+            return self._operator
+
+    def stats(self) -> LoopStats:
+        """The control loop's counters."""
+        return self.loop.stats()
+
+    # -- construction helpers --------------------------------------------------
+    def _initial_settings(self) -> _Settings:
+        cfg = self.session.config
+        k_cfg = getattr(cfg, "k", "auto")
+        k_mode = "auto" if k_cfg == "auto" else "slider"
+        k = 0.5 if k_cfg == "auto" else float(np.clip(float(k_cfg), 0.0, 1.0))
+        return _Settings(
+            k=k,
+            k_mode=k_mode,
+            slot=str(getattr(cfg, "slot", "upper")),
+            when_released=str(getattr(cfg, "when_released", "actor")),
+            learning=bool(getattr(cfg, "learning", True)),
+            exploration=bool(getattr(cfg, "exploration", True)),
+        )
+
+    @staticmethod
+    def _slot_positions(model: mujoco.MjModel, data: mujoco.MjData) -> dict[str, np.ndarray]:
+        """World position of each slot's mouth, from sites or bodies named after it [m]."""
+        out: dict[str, np.ndarray] = {}
+        for slot in SLOTS:
+            i = _find_named(model, mujoco.mjtObj.mjOBJ_SITE, ("slot", slot))
+            if i is None:
+                i = _find_named(model, mujoco.mjtObj.mjOBJ_SITE, (slot,))
+            if i is not None:
+                out[slot] = data.site_xpos[i].copy()
+                continue
+            j = _find_named(model, mujoco.mjtObj.mjOBJ_BODY, ("slot", slot))
+            if j is not None:
+                out[slot] = data.xpos[j].copy()
+        return out
+
+    def _set_initial_camera(self) -> None:
+        x0, x1, z0, z1 = self.workspace
+        centre = np.array([(x0 + x1) / 2, self.plane_y, (z0 + z1) / 2])
+        span = max(x1 - x0, z1 - z0)
+        # Looking along +y at the arm's plane, a little from above and the side,
+        # so the x-z gizmo is seen face-on and drags map cleanly to the plane.
+        self.server.initial_camera.look_at = centre
+        self.server.initial_camera.position = centre + np.array([0.25 * span, -1.7 * span, 0.35 * span])
+        self.server.initial_camera.up = (0.0, 0.0, 1.0)
+
+    def _build_scene_overlays(self) -> None:
+        sc = self.server.scene
+        h = 20
+        self.bars = sc.add_line_segments(
+            "/teleop/bars",
+            points=bar_segments(np.zeros((h, 2)), self.config.bar_half_length, self.plane_y),
+            colors=(255, 120, 0),
+            thickness=0.004,
+        )
+        self.target_marker = sc.add_icosphere(
+            "/teleop/target", radius=0.012, color=(255, 60, 160), visible=False
+        )
+        self.slot_marker = sc.add_arrows(
+            "/teleop/slot_marker",
+            points=np.zeros((1, 2, 3)),
+            colors=(230, 80, 60),
+            shaft_radius=0.006,
+            head_radius=0.014,
+            head_length=0.025,
+            visible=False,
+        )
+        self.slot_label = sc.add_label("/teleop/slot_marker/label", "target slot", visible=False)
+        # Invisible probe whose x is the last rendered control step, sent in the
+        # same atomic batch as the arm's pose: lets a page measure step->screen latency.
+        self.clock_probe = sc.add_frame("/teleop/probe", show_axes=False, visible=False)
+        self._place_slot_marker(self._settings.slot)
+
+    def _place_slot_marker(self, slot: str) -> None:
+        xyz = self._slot_xyz.get(slot)
+        if xyz is None:
+            self.slot_marker.visible = False
+            self.slot_label.visible = False
+            return
+        # An arrow just in front of the arm's plane (towards the camera), pointing
+        # down at the slot's mouth from the side the arm approaches (smaller x).
+        tip = np.array([xyz[0] - 0.015, self.plane_y - 0.06, xyz[2] + 0.01])
+        tail = tip + np.array([-0.07, 0.0, 0.045])
+        self.slot_marker.points = np.array([[tail, tip]])
+        self.slot_marker.colors = np.array([_SLOT_COLOURS[slot]] * 2, dtype=np.uint8)[None]
+        self.slot_marker.visible = True
+        self.slot_label.position = tail + np.array([0.0, 0.0, 0.015])
+        self.slot_label.text = f"target: {slot}"
+        self.slot_label.visible = True
+
+    def _build_shared_gui(self) -> None:
+        gui = self.server.gui
+        self.status_md = gui.add_markdown("Starting…", order=0)
+        self.curve = gui.add_uplot(
+            data=(np.zeros(0), np.zeros(0)),
+            series=(
+                {"label": "trial"},
+                {"label": "time to insert [s]", "stroke": "#2866c4", "width": 2, "points": {"show": True, "size": 4}},
+            ),
+            scales={"x": {"time": False}, "y": {"auto": True}},
+            title="Learning curve",
+            aspect=1.6,
+            order=1000,
+        )
+        self._curve_len = -1
+
+    # -- per-browser panels ------------------------------------------------------
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            panel = self._build_panel(client)
+            self._panels[client.client_id] = panel
+            if self._operator is None:
+                self._set_operator_locked(client.client_id)
+            else:
+                self._apply_roles_locked()
+        _log.info("browser %d connected (operator: %s)", client.client_id, self._operator)
+
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        cid = client.client_id
+        # Release first: a browser closed mid-drag must not keep steering.
+        self.mouse.end_drag(cid)
+        with self._lock:
+            panel = self._panels.pop(cid, None)
+            if panel is not None:
+                panel.dragging = False
+            if self._operator == cid:
+                self._operator = None
+                if self._panels:
+                    self._set_operator_locked(min(self._panels))
+            self._apply_roles_locked()
+        _log.info("browser %d disconnected (operator: %s)", cid, self._operator)
+
+    def _build_panel(self, client: viser.ClientHandle) -> _Panel:
+        gui = client.gui
+        s = self._settings
+        p = _Panel(client=client)
+        hd = p.handles
+        hd["role"] = gui.add_markdown("", order=1)
+        with gui.add_folder("Supervise", order=10):
+            hd["grip"] = gui.add_button(self._grip_label(s.grip), hint="Toggle the gripper (hotkey G)")
+            hd["released"] = gui.add_dropdown(
+                "When released",
+                tuple(_RELEASED),
+                initial_value=_key_for(_RELEASED, s.when_released),
+                hint="Who drives while you are not dragging",
+            )
+        with gui.add_folder("Gain k", order=20):
+            hd["k_mode"] = gui.add_dropdown(
+                "k from", tuple(_K_MODES), initial_value=_key_for(_K_MODES, s.k_mode),
+                hint="Slider, or the learned visitation-histogram schedule (section 3.1)",
+            )
+            hd["k"] = gui.add_slider("k (slider)", min=0.0, max=1.0, step=0.01, initial_value=s.k,
+                                     hint="0: you drive; 1: the actor drives")
+        with gui.add_folder("Task", order=30):
+            hd["slot"] = gui.add_dropdown("Target slot", SLOTS, initial_value=s.slot,
+                                          hint="Hidden from the actor")
+            hd["reset"] = gui.add_button("Reset trial", hint="Hotkey R")
+            hd["learning"] = gui.add_checkbox("Learning", initial_value=s.learning)
+            hd["exploration"] = gui.add_checkbox("Exploration", initial_value=s.exploration)
+        with gui.add_folder("Learner", order=40, expand_by_default=False):
+            hd["path"] = gui.add_text("File", initial_value="learner.npz")
+            hd["save"] = gui.add_button("Save learner")
+            hd["load"] = gui.add_button("Load learner")
+        with gui.add_folder("Operator", order=50, expand_by_default=False):
+            hd["handover_to"] = gui.add_dropdown("Hand over to", ("-",), initial_value="-")
+            hd["handover"] = gui.add_button("Hand over")
+        hd["cmd_grip"] = gui.add_command("Toggle grip", hotkey="G", description="Open/close the gripper")
+        hd["cmd_reset"] = gui.add_command("Reset trial", hotkey="R")
+        p.inputs = [hd[n] for n in ("grip", "released", "k_mode", "k", "slot", "reset", "learning",
+                                    "exploration", "path", "save", "load", "handover_to", "handover",
+                                    "cmd_grip", "cmd_reset")]
+        cid = client.client_id
+
+        def op(fn: Callable[[Any], None]) -> Callable[[Any], Any]:
+            """Run ``fn`` only for the operator's own input events (not server-side syncs)."""
+
+            async def cb(event: Any) -> None:
+                if event.client_id is None:
+                    return  # our own server-side sync of a panel
+                if event.client_id != self.operator_id:
+                    # A watcher's input got through (viser leaves some number boxes
+                    # enabled): ignore it and put its panel back to the settings.
+                    _log.info("ignored an input from watching browser %s", event.client_id)
+                    self._sync_panels(None)
+                    return
+                fn(event)
+
+            return cb
+
+        hd["grip"].on_click(op(lambda e: self.on_grip_toggle(cid)))
+        hd["cmd_grip"].on_trigger(op(lambda e: self.on_grip_toggle(cid)))
+        hd["released"].on_update(op(lambda e: self.on_when_released(cid, e.target.value)))
+        hd["k_mode"].on_update(op(lambda e: self.on_k_mode(cid, e.target.value)))
+        hd["k"].on_update(op(lambda e: self.on_k(cid, e.target.value)))
+        hd["slot"].on_update(op(lambda e: self.on_slot(cid, e.target.value)))
+        hd["reset"].on_click(op(lambda e: self.on_reset(cid)))
+        hd["cmd_reset"].on_trigger(op(lambda e: self.on_reset(cid)))
+        hd["learning"].on_update(op(lambda e: self.on_learning(cid, e.target.value)))
+        hd["exploration"].on_update(op(lambda e: self.on_exploration(cid, e.target.value)))
+
+        def file_op(kind: str) -> Callable[[Any], None]:
+            def cb(event: Any) -> None:  # plain def: file I/O runs in viser's thread pool
+                if event.client_id is None or event.client_id != self.operator_id:
+                    return
+                self.on_learner_file(cid, kind, str(hd["path"].value))
+
+            return cb
+
+        hd["save"].on_click(file_op("save"))
+        hd["load"].on_click(file_op("load"))
+        hd["handover"].on_click(op(lambda e: self.on_handover(cid, str(hd["handover_to"].value))))
+        return p
+
+    @staticmethod
+    def _grip_label(closed: bool) -> str:
+        return "Open gripper  [G]" if closed else "Close gripper  [G]"
+
+    def _set_operator_locked(self, cid: int) -> None:
+        """Give control to browser ``cid`` (caller holds ``self._lock``)."""
+        old = self._operator
+        if old is not None and old != cid:
+            self.mouse.end_drag(old)
+        self._operator = cid
+        self._apply_roles_locked()
+
+    def _apply_roles_locked(self) -> None:
+        """Enable the operator's inputs and gizmo; disable everybody else's."""
+        ids = sorted(self._panels)
+        for cid, panel in self._panels.items():
+            is_op = cid == self._operator
+            for h in panel.inputs:
+                h.disabled = not is_op
+            others = tuple(f"browser {i}" for i in ids if i != cid) or ("-",)
+            panel.handles["handover_to"].options = others
+            if is_op:
+                panel.handles["role"].content = "**You are the operator.** Drag the gizmo to steer the gripper."
+                if panel.gizmo is None:
+                    panel.gizmo = self._add_gizmo(panel)
+            else:
+                who = "nobody" if self._operator is None else f"browser {self._operator}"
+                panel.handles["role"].content = f"*Watching* — the operator is {who}."
+                if panel.gizmo is not None:
+                    panel.dragging = False
+                    panel.gizmo.remove()
+                    panel.gizmo = None
+
+    def _add_gizmo(self, panel: _Panel) -> Any:
+        xz = self._gripper_xz()
+        g = panel.client.scene.add_transform_controls(
+            "/teleop/gizmo",
+            scale=self.config.gizmo_scale,
+            active_axes=(True, False, True),
+            disable_rotations=True,
+            depth_test=False,
+            position=(xz[0], self.plane_y, xz[1]),
+        )
+        cid = panel.client.client_id
+
+        @g.on_update
+        async def _(event: viser.TransformControlsEvent) -> None:  # async: keeps drag order
+            self.on_gizmo(cid, event.client_id, event.phase, event.target.position)
+
+        return g
+
+    # -- input handlers: they write only the mouse inbox and session settings ---
+    def on_gizmo(self, panel_id: int, client_id: int | None, phase: str, position: Any) -> None:
+        """A gizmo event from browser ``client_id`` on ``panel_id``'s gizmo.
+
+        Args:
+            panel_id: The browser whose gizmo moved.
+            client_id: The browser that sent the event.
+            phase: ``"start"``, ``"update"`` or ``"end"``.
+            position: New gizmo position, shape ``(3,)`` [m].
+        """
+        with self._lock:
+            panel = self._panels.get(panel_id)
+            if panel is None or client_id != panel_id or panel_id != self._operator:
+                return
+            if phase == "end":
+                panel.dragging = False
+                self.mouse.end_drag(client_id)
+                return
+            xz = self._checked_xz(position)
+            if phase == "start":
+                panel.dragging = True
+                self.mouse.begin_drag(client_id)
+            if xz is not None and panel.dragging:
+                panel.last_target = xz
+                panel.last_keepalive = time.monotonic()
+                self.mouse.set_target(xz, client_id=client_id)
+
+    def _checked_xz(self, position: Any) -> np.ndarray | None:
+        """(x, z) of a gizmo position if finite, clamped to the workspace; else None (logged)."""
+        try:
+            p = np.asarray(position, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            p = np.array([np.nan])
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            self.rejected_inputs += 1
+            _log.warning("ignored a gizmo position that is not three finite numbers: %r", position)
+            return None
+        x0, x1, z0, z1 = self.workspace
+        xz = np.array([min(max(p[0], x0), x1), min(max(p[2], z0), z1)])
+        if xz[0] != p[0] or xz[1] != p[2]:
+            _log.info("gizmo target (%.3f, %.3f) clamped to the workspace: (%.3f, %.3f)", p[0], p[2], *xz)
+        return xz
+
+    def on_k(self, client_id: int, value: Any) -> None:
+        """The k slider moved (value in [0, 1]; anything else is clamped or ignored)."""
+        v = _finite_float(value)
+        if v is None:
+            self.rejected_inputs += 1
+            _log.warning("ignored a k that is not a finite number: %r", value)
+            return
+        if not 0.0 <= v <= 1.0:
+            _log.info("k %r clamped to [0, 1]", v)
+            v = min(max(v, 0.0), 1.0)
+        with self._lock:
+            self._settings.k = v
+        self.session.set_k(v)
+        self._sync_panels(client_id)
+
+    def on_k_mode(self, client_id: int, label: Any) -> None:
+        """Choose the slider or the learned schedule."""
+        mode = _K_MODES.get(str(label))
+        if mode is None:
+            self._reject("k mode", label)
+            return
+        with self._lock:
+            self._settings.k_mode = mode
+        self.session.set_k_mode(mode)  # type: ignore[arg-type]
+        self._sync_panels(client_id)
+
+    def on_slot(self, client_id: int, slot: Any) -> None:
+        """The person chose a target slot (hidden from the actor)."""
+        if slot not in SLOTS:
+            self._reject("slot", slot)
+            return
+        with self._lock:
+            self._settings.slot = str(slot)
+        self.session.set_slot(str(slot))
+        self._place_slot_marker(str(slot))
+        self._sync_panels(client_id)
+
+    def on_when_released(self, client_id: int, label: Any) -> None:
+        """Actor drives or hold still when the mouse is released."""
+        mode = _RELEASED.get(str(label))
+        if mode is None:
+            self._reject("when-released mode", label)
+            return
+        with self._lock:
+            self._settings.when_released = mode
+        self.session.set_when_released(mode)  # type: ignore[arg-type]
+        self._sync_panels(client_id)
+
+    def on_learning(self, client_id: int, on: Any) -> None:
+        """Learning on or off."""
+        with self._lock:
+            self._settings.learning = bool(on)
+        self.session.set_learning(bool(on))
+        self._sync_panels(client_id)
+
+    def on_exploration(self, client_id: int, on: Any) -> None:
+        """Exploration on or off."""
+        with self._lock:
+            self._settings.exploration = bool(on)
+        self.session.set_exploration(bool(on))
+        self._sync_panels(client_id)
+
+    def on_grip_toggle(self, client_id: int) -> None:
+        """Open or close the gripper."""
+        with self._lock:
+            self._settings.grip = not self._settings.grip
+            closed = self._settings.grip
+        self.mouse.set_grip(closed)
+        self._sync_panels(None)
+
+    def on_reset(self, client_id: int) -> None:
+        """Start a new trial."""
+        with self.session.lock:
+            self.session.reset_trial()
+
+    def on_learner_file(self, client_id: int, kind: str, path: str) -> None:
+        """Save or load the learner; a user error becomes a notification, not a traceback."""
+        client = self._panels.get(client_id)
+        try:
+            if not path.strip():
+                raise ConfigError("give a file name for the learner, e.g. learner.npz")
+            if kind == "save":
+                self.session.save_learner(Path(path))
+            else:
+                self.session.load_learner(Path(path))
+            title, body, colour = f"Learner {kind}d", path, "green"
+        except (TeleopError, OSError, ValueError) as exc:
+            _log.warning("learner %s failed: %s", kind, exc)
+            title, body, colour = f"Could not {kind} the learner", str(exc), "red"
+        if client is not None:
+            client.client.add_notification(title, body, auto_close_seconds=5.0, color=colour)
+
+    def on_handover(self, client_id: int, label: str) -> None:
+        """The operator hands control to ``"browser <id>"``."""
+        try:
+            target = int(label.rsplit(" ", 1)[-1])
+        except ValueError:
+            return
+        with self._lock:
+            if client_id != self._operator or target not in self._panels:
+                return
+            panel = self._panels.get(client_id)
+            if panel is not None:
+                panel.dragging = False
+            self._set_operator_locked(target)
+
+    def _reject(self, what: str, value: Any) -> None:
+        self.rejected_inputs += 1
+        _log.warning("ignored an unknown %s from a browser: %r", what, value)
+
+    def _sync_panels(self, source: int | None) -> None:
+        """Show the current settings in every panel but the one they came from."""
+        with self._lock:
+            s = self._settings
+            for cid, panel in self._panels.items():
+                hd = panel.handles
+                hd["grip"].label = self._grip_label(s.grip)
+                if cid == source:
+                    continue
+                hd["k"].value = s.k
+                hd["k_mode"].value = _key_for(_K_MODES, s.k_mode)
+                hd["slot"].value = s.slot
+                hd["released"].value = _key_for(_RELEASED, s.when_released)
+                hd["learning"].value = s.learning
+                hd["exploration"].value = s.exploration
+
+    # -- render thread -------------------------------------------------------------
+    def _gripper_xz(self) -> np.ndarray:
+        with self.session.lock:
+            return np.asarray(self.session.sim.gripper_xz(), dtype=float).copy()
+
+    def _render_loop(self) -> None:
+        period = 1.0 / self.config.render_hz
+        bars_every = max(1, round(self.config.render_hz / self.config.bars_hz))
+        status_every = max(1, round(self.config.render_hz / self.config.status_hz))
+        frame = 0
+        next_t = time.perf_counter()
+        while not self._stop.is_set():
+            try:
+                self._render_frame(frame % bars_every == 0, frame % status_every == 0)
+            except Exception:  # keep drawing; a broken frame must not freeze the page
+                _log.exception("render frame failed")
+            frame += 1
+            next_t += period
+            delay = next_t - time.perf_counter()
+            if delay < 0:
+                next_t = time.perf_counter()
+            else:
+                self._stop.wait(delay)
+
+    def _render_frame(self, do_bars: bool, do_status: bool) -> None:
+        t0 = time.perf_counter()
+        s = self.session
+        with s.lock:  # copy only; drawing happens outside the lock
+            data = s.sim.data
+            xpos = data.xpos.copy()
+            xmat = data.xmat.copy()
+            mocap_pos = data.mocap_pos.copy()
+            mocap_quat = data.mocap_quat.copy()
+            gripper = np.asarray(s.sim.gripper_xz(), dtype=float).copy()
+            step = self.loop.steps
+            bars = np.asarray(s.predict(), dtype=float) if do_bars else None
+        active = bool(self.mouse.active)
+        target = self.mouse.target
+        with self.server.atomic():
+            self.scene.update_from_arrays(
+                xpos[None], xmat.reshape(1, -1, 3, 3), mocap_pos[None], mocap_quat[None]
+            )
+            self.clock_probe.position = (float(step), 0.0, 0.0)
+            if bars is not None:
+                self.bars.points = bar_segments(bars, self.config.bar_half_length, self.plane_y - 0.02)
+            if active and target is not None:
+                self.target_marker.position = (float(target[0]), self.plane_y, float(target[1]))
+            self.target_marker.visible = active
+        self._update_gizmos(gripper)
+        if do_status:
+            self._update_status(active)
+        self.render_times.append(time.perf_counter() - t0)
+        if len(self.render_times) > 2000:
+            del self.render_times[:1000]
+
+    def _update_gizmos(self, gripper: np.ndarray) -> None:
+        now = time.monotonic()
+        with self._lock:
+            for cid, panel in self._panels.items():
+                g = panel.gizmo
+                if g is None:
+                    continue
+                if panel.dragging:
+                    # The person holds the button still: nothing arrives from the
+                    # browser, yet the drag is live. Re-send the held target so the
+                    # inbox's staleness only catches browsers that are gone.
+                    if panel.last_target is not None and now - panel.last_keepalive > 1.0 / self.config.keepalive_hz:
+                        panel.last_keepalive = now
+                        if cid in self.server.get_clients():
+                            self.mouse.set_target(panel.last_target, client_id=cid)
+                    continue
+                # Between drags the gizmo sits on the gripper, so the next drag
+                # starts where the arm is.
+                want = np.array([gripper[0], self.plane_y, gripper[1]])
+                if np.all(np.isfinite(want)) and np.max(np.abs(np.asarray(g.position) - want)) > 5e-4:
+                    g.position = want
+
+    def _update_status(self, active: bool) -> None:
+        st = self.session.status()
+        loop = self.loop.stats()
+        trial = getattr(st, "trial", "?")
+        t = _finite_float(getattr(st, "t", float("nan")))
+        k = _finite_float(getattr(st, "k", float("nan")))
+        share = _finite_float(getattr(st, "supervisor_share", float("nan")))
+        outcomes = getattr(st, "outcomes", None) or getattr(st, "last_outcomes", ()) or ()
+        with self._lock:
+            mode = "slider" if self._settings.k_mode == "slider" else "learned"
+            slot = self._settings.slot
+        sup = "**active** (dragging)" if active else "inactive"
+        lines = [
+            f"**Trial {trial}** · {t:.1f} s · target **{slot}**" if t is not None else f"**Trial {trial}**",
+            f"k in force: **{k:.2f}** ({mode})" if k is not None else f"k in force: ? ({mode})",
+            f"Supervisor: {sup}" + (f" · share {100 * share:.0f} %" if share is not None else ""),
+            "Last outcomes: " + (", ".join(str(o) for o in list(outcomes)[-5:]) or "—"),
+            f"Overruns: {loop.overruns} of {loop.steps} steps ({100 * loop.overrun_fraction:.1f} %)",
+        ]
+        if loop.error:
+            lines.append(f"**Control loop stopped:** {loop.error}")
+        self.status_md.content = "  \n".join(lines)
+        curve = list(getattr(self.session, "learning_curve", []) or [])
+        if len(curve) != self._curve_len:
+            self._curve_len = len(curve)
+            arr = np.asarray(curve, dtype=float).reshape(-1, 2)
+            self.curve.data = (arr[:, 0], arr[:, 1])
+
+
+def _key_for(table: dict[str, str], value: str) -> str:
+    for k, v in table.items():
+        if v == value:
+            return k
+    return next(iter(table))

@@ -1,0 +1,160 @@
+"""A real-time loop: one control step per control period, paced against the wall clock.
+
+The browser app runs the session's control step (``Session.step``, Figure 2) in
+this loop's own thread, so GUI callbacks never step the simulation and a slow
+browser never slows the arm. A step that finishes after its period's deadline
+is an *overrun*; the loop then re-anchors its schedule to now instead of
+bursting to catch up (a person steering the arm wants the present, not a
+fast-forward of the past).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+from typing import Callable
+
+from teleop.errors import ConfigError
+
+__all__ = ["LoopStats", "RealTimeLoop"]
+
+_log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class LoopStats:
+    """What the loop has done so far."""
+
+    steps: int
+    """Control steps run."""
+    overruns: int
+    """Steps that finished after their period's deadline."""
+    elapsed: float
+    """Wall-clock time since the loop started [s]."""
+    mean_step_time: float
+    """Mean time spent inside one control step [s]."""
+    max_step_time: float
+    """Longest single control step [s]."""
+    max_lateness: float
+    """Worst finish time past a period's deadline [s] (0 when never late)."""
+    error: str | None
+    """The exception that stopped the loop, if any (one line)."""
+
+    @property
+    def overrun_fraction(self) -> float:
+        """Overruns per control step, in [0, 1]."""
+        return self.overruns / self.steps if self.steps else 0.0
+
+
+class RealTimeLoop:
+    """Calls ``step()`` once per ``period`` in a daemon thread.
+
+    Args:
+        step: The control step; called with no arguments from the loop thread.
+        period: Control period [s], e.g. ``SimConfig.control_dt``.
+        clock: Monotonic clock [s]; injectable for tests.
+        history: How many (step index, wall time) pairs to keep for latency
+            measurements.
+    """
+
+    def __init__(
+        self,
+        step: Callable[[], object],
+        period: float,
+        *,
+        clock: Callable[[], float] = time.perf_counter,
+        history: int = 20000,
+    ) -> None:
+        if not (period > 0 and period < 10):
+            raise ConfigError(f"control period must be in (0, 10) s, got {period!r}")
+        self._step = step
+        self.period = float(period)
+        self._clock = clock
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._lock = threading.Lock()
+        self._steps = 0
+        self._overruns = 0
+        self._busy = 0.0
+        self._max_busy = 0.0
+        self._max_late = 0.0
+        self._t_start: float | None = None
+        self._error: str | None = None
+        self.paused = False
+        """While True the loop keeps time but does not step (nothing is counted)."""
+        self.step_times: deque[tuple[int, float]] = deque(maxlen=history)
+        """(step index, ``time.time()`` when that step finished) for latency probes."""
+
+    @property
+    def steps(self) -> int:
+        """Control steps completed so far."""
+        return self._steps
+
+    @property
+    def running(self) -> bool:
+        """True while the loop thread is alive."""
+        return self._thread is not None and self._thread.is_alive()
+
+    def start(self) -> None:
+        """Start the loop thread (idempotent)."""
+        if self.running:
+            return
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="teleop-control", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 2.0) -> None:
+        """Ask the loop to stop after the current step and wait for it [s]."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+
+    def stats(self) -> LoopStats:
+        """A snapshot of the counters."""
+        with self._lock:
+            n = self._steps
+            elapsed = 0.0 if self._t_start is None else self._clock() - self._t_start
+            return LoopStats(
+                steps=n,
+                overruns=self._overruns,
+                elapsed=elapsed,
+                mean_step_time=self._busy / n if n else 0.0,
+                max_step_time=self._max_busy,
+                max_lateness=self._max_late,
+                error=self._error,
+            )
+
+    def _run(self) -> None:
+        clock = self._clock
+        self._t_start = clock()
+        deadline = self._t_start + self.period
+        while not self._stop.is_set():
+            if self.paused:
+                self._stop.wait(self.period)
+                deadline = clock() + self.period
+                continue
+            t0 = clock()
+            try:
+                self._step()
+            except Exception as exc:  # a bug in the step: stop, keep the message for the UI
+                _log.exception("control step failed; the real-time loop stops")
+                with self._lock:
+                    self._error = f"{type(exc).__name__}: {exc}"
+                return
+            t1 = clock()
+            with self._lock:
+                self._steps += 1
+                self._busy += t1 - t0
+                self._max_busy = max(self._max_busy, t1 - t0)
+                if t1 > deadline:
+                    self._overruns += 1
+                    self._max_late = max(self._max_late, t1 - deadline)
+            self.step_times.append((self._steps, time.time()))
+            if t1 > deadline:
+                deadline = t1  # re-anchor: never burst to catch up
+            else:
+                self._stop.wait(deadline - t1)
+            deadline += self.period
