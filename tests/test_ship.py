@@ -152,6 +152,10 @@ def test_eq2_ascends_the_error_surface_early() -> None:
     eq2 = np.array([ship.run_case(cfg, "eq2", r, 30, 0).time_s for r in range(3)])
     assert sac[:, 0].tolist() == eq2[:, 0].tolist() == [1111.0] * 3  # same first trial
     assert eq2[:, 10:30].mean() > sac[:, 10:30].mean() + 200.0
+    # The supervised error itself: Eq. 1 shrinks it, Eq. 2 makes it grow.
+    e1 = ship.supervisory_error_deg(cfg, "sac", 10, 2, 0)
+    e2 = ship.supervisory_error_deg(cfg, "eq2", 10, 2, 0)
+    assert e1 < 5.0 < 30.0 < e2
 
 
 def test_parse_cases_validates() -> None:

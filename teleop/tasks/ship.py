@@ -45,12 +45,12 @@ from teleop.tasks import ship_kernel, zermelo
 
 __all__ = [
     "CASES",
-    "INTERPRETATIONS",
     "ExperimentResult",
     "RunResult",
     "ShipCase",
     "ShipConfig",
     "cli_main",
+    "interpretations",
     "parse_cases",
     "plot_figure3",
     "results_dict",
@@ -58,6 +58,7 @@ __all__ = [
     "run_experiment",
     "run_reference",
     "supervisor_heading",
+    "supervisory_error_deg",
     "supervisor_rollout",
 ]
 
@@ -174,48 +175,60 @@ CASES: dict[str, ShipCase] = {
 }
 """The experiment's cases, by name."""
 
-INTERPRETATIONS: tuple[str, ...] = (
-    "Heading phi is the action, in radians from +x counter-clockwise; 'steer left' is phi = pi "
-    "(actor weights all pi/25).",
-    "The supervisor's heading atan2(-y, -x) is taken on the branch nearest the actor's heading "
-    "(a_S = a_A + wrap(atan2(-y, -x) - a_A) to [-pi, pi)), so a_S - a_A and the blend "
-    "k(a_A + a_E) + (1 - k)a_S are angles on the circle, not across the +-pi cut. The supervisor "
-    "alone (for its 1111 s) uses atan2 directly.",
-    "One decision = one step of Figure 2: choose the heading, integrate Eq. 3 for 25 Euler steps "
-    "of 1 s (stopping at the step that enters the goal disc), reward = -(seconds elapsed), then update.",
-    "The goal is reached when x^2 + y^2 <= 0.1^2 after an Euler step.",
-    "The tiled region is x in [-2, 10] km, y in [-3, 3] km (the supervisor from any seed start "
-    "stays within x in [-1.27, 8.28], y in [-2, 2]; the optimal path peaks at y = 1.0). A ship "
-    "that leaves it fails the trial at once and receives the reward it would have collected by "
-    "drifting until the cap, -(cap - t), so every failed trial has return -cap and leaving early "
-    "is never cheaper than trying.",
-    "Trials are capped at 3000 s (120 decisions; the slowest supervised seed trial takes 1936 s). "
-    "A trial that reaches the cap fails; its last transition is terminal (V(s') = 0).",
-    "A failed trial's time to goal is recorded as the cap (3000 s) with success False.",
-    "k is computed at each decision state; 'visited' tiles are the tiles active at the decision "
-    "states of the trial (each gets +0.0008 once at the trial's end); every histogram weight "
-    "decays by 0.999 once per trial; k = min(1, sum of the 25 active weights).",
-    "rl_alone: no supervisor at all (a_S is None), so k = 1 always and the supervisory term is 0.",
-    "eq2: identical to sac (same k schedule, same noise) except the actor update is Eq. 2.",
-    "two_phase: the 1000 seed trials start uniformly in 0 <= x <= 6, -2 <= y <= 2 (a start "
-    "inside the goal disc is redrawn) with k = 0; the RL trials then start at (3.66, -1.86) "
-    "with k = 1. Seed trials learn exactly like other trials (critic TD(lambda), actor Eq. 1 "
-    "with k = 0, i.e. pure supervised error).",
-    "td_scale (footnote 3) = 0.04 = 1/25 by default: delta is a sum of rewards in seconds and a "
-    "decision lasts 25 s, so delta / 25 is the TD error per decision-time unit; with td_scale = 1 "
-    "(Figure 2 taken literally) the actor's heading jumps by radians per update and diverges.",
-    "td_scale (footnote 3) multiplies delta wherever it enters the actor update (both terms "
-    "of Eq. 2); the critic uses the unscaled delta.",
-    "Every trial of every run starts with cleared traces; weights persist across trials of a "
-    "run; runs are independent.",
-    "Random streams: run r of any case uses SeedSequence(seed, spawn_key=(r,)).spawn(2): child 0 "
-    "for exploration, child 1 for the seed-trial starts; so all cases of run r see the same noise "
-    "(common random numbers), and results do not depend on the number of threads.",
-    "The optimal time is the continuous-time minimum (Pontryagin, d tan(phi)/dt = C, closed-form "
-    "extremals, shooting on the initial heading) to the edge of the 0.1 km goal disc.",
-    "Cumulative reward of a run = sum of all its trial returns, seed trials included.",
-)
-"""Every reading of an ambiguous sentence of section 3.1, as written into results.json."""
+def interpretations(config: ShipConfig) -> list[str]:
+    """Every reading of an ambiguous sentence of section 3.1 (with this config's numbers)."""
+    c = config
+    x0, x1, y0, y1 = c.region
+    cap = c.max_steps * c.dt
+    return [
+        "Heading phi is the action, in radians from +x counter-clockwise; 'steer left' is phi = pi "
+        f"(actor weights all pi/{c.n_tilings}).",
+        "The supervisor's heading atan2(-y, -x) is taken on the branch nearest the actor's heading "
+        "(a_S = a_A + wrap(atan2(-y, -x) - a_A) to [-pi, pi)), so a_S - a_A and the blend "
+        "k(a_A + a_E) + (1 - k)a_S are angles on the circle, not across the +-pi cut. The supervisor "
+        "alone (for its 1111 s) uses atan2 directly.",
+        f"One decision = one step of Figure 2: choose the heading, integrate Eq. 3 for {c.decision_steps} "
+        f"Euler steps of {c.dt:g} s (stopping at the step that enters the goal disc), reward = "
+        "-(seconds elapsed), then update.",
+        f"The goal is reached when x^2 + y^2 <= {c.goal_radius:g}^2 after an Euler step.",
+        f"The tiled region is x in [{x0:g}, {x1:g}] km, y in [{y0:g}, {y1:g}] km (the supervisor from any "
+        "seed start stays within x in [-1.27, 8.28], y in [-2, 2]; the optimal path peaks at y = 1.0). "
+        "A ship that leaves it fails the trial at once and receives the reward it would have collected "
+        "by drifting until the cap, -(cap - t), so every failed trial has return -cap and leaving early "
+        "is never cheaper than trying.",
+        f"Trials are capped at {cap:g} s ({c.max_steps // c.decision_steps} decisions; the slowest "
+        "supervised seed trial takes 1936 s). A trial that reaches the cap fails; its last transition "
+        "is terminal (V(s') = 0).",
+        f"A failed trial's time to goal is recorded as the cap ({cap:g} s) with success False.",
+        "k is computed at each decision state; 'visited' tiles are the tiles active at the decision "
+        f"states of the trial (each gets +{c.k_increment:g} once at the trial's end, after every "
+        f"histogram weight has decayed by {c.k_decay:g}); k = min({c.k_max:g}, sum of the "
+        f"{c.n_tilings} active weights).",
+        "rl_alone: no supervisor at all (a_S is None), so k = 1 always and the supervisory term is 0.",
+        "eq2: identical to sac (same k schedule, same noise) except the actor update is Eq. 2.",
+        f"two_phase: the {c.n_seed_trials} seed trials start uniformly in the seed region {c.seed_region} "
+        f"(x_min, x_max, y_min, y_max; a start inside the goal disc is redrawn) with k = 0; the RL "
+        f"trials then start at {c.start} with k = 1. Seed trials learn exactly like other trials "
+        "(critic TD(lambda), actor Eq. 1 with k = 0, i.e. pure supervised error).",
+        f"td_scale (footnote 3) = {c.td_scale:g} (default 0.04 = 1/25): delta is a sum of rewards in "
+        "seconds and a decision lasts 25 s, so delta / 25 is the TD error in decision-time units; with "
+        "td_scale = 1 (Figure 2 taken literally) the actor's heading jumps by radians per update and "
+        "diverges.",
+        "td_scale multiplies delta wherever it enters the actor update (both terms of Eq. 2); the "
+        "critic uses the unscaled delta.",
+        "Every trial of every run starts with cleared traces; weights persist across trials of a "
+        f"run; runs are independent. Traces below {c.trace_cutoff:g} are zeroed (the learner's cutoff).",
+        "Random streams: run r of any case uses SeedSequence(seed, spawn_key=(r,)).spawn(2): child 0 "
+        "for exploration, child 1 for the seed-trial starts; so all cases of run r see the same noise "
+        "(common random numbers), and results do not depend on the number of threads.",
+        "The optimal time is the continuous-time minimum (Pontryagin, d tan(phi)/dt = C, closed-form "
+        "extremals, shooting on the initial heading) to the edge of the goal disc.",
+        "Cumulative reward of a run = sum of all its trial returns, seed trials included.",
+        "Figure 3 right: mean over runs per RL trial with a 10th-90th percentile band; two-phase is "
+        "plotted from its first RL trial (after its seed trials).",
+    ]
+
+
 
 
 @dataclass(frozen=True)
@@ -489,6 +502,36 @@ def run_reference(config: ShipConfig, case: str, run: int, n_trials: int, seed: 
                      learner.actor_weights[0].copy(), hist, n_seed)
 
 
+def supervisory_error_deg(config: ShipConfig, case: str, n_trials: int, runs: int, seed: int) -> float:
+    """Mean |a_S - a_A| [deg] along the supervisor's path after ``n_trials`` trials.
+
+    The measure of section 2's argument: Eq. 1 descends the supervised error
+    surface, Eq. 2 can ascend it while the critic is poor. Averaged over the
+    decision states of the supervisor's path from the start and over runs.
+
+    Args:
+        config: Parameters.
+        case: A key of :data:`CASES`.
+        n_trials: Trials to learn before measuring.
+        runs: Runs to average over.
+        seed: Master seed.
+
+    Returns:
+        The mean absolute heading error of the actor against the supervisor [deg].
+    """
+    from teleop.tiles import TileCoder
+
+    tiles = TileCoder(*_tile_coder_args(config), n_tilings=config.n_tilings)
+    states = supervisor_rollout(config)[1][:: config.decision_steps]
+    idx = tiles.active_batch(states)
+    a_s = np.arctan2(-states[:, 1], -states[:, 0])
+    errs = []
+    for r in range(runs):
+        a_a = run_case(config, case, r, n_trials, seed).w[idx].sum(axis=1)
+        errs.append(np.abs(np.remainder(a_s - a_a + np.pi, 2 * np.pi) - np.pi).mean())
+    return float(np.degrees(np.mean(errs)))
+
+
 # -------------------------------------------------------------- experiment
 def parse_cases(text: str) -> list[str]:
     """``"sac,two_phase"`` -> ``["sac", "two_phase"]``, validated.
@@ -600,8 +643,24 @@ def results_dict(res: ExperimentResult) -> dict[str, Any]:
             entry["seed_time_to_goal_s"] = [[float(v) for v in r.time_s[: r.n_seed]] for r in runs]
             entry["seed_success"] = [[bool(v) for v in r.success[: r.n_seed]] for r in runs]
         cases[name] = entry
+    checks: dict[str, Any] = {
+        "supervisor_time_is_1111_s": res.supervisor_time_s == 1111.0,
+        "optimal_within_0.5_percent_of_536.6_s": abs(res.optimal.time_s - 536.6) / 536.6 < 0.005,
+    }
+    w = min(100, res.trials)
+    if "sac" in res.cases:
+        checks[f"sac_mean_last_{w}_le_850_s"] = _summary(res.cases["sac"])[f"mean_time_last_{w}_s"] <= 850.0
+    if "two_phase" in res.cases:
+        checks[f"two_phase_mean_last_{w}_le_620_s"] = (
+            _summary(res.cases["two_phase"])[f"mean_time_last_{w}_s"] <= 620.0
+        )
+    if "sac" in res.cases and "two_phase" in res.cases:
+        checks["cumulative_reward_sac_better_than_two_phase"] = bool(
+            np.mean(cases["sac"]["cumulative_reward"]) > np.mean(cases["two_phase"]["cumulative_reward"])
+        )
     return {
         "experiment": "ship steering, Rosenstein & Barto (2002) section 3.1, Figure 3",
+        "checks": checks,
         "optimal_time_s": res.optimal.time_s,
         "optimal_initial_heading_rad": res.optimal.phi0,
         "optimal_transversality_residual_rad": res.optimal.transversality_rad,
@@ -619,7 +678,7 @@ def results_dict(res: ExperimentResult) -> dict[str, Any]:
             "time_to_goal_of_a_failure_s": cfg.max_steps * cfg.dt,
             "return_of_a_failure": -cfg.max_steps * cfg.dt,
         },
-        "interpretations": list(INTERPRETATIONS),
+        "interpretations": interpretations(cfg),
         "cases": cases,
     }
 
