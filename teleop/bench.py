@@ -32,7 +32,7 @@ class ShipBench:
     full_decisions: int
     """Decisions in the full reproduction."""
     kernel_subset_dps: float
-    """Kernel decisions per second on the subset (one thread)."""
+    """Kernel decisions per second on the subset (one thread, best of 5)."""
     reference_subset_dps: float
     """Per-step Python decisions per second on the same subset."""
     subset_decisions: int
@@ -97,9 +97,13 @@ def bench_ship(
     kernel_s = reference_s = 0.0
     n_dec = 0
     for case in ("sac", "two_phase"):
-        t0 = time.perf_counter()
-        k = ship.run_case(small, case, 0, subset_trials, seed)
-        kernel_s += time.perf_counter() - t0
+        # The kernel's share of the subset takes milliseconds: best of 5 against timer noise.
+        best = float("inf")
+        for _ in range(5):
+            t0 = time.perf_counter()
+            k = ship.run_case(small, case, 0, subset_trials, seed)
+            best = min(best, time.perf_counter() - t0)
+        kernel_s += best
         t0 = time.perf_counter()
         r = ship.run_reference(small, case, 0, subset_trials, seed)
         reference_s += time.perf_counter() - t0
