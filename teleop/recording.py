@@ -212,15 +212,22 @@ CHANNEL_SCHEMAS: Mapping[str, dict[str, Any]] = {
 _SCHEMA_NAMES = {"/inputs": "teleop.Inputs", "/step": "teleop.Step", "/state": "teleop.State",
                  "/events": "teleop.Event"}
 
-# Python types allowed per kind, checked in the caller thread (cheap isinstance checks).
-_PY_TYPES: Mapping[str, tuple[type, ...]] = {
-    "int": (int,),
-    "float": (float, int),
-    "bool": (bool,),
-    "str": (str,),
-    "floats": (list,),
-    "any": (object,),
+# Exact Python types accepted per kind, checked in the caller thread: a set lookup on
+# type(value) is the cheapest check there is; anything else takes the slow path.
+_EXACT_TYPES: Mapping[str, frozenset[type]] = {
+    "int": frozenset({int}),
+    "float": frozenset({float, int}),
+    "bool": frozenset({bool}),
+    "str": frozenset({str}),
+    "floats": frozenset({list}),
 }
+
+
+def _accepted(f: FieldSpec) -> frozenset[type] | None:
+    """Exact types accepted for ``f`` (None: anything)."""
+    if f.kind == "any":
+        return None
+    return _EXACT_TYPES[f.kind] | ({type(None)} if f.nullable else frozenset())
 
 
 def _plain(value: Any) -> Any:
@@ -236,35 +243,40 @@ def _plain(value: Any) -> Any:
     return value
 
 
-def _prepare(topic: str, spec: Mapping[str, FieldSpec], required: frozenset[str],
+_ndarray = np.ndarray
+
+
+def _prepare(topic: str, accept: Mapping[str, frozenset[type] | None], required: frozenset[str],
              t: float, msg: Mapping[str, Any]) -> dict[str, Any]:
-    """Validate ``msg`` against the channel's fields and return a plain copy with ``t`` set."""
+    """Validate ``msg`` against the channel's fields and return a plain copy with ``t`` set.
+
+    Arrays become lists (``tolist`` copies, so the caller may reuse its buffers at once),
+    lists are copied shallowly (their elements are numbers, immutable).
+    """
     out: dict[str, Any] = {"t": t}
     for key, value in msg.items():
-        if key == "t":
-            if value != t:
-                raise ValueError(f"{topic}: msg['t'] = {value!r} differs from t = {t!r}")
-            continue
-        f = spec.get(key)
-        if f is None:
-            raise ValueError(f"{topic}: unknown field {key!r}; allowed: {sorted(spec)}")
-        # Arrays are the common case (the session's vectors); lists are copied shallowly,
-        # their elements are floats already.
-        if isinstance(value, np.ndarray):
+        try:
+            ok = accept[key]
+        except KeyError:
+            if key == "t":
+                if value != t:
+                    raise ValueError(f"{topic}: msg['t'] = {value!r} differs from t = {t!r}") from None
+                continue
+            raise ValueError(f"{topic}: unknown field {key!r}; allowed: {sorted(accept)}") from None
+        tv = type(value)
+        if tv is _ndarray:
             value = value.tolist()
-        elif isinstance(value, np.generic):
-            value = value.item()
-        elif isinstance(value, tuple):
-            value = list(value)
-        elif isinstance(value, list):
+            tv = type(value)  # a 0-d array gives a scalar
+        elif tv is list:
             value = value.copy()
-        if value is None:
-            if not f.nullable:
-                raise ValueError(f"{topic}: field {key!r} may not be None")
-        elif not isinstance(value, _PY_TYPES[f.kind]) or (
-            f.kind in ("int", "float") and isinstance(value, bool)
-        ):
-            raise ValueError(f"{topic}: field {key!r} must be {f.kind}, got {type(value).__name__}")
+        if ok is not None and tv not in ok:
+            value = _plain(value)  # numpy scalars, tuples, subclasses
+            tv = type(value)
+            if tv not in ok:
+                if value is None:
+                    raise ValueError(f"{topic}: field {key!r} may not be None")
+                kind = next(f.kind for f in CHANNEL_FIELDS[topic] if f.name == key)
+                raise ValueError(f"{topic}: field {key!r} must be {kind}, got {tv.__name__}")
         out[key] = value
     if not required <= out.keys():
         raise ValueError(f"{topic}: missing fields {sorted(required - out.keys())}")
@@ -412,7 +424,8 @@ class Recorder:
         self._close_lock = threading.Lock()
         self._messages_written = 0
         self._topics = list(CHANNEL_FIELDS)
-        self._specs = {topic: {f.name: f for f in fields} for topic, fields in CHANNEL_FIELDS.items()}
+        self._accept = {topic: {f.name: _accepted(f) for f in fields if f.name != "t"}
+                        for topic, fields in CHANNEL_FIELDS.items()}
         self._required = {topic: frozenset(f.name for f in fields if f.required)
                           for topic, fields in CHANNEL_FIELDS.items()}
         self._encoder = msgspec.json.Encoder(enc_hook=_enc_hook)
@@ -516,7 +529,7 @@ class Recorder:
         if self._closed:
             return
         t = float(t)
-        self._enqueue(topic, t, _prepare(topic, self._specs[topic], self._required[topic], t, msg))
+        self._enqueue(topic, t, _prepare(topic, self._accept[topic], self._required[topic], t, msg))
 
     def _enqueue(self, topic: str, t: float, data: dict[str, Any]) -> None:
         if self._closed:
@@ -733,6 +746,8 @@ def read_recording(path: str | Path) -> Recording:
         raise RecordingError(f"cannot read recording {name!r}: {exc.strerror or exc}") from None
     if not data:
         raise RecordingError(f"{name!r} is empty, not a recording")
+    if len(data) < 8 and _MAGIC.startswith(data):
+        raise RecordingError(f"{name!r} was cut off before its metadata; nothing recorded")
     if data[:8] != _MAGIC:
         raise RecordingError(f"{name!r} is not an MCAP recording (it starts with {data[:8]!r})")
     finished = len(data) >= 16 and data[-8:] == _MAGIC
@@ -750,6 +765,8 @@ def read_recording(path: str | Path) -> Recording:
     messages: list[RecordedMessage] = []
     statistics: Statistics | None = None
     footer: Footer | None = None
+    data_end: DataEnd | None = None
+    next_sequence: dict[int, int] = {}
     truncated = False
     pos = 8
     decode = msgspec.json.decode
@@ -758,6 +775,12 @@ def read_recording(path: str | Path) -> Recording:
         topic = channel_topics.get(m.channel_id)
         if topic is None:
             raise corrupt(at, f"message on unknown channel id {m.channel_id}")
+        # The Recorder numbers each channel's messages 0, 1, 2, ...: a gap means a record
+        # was lost in the middle (e.g. a chunk whose opcode was damaged and got skipped).
+        expected = next_sequence.get(m.channel_id, 0)
+        if m.sequence != expected:
+            raise corrupt(at, f"messages missing on {topic} (sequence {expected} expected, found {m.sequence})")
+        next_sequence[m.channel_id] = expected + 1
         try:
             obj = decode(m.data)
         except msgspec.DecodeError as exc:
@@ -805,7 +828,7 @@ def read_recording(path: str | Path) -> Recording:
         elif isinstance(rec, Footer):
             footer = rec
         elif isinstance(rec, DataEnd):
-            pass
+            data_end = rec  # its CRC over the data section was checked by the StreamReader
         else:
             take_records([rec], pos)  # schema and channel records outside chunks
         pos = buf.tell()
@@ -813,6 +836,8 @@ def read_recording(path: str | Path) -> Recording:
         truncated = True
 
     if footer is not None and not truncated:
+        if data_end is None:
+            raise corrupt(pos, "the data-end record is missing, so the data section cannot be checked")
         _check_summary_crc(data, footer, corrupt)
     if statistics is not None and statistics.message_count != len(messages):
         raise corrupt(pos, f"summary counts {statistics.message_count} messages, the chunks hold {len(messages)}")
