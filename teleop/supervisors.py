@@ -56,6 +56,7 @@ PHASES: tuple[str, ...] = (
     "align",  # along z to the target slot's centre line
     "insert",  # along x into the slot
     "retract",  # back out of a wrong alignment
+    "place",  # put a peg that slipped or turned in the hand back on its stand
     "open",  # let go: the peg stays in the slot
 )
 """The phases of the scripted supervisor, in their usual order."""
@@ -75,8 +76,12 @@ class ScriptedConfig:
     """Lift of the peg above its rest height before transport [m]."""
     standoff: float = 0.03
     """Distance of the peg's tip in front of the board while aligning [m]."""
-    insert_depth: float = 0.038
+    insert_depth: float = 0.035
     """Depth of the peg's tip past the board's front face before letting go [m]."""
+    max_slip: float = 0.005
+    """A peg held further than this from its centre along x is put back and grasped again [m]."""
+    max_tilt: float = 0.1
+    """A peg turned further than this in the hand is put back and grasped again [rad]."""
     tolerance: float = 0.002
     """Waypoint reached within this distance per axis [m]."""
     align_tolerance: float = 0.0015
@@ -148,8 +153,10 @@ def _waypoint(
     peg_width = 2 * geometry.peg_half_width
 
     if not obs.held:
-        if depth > 0 and geometry.slot_at(tip_z) == target:
+        if depth >= config.insert_depth - 3 * tol and geometry.slot_at(tip_z) == target:
             return "open", np.array([0.0, 0.0, 0.0])  # released in the slot: stay clear
+        # Anywhere else (on the stand, on the floor, part-way into a slot) grasp it
+        # at its centre again.
         if abs(gx - px) > 4 * tol:
             hover = pz + config.above
             if gz < hover - tol:
@@ -157,8 +164,9 @@ def _waypoint(
             return "approach", np.array([p(px - gx), 0.0, 0.0])
         if abs(gz - pz) > tol:
             if obs.finger_gap < peg_width + 0.02 and gz < pz + config.above:
-                # Still closed from an earlier try: open before the pads reach the peg.
-                return "descend", np.array([0.0, 0.0, 0.0])
+                # Still closed from an earlier try: open on the way up, so the pads
+                # neither hit the peg nor stay jammed against the stand.
+                return "approach", np.array([0.0, p(pz + config.above - gz), 0.0])
             # Straight down; the small x term removes what is left of the approach error.
             return "descend", np.array([p(px - gx), p(pz - gz), 0.0])
         if obs.finger_gap < peg_width - 0.004:
@@ -186,6 +194,20 @@ def _waypoint(
             return "insert", np.array([p(config.insert_depth - depth), p(dz), 1.0])
         return "retract", np.array([p(-config.standoff - depth), 0.0, 1.0])
     lift_z = geometry.rest[2] + config.lift
+    slip = gx - px
+    # Angle between the peg's axis and +x, whether it pitched or yawed in the hand.
+    tilt = float(np.arccos(np.clip((float(obs.peg_tip[0]) - px) / geometry.peg_half_length, -1.0, 1.0)))
+    if abs(slip) > config.max_slip or tilt > config.max_tilt:
+        # A bad grip cannot be inserted (too short a reach, or crooked): put the
+        # peg back on its stand, let go, and the branch above grasps it afresh.
+        place_x = geometry.rest[0] + slip
+        if abs(gx - place_x) > tol:
+            if gz < lift_z - 3 * tol:
+                return "place", np.array([0.0, p(lift_z - gz), 1.0])
+            return "place", np.array([p(place_x - gx), 0.0, 1.0])
+        if pz > geometry.rest[2] + 0.003:
+            return "place", np.array([0.0, p(geometry.rest[2] - pz), 1.0])
+        return "place", np.array([0.0, 0.0, 0.0])
     near_stand = abs(gx - geometry.rest[0]) < geometry.peg_half_length + 0.02
     if near_stand and gz < lift_z - 3 * tol:  # 3 tol: no relapse when the load sags
         return "lift", np.array([0.0, p(lift_z - gz), 1.0])

@@ -9,7 +9,8 @@ Reward is -1 per control step. A trial ends with one of :data:`OUTCOMES`:
 
 - ``success``: the peg's tip is at least ``success_depth`` past the board's
   front face inside the target slot's opening, and (with ``require_release``,
-  the default) the fingers have let go of it (``held`` is false).
+  the default) the fingers have let go of it: it no longer touches both pads,
+  or the pads are open at least ``release_gap`` wider than the peg.
 - ``wrong_slot``: the tip is ``wrong_depth`` past the front face in another slot.
 - ``dropped``: the peg's centre fell below ``drop_height``, or the peg has been
   neither held, nor on its stand, nor in a slot for ``lost_steps`` control steps.
@@ -70,6 +71,8 @@ class PegConfig:
     """Depth in a slot other than the target that ends the trial as ``wrong_slot`` [m]."""
     require_release: bool = True
     """Success needs the fingers to have let go of the inserted peg (else insertion suffices)."""
+    release_gap: float = 0.005
+    """Pads open this much wider than the peg count as let go, even if both still touch it [m]."""
     drop_height: float = 0.08
     """A peg centre below this height has fallen [m]."""
     lost_steps: int = 10
@@ -305,7 +308,8 @@ class PegTask:
         depth = geo.depth(float(obs.peg_tip[0]))
         in_slot = geo.slot_at(float(obs.peg_tip[2])) if depth > 0 else None
         if in_slot == self.slot and depth >= cfg.success_depth:
-            if not cfg.require_release or not obs.held:
+            released = not obs.held or obs.finger_gap >= 2 * geo.peg_half_width + cfg.release_gap
+            if released or not cfg.require_release:
                 return "success"
         elif in_slot is not None and in_slot != self.slot and depth >= cfg.wrong_depth:
             return "wrong_slot"
