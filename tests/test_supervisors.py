@@ -122,3 +122,20 @@ def test_waypoint_action_is_a_pure_function_of_the_observation(sim: ArmSim) -> N
     np.testing.assert_array_equal(a1[1], a2[1])
     phase, action = waypoint_action(obs, task.geometry, sim.config, slot="upper")
     assert action.shape == (3,) and phase == "approach"
+
+
+def test_puts_back_and_regrasps_a_peg_that_slipped_in_the_hand(sim: ArmSim) -> None:
+    """Ramming the board between two slots pushes the peg back through the pads."""
+    task = PegTask(sim, "middle")
+    sup = ScriptedSupervisor(task.geometry, sim.config)
+    obs = task.observe()
+    while not (obs.held and sup.phase == "transport"):
+        obs, _, _ = task.step(sup.act(obs))
+    for _ in range(60):  # up to z = 0.36 m (solid board), then at full speed into it
+        dz = 0.36 - obs.gripper_xz[1]
+        obs, _, outcome = task.step(np.array([0.25 if abs(dz) < 0.01 else 0.0, 4.0 * dz, 1.0]))
+        assert outcome is None
+    slip = obs.gripper_xz[0] - obs.peg_pos[0]
+    assert obs.held and slip > 2 * sup.config.max_slip
+    outcome, phases, _, _ = _trial(task, sup, obs)
+    assert outcome == "success" and "place" in phases
