@@ -327,9 +327,15 @@ class ArmSim:
 
         Returns:
             Whether the physics stayed sane. An unstable step leaves the world as
-            MuJoCo left it; call :meth:`reset`.
+            MuJoCo left it; call :meth:`reset`. Non-finite velocities count as 0
+            and a non-finite grip as open.
+
+        Raises:
+            ConfigError: ``action`` does not have 3 entries.
         """
         m, d, cfg = self.model, self.data, self.config
+        if len(action) != 3:
+            raise ConfigError(f"an action is [vx, vz, grip] (3 numbers), got {len(action)}: {action!r}")
         xpos = self._xpos
         vx, vz = limit_velocity(float(xpos[0]), float(xpos[2]), float(action[0]), float(action[1]), cfg)
         grip = float(action[2])

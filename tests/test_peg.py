@@ -180,6 +180,17 @@ def test_same_seed_same_trajectory_bit_for_bit() -> None:
         return np.array(qpos)
 
     a, b = trajectory(7), trajectory(7)
+    sim = ArmSim()  # one world, trial after trial: a reset forgets everything
+    task = PegTask(sim, "upper")
+    runs = []
+    for _ in range(2):
+        obs = task.reset()
+        qpos = []
+        for _ in range(60):
+            obs, _, _ = task.step(np.array([0.1, -0.2, 1.0]))
+            qpos.append(sim.data.qpos.copy())
+        runs.append(np.array(qpos))
+    assert np.array_equal(runs[0], runs[1])
     assert a.shape == b.shape and a.shape[0] > 100
     assert np.array_equal(a, b)
     assert not np.array_equal(a[: len(trajectory(8))], trajectory(8)[: len(a)])

@@ -203,5 +203,12 @@ def test_injected_velocity_is_reported_unstable(sim: ArmSim, value: float) -> No
     assert not sim.step(np.zeros(3)).unstable  # reset clears it
 
 
+def test_action_must_have_three_entries(sim: ArmSim) -> None:
+    with pytest.raises(ConfigError, match="3 numbers"):
+        sim.step(np.zeros(2))
+    sim.reset()
+    assert not sim.step(np.array([np.nan, np.inf, np.nan])).unstable  # treated as stop, open
+
+
 def test_scene_path_is_the_default(sim: ArmSim) -> None:
     assert sim.model_path == scene_path()
