@@ -950,88 +950,124 @@ def _busy(n: int) -> int:
 
 
 def bench_recording_overhead(n_steps: int = 2000, *, work_us: float = 300.0,
+                             gil_free_fraction: float = 0.8, repeats: int = 5,
                              directory: str | Path | None = None) -> dict[str, float]:
     """Measure what recording adds to a control step, against a baseline from the same run.
 
-    Each fake step does a fixed amount of GIL-holding work (about ``work_us``,
-    standing in for a headless session's step) and builds session-sized
-    messages; the baseline hands them to a no-op, the recording run to a
-    :class:`Recorder` (``inputs`` + ``step`` + ``state``). The writer thread
-    runs concurrently, so its share of the GIL shows up in the step time.
+    Each fake step does a fixed amount of work (about ``work_us``, standing in
+    for a headless session's step): the fraction ``gil_free_fraction`` without
+    the GIL (``mj_step`` releases it, and physics is most of a headless step;
+    stood in for by hashing a buffer), the rest GIL-holding Python (the
+    learner, the session logic). It builds session-sized
+    messages (/inputs, /step with 3-vectors, /state with nq = 16, nv = 15); the
+    baseline hands them to a no-op, the recording run to a :class:`Recorder`
+    (``inputs`` + ``step`` + ``state``, then ``close``). The writer thread runs
+    concurrently and competes for the GIL, so its work shows in the step time.
+    Wall time is what a session sees but is noisy on a shared machine; process
+    CPU time (both threads) is the steadier measure of the same cost. Medians
+    over ``repeats`` alternating runs.
 
     Args:
         n_steps: Control steps per run.
         work_us: Approximate work per step [µs].
+        gil_free_fraction: Share of ``work_us`` done without the GIL, in [0, 1]; 0 is
+            the worst case, where every µs the writer thread spends is taken from the step.
+        repeats: Alternating baseline/recording runs; medians are reported.
         directory: Where to write the temporary recordings; a temporary folder when None.
 
     Returns:
-        ``baseline_us_per_step``, ``recording_us_per_step``, ``overhead_us_per_step``,
-        ``overhead_ratio`` (recording / baseline), ``caller_us_per_step`` (the three
-        calls alone, no work), ``writer_messages_per_s`` (messages written per second
-        of wall time when the caller queues as fast as it can, until the file is closed),
-        ``bytes_per_step``.
+        ``baseline_us_per_step`` and ``recording_us_per_step`` (wall [µs]),
+        ``overhead_ratio`` (their ratio), ``cpu_baseline_us_per_step``,
+        ``cpu_recording_us_per_step``, ``cpu_overhead_ratio`` (process CPU),
+        ``caller_us_per_step`` (CPU of the control thread in the three calls),
+        ``writer_us_per_message`` (CPU of the writer thread per message: encode,
+        chunk, compress, write), ``writer_messages_per_s`` (its reciprocal), ``bytes_per_step``.
     """
-    if n_steps < 1:
-        raise ConfigError(f"n_steps must be >= 1, got {n_steps}")
+    if n_steps < 1 or repeats < 1:
+        raise ConfigError(f"n_steps and repeats must be >= 1, got {n_steps} and {repeats}")
+    if not 0.0 <= gil_free_fraction <= 1.0:
+        raise ConfigError(f"gil_free_fraction must be in [0, 1], got {gil_free_fraction}")
     rng = np.random.default_rng(0)
-    qpos, qvel = rng.standard_normal(16), rng.standard_normal(15)
-    vec = [rng.standard_normal(3) for _ in range(5)]
-    # Calibrate the busy loop to about work_us.
-    n_work = 1000
-    t0 = time.perf_counter()
-    _busy(n_work)
-    per = (time.perf_counter() - t0) / n_work
-    n_work = max(1, int(work_us * 1e-6 / per))
+    # A pool of distinct values, so compression sees data like a session's, not one repeated vector.
+    pool = 64
+    qpos, qvel = rng.standard_normal((pool, 16)), rng.standard_normal((pool, 15))
+    vec = rng.standard_normal((pool, 5, 3))
+    blob = rng.bytes(1 << 16)
+    per_py = per_hash = math.inf
+    for _ in range(5):  # calibrate both kinds of work (fastest of five)
+        t0 = time.perf_counter()
+        _busy(2000)
+        per_py = min(per_py, (time.perf_counter() - t0) / 2000)
+        t0 = time.perf_counter()
+        hashlib.sha256(blob).digest()  # hashlib releases the GIL for large buffers
+        per_hash = min(per_hash, time.perf_counter() - t0)
+    n_py = int((1.0 - gil_free_fraction) * work_us * 1e-6 / per_py)
+    n_hash = int(round(gil_free_fraction * work_us * 1e-6 / per_hash))
+    work_buf = blob * max(1, n_hash)
+
+    def work() -> None:
+        _busy(n_py)
+        if n_hash:
+            hashlib.sha256(work_buf).digest()
 
     def messages(i: int) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
+        j = i % pool
+        v = vec[j]
         return (
-            {"step": i, "a": vec[0], "reset": i == 0, "slot": "middle"},
-            {"step": i, "s": vec[1], "aS": vec[2], "aA": vec[3], "aE": vec[4], "k": 0.5, "a": vec[0],
+            {"step": i, "a": v[0], "reset": i == 0, "slot": "middle"},
+            {"step": i, "s": v[1], "aS": v[2], "aA": v[3], "aE": v[4], "k": 0.5, "a": v[0],
              "r": -1.0, "delta": 0.25, "supervisor_active": True},
-            {"step": i, "qpos": qpos, "qvel": qvel},
+            {"step": i, "qpos": qpos[j], "qvel": qvel[j]},
         )
 
     def noop(t: float, msg: Mapping[str, Any]) -> None:
         return None
 
-    def run(rec: Recorder | None, work: int) -> float:
+    def run(rec: Recorder | None, do_work: bool) -> tuple[float, float, float]:
+        """(wall, process CPU, control-thread CPU) per step [µs], including close()."""
         f_in, f_step, f_state = (rec.inputs, rec.step, rec.state) if rec else (noop, noop, noop)
-        t0 = time.perf_counter()
+        w0, c0, th0 = time.perf_counter(), time.process_time(), time.thread_time()
         for i in range(n_steps):
-            _busy(work)
+            if do_work:
+                work()
             m_in, m_step, m_state = messages(i)
             t = i * 0.05
             f_in(t, m_in)
             f_step(t, m_step)
             f_state(t, m_state)
-        return (time.perf_counter() - t0) / n_steps * 1e6
+        th = time.thread_time() - th0
+        if rec is not None:
+            rec.close()
+        scale = 1e6 / n_steps
+        return ((time.perf_counter() - w0) * scale, (time.process_time() - c0) * scale, th * scale)
 
     with tempfile.TemporaryDirectory(dir=directory) as tmp:
         def recorder(name: str) -> Recorder:
             return Recorder(Path(tmp) / name, metadata={"bench": True}, attachments={},
                             initial_state=np.zeros(4))
-        base, recd, bytes_per_step = [], [], 0.0
-        for rep in range(3):  # alternate and keep the best of each, against drift and noise
-            base.append(run(None, n_work))
-            rec = recorder(f"work{rep}.mcap")
-            recd.append(run(rec, n_work))
-            rec.close()
+        base, recd, calls, bytes_per_step = [], [], [], 0.0
+        for rep in range(repeats):  # alternate, against drift of the machine's load
+            base.append(run(None, True))
+            recd.append(run(recorder(f"work{rep}.mcap"), True))
             bytes_per_step = (Path(tmp) / f"work{rep}.mcap").stat().st_size / n_steps
-        caller_base = run(None, 0)
-        rec = recorder("caller.mcap")
-        t0 = time.perf_counter()
-        caller = run(rec, 0) - caller_base
-        rec.close()  # drains whatever the caller queued faster than the writer wrote
-        # Saturated: the producer queues as fast as it can, the writer keeps up or lags.
-        writer_rate = rec.messages_written / (time.perf_counter() - t0)
-    b, r = min(base), min(recd)
+            empty = run(None, False)
+            calls.append((run(recorder(f"calls{rep}.mcap"), False), empty))
+    med = lambda xs: float(np.median(xs))  # noqa: E731
+    b_wall, r_wall = med([x[0] for x in base]), med([x[0] for x in recd])
+    b_cpu, r_cpu = med([x[1] for x in base]), med([x[1] for x in recd])
+    caller = med([c[2] - e[2] for c, e in calls])
+    writer = max(0.0, med([c[1] - c[2] for c, _ in calls]) / 3)  # CPU outside the control thread
     return {
         "n_steps": float(n_steps),
-        "baseline_us_per_step": b,
-        "recording_us_per_step": r,
-        "overhead_us_per_step": r - b,
-        "overhead_ratio": r / b,
+        "gil_free_fraction": float(gil_free_fraction),
+        "baseline_us_per_step": b_wall,
+        "recording_us_per_step": r_wall,
+        "overhead_ratio": r_wall / b_wall,
+        "cpu_baseline_us_per_step": b_cpu,
+        "cpu_recording_us_per_step": r_cpu,
+        "cpu_overhead_ratio": r_cpu / b_cpu,
         "caller_us_per_step": caller,
-        "writer_messages_per_s": writer_rate,
+        "writer_us_per_message": writer,
+        "writer_messages_per_s": 1e6 / writer if writer > 0 else math.inf,
         "bytes_per_step": bytes_per_step,
     }

@@ -200,6 +200,16 @@ def test_nonfinite_values_are_marked_and_reported(tmp_path: Path) -> None:
     assert summarize(rec2)["nonfinite"] == 2
 
 
+def test_unencodable_event_field_becomes_a_note(tmp_path: Path) -> None:
+    path = tmp_path / "enc.mcap"
+    with Recorder(path, metadata={}, attachments={}, initial_state=np.zeros(1)) as rec:
+        rec.event(0.0, "note", thing=object())
+        rec.event(0.1, "k_change", k=np.float32(0.5), where=np.arange(2))
+    events = [m.data for m in read_recording(path).events]
+    assert events[0]["kind"] == "note" and "dropped" in events[0]["text"]
+    assert events[1] == {"t": 0.1, "kind": "k_change", "k": 0.5, "where": [0, 1]}
+
+
 @pytest.mark.parametrize("call, match", [
     (lambda r: r.inputs(0.0, {"step": 0, "a": [0.0], "reset": False}), "missing"),
     (lambda r: r.inputs(0.0, {"step": 0, "a": [0.0], "reset": False, "slot": None, "x": 1}), "unknown"),
