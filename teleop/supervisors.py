@@ -179,13 +179,31 @@ def _waypoint(
     slot_z = geometry.slot_z[target]
     dz = slot_z - tip_z
     in_target = geometry.slot_at(tip_z) == target
+    lift_z = geometry.rest[2] + config.lift
+    slip = gx - px
+    # Angle between the peg's axis and +x, whether it pitched or yawed in the hand.
+    tilt = float(np.arccos(np.clip((float(obs.peg_tip[0]) - px) / geometry.peg_half_length, -1.0, 1.0)))
+    # A bad grip cannot be inserted (the arm's reach ends, or the peg is crooked).
+    bad_grip = abs(slip) > config.max_slip or tilt > config.max_tilt
     if depth >= config.insert_depth - tol and in_target:
         return "open", np.array([0.0, 0.0, 0.0])
     if depth > 0:
         # The tip is in the board: push on inside the target slot, else pull out.
-        if in_target:
+        if in_target and not bad_grip:
             return "insert", np.array([p(config.insert_depth - depth), p(dz), 1.0])
         return "retract", np.array([-speed, 0.0, 1.0])
+    if bad_grip:
+        # Put the peg back on its stand and let go; the branch above then grasps
+        # it afresh at its centre.
+        rest_x, rest_z = geometry.rest[0], geometry.rest[2]
+        lowest = min(tip_z, 2 * pz - tip_z) - geometry.peg_half_width  # either end, crooked or not
+        if abs(px - rest_x) < 8 * tol and lowest < rest_z - geometry.peg_half_width + 0.003:
+            return "place", np.array([0.0, 0.0, 0.0])  # over the stand and touching it
+        if abs(px - rest_x) > 4 * tol:  # carry the peg's centre over the stand, high
+            if gz < lift_z - 3 * tol:
+                return "place", np.array([0.0, p(lift_z - gz), 1.0])
+            return "place", np.array([p(rest_x - px), 0.0, 1.0])
+        return "place", np.array([p(rest_x - px), p(rest_z - pz), 1.0])  # down onto it
     clearance = geometry.slot_half_height[target] - geometry.peg_half_width
     if depth > -config.standoff + tol:
         # Between the stand-off and the board: go on while the tip stays well inside
@@ -193,21 +211,6 @@ def _waypoint(
         if abs(dz) < clearance - 0.0005:
             return "insert", np.array([p(config.insert_depth - depth), p(dz), 1.0])
         return "retract", np.array([p(-config.standoff - depth), 0.0, 1.0])
-    lift_z = geometry.rest[2] + config.lift
-    slip = gx - px
-    # Angle between the peg's axis and +x, whether it pitched or yawed in the hand.
-    tilt = float(np.arccos(np.clip((float(obs.peg_tip[0]) - px) / geometry.peg_half_length, -1.0, 1.0)))
-    if abs(slip) > config.max_slip or tilt > config.max_tilt:
-        # A bad grip cannot be inserted (too short a reach, or crooked): put the
-        # peg back on its stand, let go, and the branch above grasps it afresh.
-        place_x = geometry.rest[0] + slip
-        if abs(gx - place_x) > tol:
-            if gz < lift_z - 3 * tol:
-                return "place", np.array([0.0, p(lift_z - gz), 1.0])
-            return "place", np.array([p(place_x - gx), 0.0, 1.0])
-        if pz > geometry.rest[2] + 0.003:
-            return "place", np.array([0.0, p(geometry.rest[2] - pz), 1.0])
-        return "place", np.array([0.0, 0.0, 0.0])
     near_stand = abs(gx - geometry.rest[0]) < geometry.peg_half_length + 0.02
     if near_stand and gz < lift_z - 3 * tol:  # 3 tol: no relapse when the load sags
         return "lift", np.array([0.0, p(lift_z - gz), 1.0])

@@ -77,8 +77,8 @@ class PegConfig:
     """A peg centre below this height has fallen [m]."""
     lost_steps: int = 10
     """Control steps the peg may be off its stand, unheld and outside every slot before ``dropped``."""
-    stand_radius: float = 0.02
-    """Distance from the rest position within which the peg still counts as on its stand [m]."""
+    stand_box: tuple[float, float, float] = (0.035, 0.02, 0.01)
+    """Half-extents (x, y, z) of the box around the rest position where the peg counts as on its stand [m]."""
     peg_jitter: float = 0.002
     """Half-range of the seeded uniform shift of the peg's start x [m]."""
 
@@ -315,7 +315,7 @@ class PegTask:
             return "wrong_slot"
         if obs.peg_pos[2] < cfg.drop_height:
             return "dropped"
-        on_stand = float(np.linalg.norm(obs.peg_pos - np.asarray(geo.rest))) < cfg.stand_radius
+        on_stand = bool(np.all(np.abs(obs.peg_pos - np.asarray(geo.rest)) <= np.asarray(cfg.stand_box)))
         if obs.held or on_stand or in_slot is not None:
             self._lost = 0
         else:
