@@ -71,7 +71,8 @@ from typing import Any, BinaryIO, Literal, Mapping
 
 import msgspec
 import numpy as np
-from mcap.records import Attachment, Chunk, DataEnd, Footer, Message, Metadata, Statistics
+from mcap.records import (Attachment, Channel, Chunk, DataEnd, Footer, Message, Metadata, Schema,
+                          Statistics)
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
@@ -385,7 +386,10 @@ class Recorder:
     leave room for compression). If writing fails (full disk, permissions,
     I/O error), the thread records the error and stops writing; :attr:`error`
     tells, and :meth:`close` raises :class:`RecordingError`. Calls after
-    :meth:`close` are ignored.
+    :meth:`close` are ignored. The queue is unbounded: if the disk cannot keep
+    up, memory grows rather than the control step waiting. The thread is a
+    daemon: a process that exits without :meth:`close` leaves a file without
+    footer, which :func:`read_recording` reads as truncated.
 
     Args:
         path: The file to create; an existing file is never replaced.
@@ -587,7 +591,10 @@ class Recorder:
             if item is _CLOSE:
                 break
             if item is not None and self._error is None:
-                self._write(*item)
+                try:
+                    self._write(*item)
+                except Exception as exc:  # noqa: BLE001 - a bug here must not kill the thread silently
+                    self._error = f"internal error while writing: {type(exc).__name__}: {exc}"
                 if pending_since is None:
                     pending_since = item[3]
             if pending_since is not None and time.monotonic() >= pending_since + self._period:
@@ -771,7 +778,22 @@ def read_recording(path: str | Path) -> Recording:
     pos = 8
     decode = msgspec.json.decode
 
+    def check_version(teleop_md: Mapping[str, str]) -> int:
+        # Checked as soon as the record is read: a newer layout may break every later check.
+        try:
+            fmt = int(teleop_md.get("format_version", ""))
+        except ValueError:
+            raise RecordingError(f"{name!r} has an unreadable format_version "
+                                 f"{teleop_md.get('format_version')!r}") from None
+        if fmt not in SUPPORTED_FORMAT_VERSIONS:
+            raise RecordingError(f"{name!r} has format_version {fmt}; this teleop reads "
+                                 f"{sorted(SUPPORTED_FORMAT_VERSIONS)}")
+        return fmt
+
     def take(m: Message, at: int) -> None:
+        if "teleop" not in md:
+            raise RecordingError(f"{name!r} is an MCAP file but not a teleop recording "
+                                 "(messages before any 'teleop' metadata)")
         topic = channel_topics.get(m.channel_id)
         if topic is None:
             raise corrupt(at, f"message on unknown channel id {m.channel_id}")
@@ -791,12 +813,11 @@ def read_recording(path: str | Path) -> Recording:
 
     def take_records(recs: list[Any], at: int) -> None:
         for r in recs:
-            kind = type(r).__name__
-            if kind == "Schema":
+            if isinstance(r, Schema):
                 schemas[r.id] = r
-            elif kind == "Channel":
+            elif isinstance(r, Channel):
                 channel_topics[r.id] = r.topic
-            elif kind == "Message":
+            elif isinstance(r, Message):
                 take(r, at)
 
     while True:
@@ -821,6 +842,8 @@ def read_recording(path: str | Path) -> Recording:
             take(rec, pos)
         elif isinstance(rec, Metadata):
             md[rec.name] = dict(rec.metadata)
+            if rec.name == "teleop":
+                check_version(md["teleop"])
         elif isinstance(rec, Attachment):
             attachments[rec.name] = bytes(rec.data)
         elif isinstance(rec, Statistics):
@@ -847,14 +870,7 @@ def read_recording(path: str | Path) -> Recording:
             raise RecordingError(f"{name!r} was cut off before its metadata; nothing recorded")
         raise RecordingError(f"{name!r} is an MCAP file but not a teleop recording (no 'teleop' metadata)")
     teleop_md = md["teleop"]
-    try:
-        fmt = int(teleop_md.get("format_version", ""))
-    except ValueError:
-        raise RecordingError(f"{name!r} has an unreadable format_version "
-                             f"{teleop_md.get('format_version')!r}") from None
-    if fmt not in SUPPORTED_FORMAT_VERSIONS:
-        raise RecordingError(f"{name!r} has format_version {fmt}; this teleop reads "
-                             f"{sorted(SUPPORTED_FORMAT_VERSIONS)}")
+    fmt = check_version(teleop_md)
     if "parameters" not in md or "initial_state" not in md:
         if truncated:
             raise RecordingError(f"{name!r} was cut off before its metadata; nothing recorded")
