@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -141,7 +143,10 @@ def test_dropped_when_knocked_off_the_stand(sim: ArmSim) -> None:
     assert outcome == "dropped"
 
 
-def test_unstable_physics_ends_the_trial_and_resets(sim: ArmSim) -> None:
+def test_unstable_physics_ends_the_trial_and_resets(
+    sim: ArmSim, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)  # MuJoCo appends its warning to ./MUJOCO_LOG.TXT
     task = PegTask(sim, "middle")
     for _ in range(5):
         task.step(np.array([0.1, 0.0, 0.0]))

@@ -194,7 +194,10 @@ def test_predictor_is_ideal_kinematics() -> None:
 
 
 @pytest.mark.parametrize("value", [float("nan"), 1e12, 1e5])
-def test_injected_velocity_is_reported_unstable(sim: ArmSim, value: float) -> None:
+def test_injected_velocity_is_reported_unstable(
+    sim: ArmSim, value: float, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)  # MuJoCo appends its warning to ./MUJOCO_LOG.TXT
     sim.reset()
     sim.data.qvel[0] = value
     info = sim.step(np.zeros(3))
