@@ -581,25 +581,38 @@ class Recorder:
     # ------------------------------------------------------------------ writer thread
 
     def _run(self) -> None:
+        # The thread polls instead of blocking on the queue: waking it for every message
+        # would cost a futex wake in the control thread and a GIL hand-off per message;
+        # draining in batches every few ms costs neither.
+        poll = min(0.02, self._period / 4)
         pending_since: float | None = None  # enqueue time of the oldest message not yet flushed
-        while True:
-            timeout = None if pending_since is None else max(0.0, pending_since + self._period - time.monotonic())
-            try:
-                item = self._queue.get(timeout=timeout)
-            except queue.Empty:
-                item = None
-            if item is _CLOSE:
-                break
-            if item is not None and self._error is None:
+        closing = False
+        get = self._queue.get_nowait
+        while not closing:
+            while True:
+                try:
+                    item = get()
+                except queue.Empty:
+                    break
+                if item is _CLOSE:
+                    closing = True
+                    break
+                if self._error is not None:
+                    continue  # writing stopped; drop what is still queued
                 try:
                     self._write(*item)
                 except Exception as exc:  # noqa: BLE001 - a bug here must not kill the thread silently
                     self._error = f"internal error while writing: {type(exc).__name__}: {exc}"
                 if pending_since is None:
                     pending_since = item[3]
-            if pending_since is not None and time.monotonic() >= pending_since + self._period:
+                elif time.monotonic() >= pending_since + self._period:
+                    break  # flush now even if a backlog is still queued
+            if pending_since is not None and (closing or time.monotonic() >= pending_since + self._period):
                 pending_since = None
-                self._guard(self._writer.flush)
+                if self._error is None:
+                    self._guard(self._writer.flush)
+            if not closing:
+                time.sleep(poll)
         if self._error is None:
             self._guard(self._writer.finish)
         try:
@@ -618,15 +631,18 @@ class Recorder:
             self._error = f"{type(exc).__name__}: {exc}"
 
     def _write(self, topic: str, t: float, pub_ns: int, _mono: float, data: dict[str, Any]) -> None:
-        bad = _nonfinite_fields(data)
-        if bad:
-            data["nonfinite"] = True  # msgspec writes NaN and inf as null
         try:
             payload = self._encoder.encode(data)
         except (TypeError, NotImplementedError, OverflowError) as exc:
             self._add(topic="/events", t=t, pub_ns=pub_ns, payload=self._encoder.encode(
                 {"t": t, "kind": "note", "text": f"message on {topic} dropped: cannot encode: {exc}"}))
             return
+        # msgspec writes NaN and inf as null, so a payload without "null" is all finite:
+        # the per-field search runs only for messages that hold a null at all.
+        bad = _nonfinite_fields(data) if b"null" in payload else []
+        if bad:
+            data["nonfinite"] = True
+            payload = self._encoder.encode(data)
         self._add(topic, t, pub_ns, payload)
         if bad:
             self._add("/events", t, pub_ns, self._encoder.encode(
