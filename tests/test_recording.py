@@ -361,10 +361,10 @@ CHILD = textwrap.dedent("""
     next_tick = start
     while True:
         t = time.monotonic() - start
-        rec.state(t, {"step": i, "qpos": vec[:50], "qvel": vec[50:]})  # 500 Hz
+        rec.state(t, {"step": i, "qpos": vec[:16], "qvel": vec[16:31]})  # 500 Hz
         if i % 25 == 0:  # 20 Hz control step with ~100 floats
             rec.inputs(t, {"step": i // 25, "a": vec[:3], "reset": i == 0, "slot": "middle"})
-            rec.step(t, {"s": vec[:80], "aS": vec[:3], "aA": vec[3:6], "aE": vec[6:9], "k": 0.5,
+            rec.step(t, {"s": vec[12:100], "aS": vec[:3], "aA": vec[3:6], "aE": vec[6:9], "k": 0.5,
                          "a": vec[9:12], "r": -1.0, "delta": 0.25, "supervisor_active": True})
         i += 1
         next_tick += 0.002
@@ -395,7 +395,8 @@ def test_sigkill_loses_at_most_the_flush_interval(tmp_path: Path) -> None:
         assert [m.sequence for m in msgs] == list(range(len(msgs)))  # nothing missing in between
         times = [m.log_time_ns for m in msgs]
         assert times == sorted(times)
-    assert all(m.data["qpos"] == vec[:50] and m.data["qvel"] == vec[50:] for m in rec.states)
+    assert all(m.data["qpos"] == vec[:16] and m.data["qvel"] == vec[16:31] for m in rec.states)
+    assert all(m.data["s"] == vec[12:100] for m in rec.steps)
     assert [m.data["step"] for m in rec.states] == list(range(len(rec.states)))
     last_ns = max(m.publish_time_ns for m in rec.messages)
     lost_s = (kill_ns - last_ns) / 1e9
