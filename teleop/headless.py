@@ -1,0 +1,270 @@
+"""Headless sessions: ``teleop run`` and ``teleop train``.
+
+Drives :class:`teleop.session.Session` trial by trial with a progress bar,
+then writes ``results.json`` and ``learning.png``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from teleop.errors import ConfigError, TeleopError
+from teleop.session import Session, SessionConfig, TrialResult
+from teleop.tasks.peg import SLOTS
+
+__all__ = [
+    "RunConfig",
+    "make_supervisor",
+    "run",
+    "supervisor_times",
+    "write_json_atomic",
+    "plot_learning",
+]
+
+SUPERVISORS = ("scripted", "intermittent", "replay:FILE", "none")
+"""Valid values of ``--supervisor``."""
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """A headless run: which supervisor, how many trials, what to load and save."""
+
+    session: SessionConfig
+    """The session's parameters."""
+    supervisor: str = "scripted"
+    """scripted, intermittent, replay:FILE, or none (actor alone)."""
+    trials: int = 10
+    """Trials to run."""
+    eval: bool = False
+    """Actor alone: no supervisor, no exploration, no learning."""
+    load_learner: Path | None = None
+    """Start from this saved learner (.npz)."""
+    save_learner: Path | None = None
+    """Save the learner here at the end."""
+    record: Path | None = None
+    """Record the session to this .mcap file."""
+    model_path: Path | None = None
+    """An MJCF scene other than the built-in one."""
+
+
+def check_supervisor_name(name: str) -> str:
+    """Returns ``name`` if it names a supervisor, else a ConfigError listing the valid ones."""
+    if name in ("scripted", "intermittent", "none"):
+        return name
+    if name.startswith("replay:"):
+        if not name[len("replay:"):]:
+            raise ConfigError("--supervisor replay:FILE needs a file, e.g. replay:session.mcap")
+        return name
+    raise ConfigError(f"unknown supervisor {name!r}; valid: {', '.join(SUPERVISORS)}")
+
+
+def make_supervisor(name: str, session: Session):
+    """Build the supervisor named on the command line for ``session``'s task."""
+    from teleop import supervisors
+
+    check_supervisor_name(name)
+    if name == "none":
+        return None
+    if name.startswith("replay:"):
+        return supervisors.ReplayedSupervisor.from_file(name[len("replay:"):])
+    scripted = supervisors.ScriptedSupervisor(session.task.geometry, session.sim.config)
+    if name == "scripted":
+        return scripted
+    return supervisors.IntermittentSupervisor(scripted)
+
+
+def _build_session(cfg: RunConfig, *, recorder=None) -> Session:
+    from teleop.learner import SupervisedActorCritic
+
+    session_config = cfg.session
+    if cfg.eval:
+        session_config = replace(session_config, learning=False, exploration=False, k=1.0)
+    learner = None
+    if cfg.load_learner is not None:
+        if not Path(cfg.load_learner).is_file():
+            raise ConfigError(f"--load-learner: no such file: {cfg.load_learner}")
+        learner = SupervisedActorCritic.load(cfg.load_learner)
+    session = Session(session_config, learner=learner, model_path=cfg.model_path, recorder=recorder)
+    if not cfg.eval:
+        session.set_supervisor(make_supervisor(cfg.supervisor, session))
+    return session
+
+
+def run(cfg: RunConfig, *, progress: bool = True, on_trial: Callable[[TrialResult], None] | None = None) -> tuple[Session, list[TrialResult]]:
+    """Run ``cfg.trials`` trials headless; returns the session and its trial results."""
+    from tqdm import tqdm
+
+    recorder = None
+    if cfg.record is not None:
+        from teleop.recording import open_session_recorder
+
+        recorder = open_session_recorder(cfg.record, cfg)
+    try:
+        session = _build_session(cfg, recorder=recorder)
+        if recorder is not None:
+            recorder.start(session)
+        bar = tqdm(total=cfg.trials, unit="trial", disable=not progress, dynamic_ncols=True, leave=True)
+        results: list[TrialResult] = []
+        try:
+            for _ in range(cfg.trials):
+                result = session.run_trial()
+                results.append(result)
+                if on_trial is not None:
+                    on_trial(result)
+                ok = sum(r.outcome == "success" for r in results)
+                bar.set_postfix_str(f"{result.outcome} {result.time_s:.1f}s  ok {ok}/{len(results)}")
+                bar.update(1)
+        finally:
+            bar.close()
+    finally:
+        if recorder is not None:
+            recorder.close()
+    if cfg.save_learner is not None:
+        session.save_learner(cfg.save_learner)
+    return session, results
+
+
+def supervisor_times(model_path: Path | None = None, seed: int = 0) -> dict[str, float]:
+    """The scripted supervisor's own time to insert for each slot (k = 0, no learning) [s]."""
+    times: dict[str, float] = {}
+    for slot in SLOTS:
+        cfg = RunConfig(
+            session=SessionConfig(slot=slot, k=0.0, learning=False, exploration=False, seed=seed),
+            supervisor="scripted", trials=1, model_path=model_path,
+        )
+        _, results = run(cfg, progress=False)
+        r = results[0]
+        times[slot] = r.time_s if r.outcome == "success" else float("nan")
+    return times
+
+
+def write_json_atomic(path: Path, payload: dict[str, Any]) -> None:
+    """Write JSON through a temporary file and a rename, so a crash leaves no half file."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with open(tmp, "w") as f:
+        json.dump(payload, f, indent=1, allow_nan=False, default=_json_default)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, (np.floating, np.integer)):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def _finite_or_none(x: float) -> float | None:
+    return x if np.isfinite(x) else None
+
+
+def plot_learning(results: list[TrialResult], supervisor_time: dict[str, float], path: Path, title: str) -> None:
+    """learning.png: time to insert and supervisor share against trial."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    trials = np.array([r.trial for r in results])
+    times = np.array([r.time_s if r.outcome == "success" else np.nan for r in results])
+    fails = np.array([r.outcome != "success" for r in results])
+    share = np.array([r.supervisor_active_share for r in results])
+    k1 = np.array([r.k1_share for r in results])
+    fig, (ax0, ax1) = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True, constrained_layout=True)
+    ax0.plot(trials, times, ".-", lw=1, ms=3, label="time to insert")
+    if fails.any():
+        top = np.nanmax(times) if np.isfinite(times).any() else 1.0
+        ax0.plot(trials[fails], np.full(fails.sum(), top * 1.05), "x", color="C3", label="failed trial")
+    slots = sorted({r.slot for r in results})
+    for i, slot in enumerate(slots):
+        if np.isfinite(supervisor_time.get(slot, np.nan)):
+            ax0.axhline(supervisor_time[slot], ls="--", lw=1, color=f"C{i + 1}",
+                        label=f"scripted supervisor, {slot} slot")
+    ax0.set_ylabel("time to insert [s]")
+    ax0.legend(fontsize=8, loc="upper right")
+    ax0.set_title(title, fontsize=10)
+    ax1.plot(trials, share, ".-", lw=1, ms=3, label="supervisor active")
+    ax1.plot(trials, k1, ".-", lw=1, ms=3, label="steps at k = 1")
+    ax1.set_ylim(-0.03, 1.03)
+    ax1.set_ylabel("share of steps")
+    ax1.set_xlabel("trial")
+    ax1.legend(fontsize=8)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def cli_run(args) -> int:
+    """``teleop run``: parse-level values in, results.json and learning.png out."""
+    k: float | str = args.k
+    session_config = SessionConfig(slot=args.slot, k=k, seed=args.seed)
+    cfg = RunConfig(
+        session=session_config,
+        supervisor=args.supervisor,
+        trials=args.trials,
+        eval=args.eval,
+        load_learner=args.load_learner,
+        save_learner=args.save_learner,
+        record=args.record,
+        model_path=args.model,
+    )
+    if not cfg.eval:
+        check_supervisor_name(cfg.supervisor)  # before any work
+    session, results = run(cfg)
+    times = supervisor_times(args.model, seed=args.seed)
+    out: Path = args.out
+    payload = {
+        "command": "run",
+        "supervisor": "none (eval: actor alone)" if cfg.eval else cfg.supervisor,
+        "eval": cfg.eval,
+        "trials": [
+            {
+                "trial": r.trial, "slot": r.slot, "outcome": r.outcome, "time_s": r.time_s,
+                "steps": r.steps, "mean_k": r.mean_k,
+                "supervisor_active_share": r.supervisor_active_share,
+                "k1_share": r.k1_share, "return": r.return_,
+            }
+            for r in results
+        ],
+        "summary": _summary(results),
+        "supervisor_time_s": {s: _finite_or_none(t) for s, t in times.items()},
+        "parameters": session.parameters(),
+        "run": {
+            "load_learner": cfg.load_learner, "save_learner": cfg.save_learner,
+            "record": cfg.record, "model": cfg.model_path,
+        },
+    }
+    write_json_atomic(out / "results.json", payload)
+    title = f"teleop run: {payload['supervisor']} supervisor, slot {cfg.session.slot}, seed {cfg.session.seed}"
+    plot_learning(results, times, out / "learning.png", title)
+    s = payload["summary"]
+    print(
+        f"{s['trials']} trials: {s['successes']} succeeded ({100 * s['success_rate']:.0f}%), "
+        f"mean time to insert {s['mean_success_time_s'] or float('nan'):.2f} s, "
+        f"supervisor share {100 * s['mean_supervisor_share']:.0f}%  -> {out / 'results.json'}"
+    )
+    return 0
+
+
+def _summary(results: list[TrialResult]) -> dict[str, Any]:
+    ok = [r for r in results if r.outcome == "success"]
+    outcomes: dict[str, int] = {}
+    for r in results:
+        outcomes[r.outcome] = outcomes.get(r.outcome, 0) + 1
+    return {
+        "trials": len(results),
+        "successes": len(ok),
+        "success_rate": len(ok) / max(len(results), 1),
+        "outcomes": outcomes,
+        "mean_success_time_s": float(np.mean([r.time_s for r in ok])) if ok else None,
+        "mean_supervisor_share": float(np.mean([r.supervisor_active_share for r in results])) if results else 0.0,
+    }

@@ -1,0 +1,528 @@
+"""The control step: supervisor + actor + k -> simulation -> learning -> recording.
+
+This module is the one place where a control step happens (Figure 2 of the
+paper). The web app, the headless runner, replay and the benchmarks all call
+:meth:`Session.step`; nothing else moves the simulation.
+
+Each step, for the learner state s = (x, z, held):
+
+* ``aA = πA(s)`` from the actor, ``aE ~ N(0, σ)`` if exploration is on,
+  ``aS`` from the supervisor (or ``None`` when it is not supervising);
+* ``k`` from the gain scheduler: the slider (constant), the state-visitation
+  histogram (section 3.1), and "supervisor inactive -> actor alone (k = 1)" or
+  "hold still", by setting;
+* ``a = k(aA + aE) + (1 − k)aS`` goes to the Cartesian controller;
+* the critic learns by TD(λ) and the actor by Eq. 1 (or Eq. 2).
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import deque
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Literal
+
+import mujoco
+import numpy as np
+
+from teleop.errors import ConfigError
+from teleop.gain import ConstantGain, GainScheduler, VisitationGain
+from teleop.learner import LearnerConfig, SupervisedActorCritic
+from teleop.sim import ArmSim, SimConfig, predict
+from teleop.tasks.peg import SLOTS, PegConfig, PegTask
+from teleop.tiles import TileCoder
+
+if TYPE_CHECKING:
+    from teleop.recording import Recorder
+    from teleop.supervisors import Supervisor
+
+__all__ = [
+    "SessionConfig",
+    "SessionStatus",
+    "Session",
+    "StepRecord",
+    "TrialResult",
+    "make_learner",
+]
+
+K_MODES = ("slider", "auto")
+WHEN_RELEASED = ("actor", "hold")
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    """Everything that defines a session; recorded with every recording."""
+
+    slot: str = "upper"
+    """Target slot: upper, middle, lower, or random (drawn per trial from the session's rng)."""
+    k: float | Literal["auto"] = "auto"
+    """Gain: a constant k in [0, 1] (the slider) or "auto" for the visitation histogram."""
+    learning: bool = True
+    """Update critic and actor every step."""
+    exploration: bool = True
+    """Add aE ~ N(0, σ) to the actor's action."""
+    when_released: Literal["actor", "hold"] = "actor"
+    """When the supervisor returns None: the actor drives alone (k = 1), or the arm holds still."""
+    seed: int = 0
+    """Master seed: the learner's, the task's and the slot draw's generators derive from it."""
+    alpha: float = 0.1
+    """Actor step size α (section 3)."""
+    beta: float = 0.3
+    """Critic step size β (section 3)."""
+    lam: float = 0.7
+    """Eligibility-trace decay λ (section 3)."""
+    gamma: float = 1.0
+    """Discount factor γ; the task is episodic with reward −1 per step."""
+    sigma: tuple[float, float, float] = (0.03, 0.03, 0.05)
+    """Exploration std of (vx [m/s], vz [m/s], grip [-])."""
+    td_scale: float = 0.05
+    """Footnote 3: scale on δ in the actor update (δ is in control steps here)."""
+    rule: Literal["eq1", "eq2"] = "eq1"
+    """Actor update: Eq. 1 (this paper) or Eq. 2 (Benbrahim & Franklin)."""
+    critic_init: float = 0.0
+    """Initial V(s) everywhere [reward units]."""
+    tile_width_xz: float = 0.04
+    """CMAC tile width along x and z for actor and critic [m]."""
+    n_tilings: int = 25
+    """Tilings per CMAC (section 3)."""
+    histogram_increment: float = 0.002
+    """Visitation histogram: added once per trial to every tile visited in it."""
+    histogram_decay: float = 0.999
+    """Visitation histogram: per-trial decay of every tile (section 3.1)."""
+
+    def __post_init__(self) -> None:
+        if self.slot not in (*SLOTS, "random"):
+            raise ConfigError(
+                f"unknown slot {self.slot!r}; valid slots: {', '.join((*SLOTS, 'random'))}"
+            )
+        if self.k != "auto":
+            if isinstance(self.k, str) or not np.isfinite(self.k) or not 0.0 <= self.k <= 1.0:
+                raise ConfigError(f"k must be 'auto' or a number in [0, 1], got {self.k!r}")
+        if self.when_released not in WHEN_RELEASED:
+            raise ConfigError(
+                f"when_released must be one of {', '.join(WHEN_RELEASED)}, got {self.when_released!r}"
+            )
+        if self.rule not in ("eq1", "eq2"):
+            raise ConfigError(f"rule must be eq1 or eq2, got {self.rule!r}")
+        if len(self.sigma) != 3 or any(s < 0 for s in self.sigma):
+            raise ConfigError(f"sigma must be three non-negative numbers, got {self.sigma!r}")
+
+
+@dataclass(frozen=True)
+class StepRecord:
+    """What happened in one control step (the /step channel of a recording)."""
+
+    trial: int
+    """Trial number, from 1."""
+    t: float
+    """Time within the trial at the start of the step [s]."""
+    s: np.ndarray
+    """Learner state (x [m], z [m], held), (3,)."""
+    a_super: np.ndarray | None
+    """Supervisor action aS, (3,), or None when it was not supervising."""
+    a_actor: np.ndarray
+    """Actor action aA = πA(s), (3,)."""
+    a_explore: np.ndarray
+    """Exploration aE, (3,); zeros when exploration is off."""
+    k: float
+    """Gain in force for this step (after "supervisor inactive" and the stochastic draw)."""
+    a: np.ndarray
+    """Composite action sent to the controller, (3,)."""
+    r: float
+    """Reward."""
+    delta: float
+    """TD error δ (0 when learning is off)."""
+    supervisor_active: bool
+    """The supervisor returned an action this step."""
+    outcome: str | None
+    """The trial's outcome if this step ended it."""
+
+
+@dataclass(frozen=True)
+class TrialResult:
+    """One finished trial (a row of results.json)."""
+
+    trial: int
+    slot: str
+    outcome: str
+    time_s: float
+    steps: int
+    mean_k: float
+    supervisor_active_share: float
+    k1_share: float
+    """Share of steps with k = 1 (full autonomy)."""
+    return_: float
+
+
+@dataclass(frozen=True)
+class SessionStatus:
+    """A snapshot for the status panel."""
+
+    trial: int
+    t: float
+    k: float
+    k_mode: str
+    slot: str
+    supervisor_active: bool
+    supervisor_share: float
+    """Share of this trial's steps so far with the supervisor active."""
+    last_outcomes: tuple[str, ...]
+    learning: bool
+    exploration: bool
+    when_released: str
+    steps: int
+    """Control steps since the session started."""
+
+
+def make_learner(config: SessionConfig, sim_config: SimConfig, rng: np.random.Generator) -> SupervisedActorCritic:
+    """The peg task's actor and critic: CMACs over (x, z, held).
+
+    ``held`` is coded with a tile width of 1 on [0, 1], so held and not-held
+    states never share a tile: carrying the peg is a different skill.
+    """
+    x0, x1, z0, z1 = sim_config.workspace
+    w = config.tile_width_xz
+    tiles = TileCoder(
+        low=(x0, z0, 0.0), high=(x1, z1, 1.0), widths=(w, w, 1.0), n_tilings=config.n_tilings
+    )
+    speed = sim_config.max_speed
+    learner_config = LearnerConfig(
+        alpha=config.alpha,
+        beta=config.beta,
+        gamma=config.gamma,
+        lam=config.lam,
+        sigma=tuple(config.sigma),
+        td_scale=config.td_scale,
+        rule=config.rule,
+        critic_init=config.critic_init,
+        actor_init=(0.0, 0.0, 0.0),
+        action_low=(-speed, -speed, 0.0),
+        action_high=(speed, speed, 1.0),
+    )
+    return SupervisedActorCritic(tiles, tiles, learner_config, rng)
+
+
+class Session:
+    """A teleoperation session: the task, the learner, the gain and a supervisor.
+
+    Args:
+        config: The session's parameters.
+        supervisor: Who supervises (scripted, intermittent, mouse, replayed), or
+            None for the actor alone.
+        learner: An existing learner to continue with (e.g. loaded from a file);
+            a fresh one otherwise.
+        model_path: An MJCF scene other than the built-in one.
+        sim_config: Controller settings.
+        recorder: Where to record every step, or None.
+    """
+
+    def __init__(
+        self,
+        config: SessionConfig = SessionConfig(),
+        *,
+        supervisor: Supervisor | None = None,
+        learner: SupervisedActorCritic | None = None,
+        model_path: str | Path | None = None,
+        sim_config: SimConfig | None = None,
+        task_config: PegConfig | None = None,
+        recorder: Recorder | None = None,
+    ) -> None:
+        self.config = config
+        seeds = np.random.SeedSequence(config.seed).spawn(3)
+        self._slot_rng = np.random.default_rng(seeds[0])
+        self.sim = ArmSim(model_path, sim_config or SimConfig())
+        self.task = PegTask(
+            self.sim, self._first_slot(), task_config or PegConfig(), rng=np.random.default_rng(seeds[1])
+        )
+        self.learner = learner if learner is not None else make_learner(
+            config, self.sim.config, np.random.default_rng(seeds[2])
+        )
+        self.gain: GainScheduler = VisitationGain(
+            self.learner.critic_tiles,
+            increment=config.histogram_increment,
+            decay=config.histogram_decay,
+        )
+        self.supervisor = supervisor
+        self.recorder = recorder
+        self.lock = threading.RLock()
+
+        self._k_mode = "auto" if config.k == "auto" else "slider"
+        self._k_slider = 0.0 if config.k == "auto" else float(config.k)
+        self._slider_gain = ConstantGain(self._k_slider)
+        self._learning = config.learning
+        self._exploration = config.exploration
+        self._when_released = config.when_released
+        self._pending_slot: str | None = None
+        self._pending_reset = False
+
+        self.trial = 0
+        self.steps = 0
+        self.results: list[TrialResult] = []
+        self.learning_curve: list[tuple[int, float]] = []
+        self._last_outcomes: deque[str] = deque(maxlen=10)
+        self._last_k = 0.0
+        self._last_grip = 0.0
+        self._last_supervisor_active = False
+        self._zero3 = np.zeros(3)
+        self._begin_trial(self.task.slot)
+
+    # -- trials ----------------------------------------------------------------
+    def _first_slot(self) -> str:
+        return self._draw_slot() if self.config.slot == "random" else self.config.slot
+
+    def _draw_slot(self) -> str:
+        return SLOTS[int(self._slot_rng.integers(len(SLOTS)))]
+
+    def _begin_trial(self, slot: str) -> None:
+        self.trial += 1
+        self.task.reset(slot=slot)
+        self.learner.begin_trial()
+        if self.supervisor is not None:
+            self.supervisor.reset(slot)
+        self._trial_steps = 0
+        self._trial_k_sum = 0.0
+        self._trial_k1 = 0
+        self._trial_super = 0
+        self._trial_return = 0.0
+        if self.recorder is not None:
+            self.recorder.event(
+                0.0, "trial_start", trial=self.trial, slot=slot, state=self.sim_state().tolist()
+            )
+
+    def _end_trial(self, outcome: str) -> TrialResult:
+        steps = max(self._trial_steps, 1)
+        result = TrialResult(
+            trial=self.trial,
+            slot=self.task.slot,
+            outcome=outcome,
+            time_s=self._trial_steps * self.sim.config.control_dt,
+            steps=self._trial_steps,
+            mean_k=self._trial_k_sum / steps,
+            supervisor_active_share=self._trial_super / steps,
+            k1_share=self._trial_k1 / steps,
+            return_=self._trial_return,
+        )
+        self.results.append(result)
+        self._last_outcomes.append(outcome)
+        if outcome == "success":
+            self.learning_curve.append((self.trial, result.time_s))
+        if self._learning:
+            self.gain.end_trial()
+        if self.recorder is not None:
+            self.recorder.event(
+                result.time_s, "trial_end", trial=self.trial, slot=self.task.slot,
+                outcome=outcome, time_s=result.time_s, steps=result.steps,
+            )
+        return result
+
+    def _next_slot(self) -> str:
+        if self._pending_slot is not None:
+            slot, self._pending_slot = self._pending_slot, None
+            return slot
+        return self._draw_slot() if self.config.slot == "random" else self.task.slot
+
+    # -- the control step ------------------------------------------------------
+    def step(self) -> StepRecord:
+        """One control step of Figure 2; starts the next trial when one ends."""
+        with self.lock:
+            if self._pending_reset:
+                self._pending_reset = False
+                self._end_trial("reset")
+                self._begin_trial(self._next_slot())
+            return self._step_locked()
+
+    def _step_locked(self) -> StepRecord:
+        obs = self.task.observe()
+        s = obs.s
+        a_actor = self.learner.act(s)
+        a_super = self.supervisor.act(obs) if self.supervisor is not None else None
+        a_explore = self.learner.explore() if self._exploration else self._zero3
+        supervisor_active = a_super is not None
+
+        if supervisor_active:
+            k = self._slider_gain.k(s) if self._k_mode == "slider" else self.gain.k(s)
+            a, k_used = self.learner.composite(a_actor, a_explore, a_super, k)
+        elif self._when_released == "actor":
+            a, k_used = self.learner.composite(a_actor, a_explore, None, 1.0)
+        else:
+            # Hold still: nobody drives. k = 0 with no aS makes the actor update
+            # zero (Eq. 1), so holding teaches the actor nothing.
+            a = np.array([0.0, 0.0, self._last_grip])
+            k_used = 0.0
+
+        if self._learning:
+            self.gain.observe(s)
+        t = obs.time
+        next_obs, r, outcome = self.task.step(a)
+        delta = 0.0
+        if self._learning:
+            delta = self.learner.update(
+                s, a_actor, a_explore, a_super, k_used, r, next_obs.s, outcome is not None
+            )
+
+        self.steps += 1
+        self._trial_steps += 1
+        self._trial_k_sum += k_used
+        self._trial_k1 += k_used >= 1.0
+        self._trial_super += supervisor_active
+        self._trial_return += r
+        self._last_k = k_used
+        self._last_grip = float(a[2])
+        self._last_supervisor_active = supervisor_active
+
+        record = StepRecord(
+            trial=self.trial, t=t, s=s, a_super=a_super, a_actor=a_actor, a_explore=a_explore,
+            k=k_used, a=a, r=r, delta=delta, supervisor_active=supervisor_active, outcome=outcome,
+        )
+        if self.recorder is not None:
+            self._record(record)
+        if outcome is not None:
+            self._end_trial(outcome)
+            self._begin_trial(self._next_slot())
+        return record
+
+    def _record(self, rec: StepRecord) -> None:
+        step = self.steps
+        self.recorder.inputs(rec.t, {"step": step, "t": rec.t, "a": rec.a, "trial": rec.trial})
+        self.recorder.step(
+            rec.t,
+            {
+                "step": step, "trial": rec.trial, "t": rec.t, "s": rec.s, "aS": rec.a_super,
+                "aA": rec.a_actor, "aE": rec.a_explore, "k": rec.k, "a": rec.a, "r": rec.r,
+                "delta": rec.delta, "supervisor_active": rec.supervisor_active,
+            },
+        )
+        self.recorder.state(rec.t, {"step": step, "t": rec.t, "qpos": self.sim.data.qpos.copy(),
+                                    "qvel": self.sim.data.qvel.copy()})
+
+    def set_supervisor(self, supervisor: Supervisor | None) -> None:
+        """Replace the supervisor; it is told the current trial's slot (and bound, if it wants)."""
+        with self.lock:
+            self.supervisor = supervisor
+            if supervisor is not None:
+                if hasattr(supervisor, "bind"):
+                    supervisor.bind(self)
+                supervisor.reset(self.task.slot)
+
+    def run_trial(self) -> TrialResult:
+        """Step until the current trial ends; returns its result."""
+        n = len(self.results)
+        while len(self.results) == n:
+            self.step()
+        return self.results[-1]
+
+    # -- views -------------------------------------------------------------------
+    def predict(self, horizon: int | None = None) -> np.ndarray:
+        """Bars: where the actor alone would take the gripper, (H, 2) [m].
+
+        The kinematic predictor rolls πA forward through the controller's ideal
+        kinematics from the current state (no physics, no exploration).
+        """
+        with self.lock:
+            s = self.task.observe().s
+            return self.predict_from(s, horizon)
+
+    def predict_from(self, s: np.ndarray, horizon: int | None = None) -> np.ndarray:
+        """Kinematic prediction of the actor alone from learner state ``s``, (H, 2) [m]."""
+        h = horizon if horizon is not None else self.predict_steps
+        return predict(self.learner.act, s, self.sim.config, h)
+
+    @property
+    def predict_steps(self) -> int:
+        """Steps in the bars' forecast: 1 s ahead (section 3.2)."""
+        return max(1, round(1.0 / self.sim.config.control_dt))
+
+    def sim_state(self) -> np.ndarray:
+        """The full integration state (``mj_getState``, ``mjSTATE_INTEGRATION``), float64."""
+        m, d = self.sim.model, self.sim.data
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        out = np.empty(mujoco.mj_stateSize(m, spec))
+        mujoco.mj_getState(m, d, out, spec)
+        return out
+
+    def status(self) -> SessionStatus:
+        """A consistent snapshot for a status display."""
+        with self.lock:
+            steps = max(self._trial_steps, 1)
+            return SessionStatus(
+                trial=self.trial,
+                t=self._trial_steps * self.sim.config.control_dt,
+                k=self._last_k,
+                k_mode=self._k_mode,
+                slot=self.task.slot,
+                supervisor_active=self._last_supervisor_active,
+                supervisor_share=self._trial_super / steps,
+                last_outcomes=tuple(self._last_outcomes),
+                learning=self._learning,
+                exploration=self._exploration,
+                when_released=self._when_released,
+                steps=self.steps,
+            )
+
+    # -- runtime settings (any thread; take effect at the next step) ---------------
+    def set_k_mode(self, mode: str) -> None:
+        if mode not in K_MODES:
+            raise ConfigError(f"k mode must be one of {', '.join(K_MODES)}, got {mode!r}")
+        with self.lock:
+            self._k_mode = mode
+
+    def set_k(self, k: float) -> None:
+        """The slider's k; NaN/inf are rejected, values outside [0, 1] clamped."""
+        k = float(k)
+        if not np.isfinite(k):
+            raise ConfigError(f"k must be a finite number in [0, 1], got {k!r}")
+        with self.lock:
+            self._k_slider = min(max(k, 0.0), 1.0)
+            self._slider_gain = ConstantGain(self._k_slider)
+
+    @property
+    def k_slider(self) -> float:
+        return self._k_slider
+
+    @property
+    def k_mode(self) -> str:
+        return self._k_mode
+
+    def set_slot(self, slot: str) -> None:
+        """Target slot for the next trial (the current one keeps its slot)."""
+        if slot not in SLOTS:
+            raise ConfigError(f"unknown slot {slot!r}; valid slots: {', '.join(SLOTS)}")
+        with self.lock:
+            self._pending_slot = slot
+
+    def set_learning(self, on: bool) -> None:
+        with self.lock:
+            self._learning = bool(on)
+
+    def set_exploration(self, on: bool) -> None:
+        with self.lock:
+            self._exploration = bool(on)
+
+    def set_when_released(self, mode: str) -> None:
+        if mode not in WHEN_RELEASED:
+            raise ConfigError(f"when released must be one of {', '.join(WHEN_RELEASED)}, got {mode!r}")
+        with self.lock:
+            self._when_released = mode
+
+    def reset_trial(self) -> None:
+        """End the current trial as "reset" and start a new one at the next step."""
+        with self.lock:
+            self._pending_reset = True
+
+    def save_learner(self, path: str | Path) -> None:
+        with self.lock:
+            self.learner.save(path)
+
+    def load_learner(self, path: str | Path) -> None:
+        with self.lock:
+            self.learner = SupervisedActorCritic.load(path, self.learner.rng)
+            self.learner.begin_trial()
+
+    def parameters(self) -> dict[str, Any]:
+        """Every parameter of the session, for results and recordings."""
+        return {
+            "session": asdict(self.config),
+            "sim": asdict(self.sim.config),
+            "task": asdict(self.task.config),
+        }
