@@ -14,16 +14,24 @@ so it can take over mid-trial from whatever state the actor left.
 
 from __future__ import annotations
 
+import logging
+import threading
+import time
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Callable, Protocol, runtime_checkable
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from teleop.errors import ConfigError
 from teleop.sim import SimConfig
 from teleop.tasks.peg import Observation, PegGeometry, check_slot
 
+_log = logging.getLogger(__name__)
+
 __all__ = [
+    "IntermittentSupervisor",
+    "MouseSupervisor",
     "PHASES",
     "ScriptedConfig",
     "ScriptedSupervisor",
@@ -76,7 +84,7 @@ class ScriptedConfig:
     """Lift of the peg above its rest height before transport [m]."""
     standoff: float = 0.03
     """Distance of the peg's tip in front of the board while aligning [m]."""
-    insert_depth: float = 0.035
+    insert_depth: float = 0.037
     """Depth of the peg's tip past the board's front face before letting go [m]."""
     max_slip: float = 0.005
     """A peg held further than this from its centre along x is put back and grasped again [m]."""
@@ -86,6 +94,12 @@ class ScriptedConfig:
     """Waypoint reached within this distance per axis [m]."""
     align_tolerance: float = 0.0015
     """Largest height error of the peg's tip for entering the slot [m]."""
+    close_above: float = 0.012
+    """Start closing the fingers this far above the grasp height on the way down [m].
+
+    A person closes the hand while arriving; doing so also means that the states
+    next to the grasp point (not yet held) mostly carry the command "close",
+    which is what the actor has to learn there."""
 
     def __post_init__(self) -> None:
         if not 0 < self.speed_fraction <= 1:
@@ -163,12 +177,13 @@ def _waypoint(
                 return "approach", np.array([0.0, p(hover - gz), 0.0])
             return "approach", np.array([p(px - gx), 0.0, 0.0])
         if abs(gz - pz) > tol:
-            if obs.finger_gap < peg_width + 0.02 and gz < pz + config.above:
+            closing = gz - pz < config.close_above
+            if not closing and obs.finger_gap < peg_width + 0.02 and gz < pz + config.above:
                 # Still closed from an earlier try: open on the way up, so the pads
                 # neither hit the peg nor stay jammed against the stand.
                 return "approach", np.array([0.0, p(pz + config.above - gz), 0.0])
             # Straight down; the small x term removes what is left of the approach error.
-            return "descend", np.array([p(px - gx), p(pz - gz), 0.0])
+            return "descend", np.array([p(px - gx), p(pz - gz), 1.0 if closing else 0.0])
         if obs.finger_gap < peg_width - 0.004:
             return "descend", np.array([0.0, 0.0, 0.0])  # closed on nothing: open, retry
         return "close", np.array([p(px - gx), p(pz - gz), 1.0])
@@ -258,3 +273,250 @@ class ScriptedSupervisor:
         """The waypoint action (3,) = [vx, vz, grip] for this observation."""
         self.phase, action = waypoint_action(observation, self.geometry, self.sim_config, self.config, self.slot)
         return action
+
+
+# -- intermittent ---------------------------------------------------------------------
+
+class IntermittentSupervisor:
+    """Supervises only when needed: the headless stand-in for the person of Figure 4.
+
+    Wraps a scripted supervisor that knows the target slot. Each step it looks
+    at the kinematic prediction of the actor alone (the bars, 1 s ahead) and
+    takes over when
+
+    * the prediction heads for a wrong slot while the peg is held (the paper's
+      Figure 4(b): "a momentary correction ... places the robot on track"), or
+    * the actor stalls: its predicted displacement is below ``stall_distance``
+      while the scripted supervisor wants to move, or the two disagree on the
+      grip.
+
+    Once it takes over it keeps control for ``hold_steps`` steps, so the
+    correction is momentary but not a flicker.
+
+    Args:
+        scripted: The supervisor whose actions are used when supervising.
+        stall_distance: Predicted displacement over the horizon below which the
+            actor counts as stalled [m].
+        hold_steps: Minimum length of an intervention [control steps].
+        slot_reach: A prediction "heads for" a slot when its end point is within
+            this distance of the slot's mouth, in z [m].
+    """
+
+    def __init__(
+        self,
+        scripted: ScriptedSupervisor,
+        *,
+        stall_distance: float = 0.01,
+        hold_steps: int = 10,
+        slot_reach: float = 0.05,
+    ) -> None:
+        self.scripted = scripted
+        self.stall_distance = float(stall_distance)
+        self.hold_steps = int(hold_steps)
+        self.slot_reach = float(slot_reach)
+        self._predict: Callable[[np.ndarray], np.ndarray] | None = None
+        self._actor: Callable[[np.ndarray], np.ndarray] | None = None
+        self._slot = ""
+        self._slot_z: dict[str, float] = {}
+        self._slot_x = 0.0
+        self._countdown = 0
+        self.interventions = 0
+
+    def bind(self, session) -> None:
+        """Give the supervisor the session's predictor and the slots' positions."""
+        self._predict = session.predict_from
+        self._actor = lambda s: session.learner.act(s)
+        geometry = session.task.geometry
+        self._slot_z = dict(geometry.slot_z)
+        # The tip leads the gripper by half the peg; "near the board" in gripper x.
+        self._slot_x = geometry.wall_x - geometry.peg_half_length
+
+    def reset(self, slot: str) -> None:
+        self.scripted.reset(slot)
+        self._slot = slot
+        self._countdown = 0
+
+    def needs_help(self, observation, a_scripted: np.ndarray) -> bool:
+        """Would the actor, left alone, go wrong from here?"""
+        if self._predict is None or self._actor is None:
+            return True
+        path = self._predict(observation.s)
+        end = path[-1]
+        moved = float(np.hypot(*(end - observation.gripper_xz)))
+        if (self._actor(observation.s)[2] >= 0.5) != (a_scripted[2] >= 0.5):
+            return True
+        if moved < self.stall_distance and float(np.hypot(a_scripted[0], a_scripted[1])) > 1e-3:
+            return True
+        if observation.held and end[0] > self._slot_x - 0.1:
+            nearest = min(self._slot_z, key=lambda n: abs(self._slot_z[n] - end[1]))
+            if nearest != self._slot and abs(self._slot_z[nearest] - end[1]) < self.slot_reach:
+                return True
+        return False
+
+    def act(self, observation: Observation) -> np.ndarray | None:
+        """The scripted action while intervening, else None (the actor drives)."""
+        a = self.scripted.act(observation)
+        if self._countdown > 0:
+            self._countdown -= 1
+            return a
+        if self.needs_help(observation, a):
+            self.interventions += 1
+            self._countdown = self.hold_steps - 1
+            return a
+        return None
+
+
+# -- mouse -------------------------------------------------------------------------------
+
+class MouseSupervisor:
+    """A person's mouse as a supervisor: a thread-safe latest-value inbox.
+
+    The web app writes the drag target from its callbacks; the session's control
+    step reads it through :meth:`act`. While a drag is in progress and fresh, the
+    supervisor steers the gripper toward the target with a proportional law and the
+    controller's speed limit; otherwise it returns ``None`` (not supervising), and
+    the session lets the actor drive or holds still, by setting.
+
+    Args:
+        max_speed: Speed limit of the commanded gripper velocity [m/s].
+        workspace: (x_min, x_max, z_min, z_max) the target is clamped to [m].
+        gain: Proportional gain from target error to velocity [1/s].
+        stale_after: A drag with no update for this long counts as released [s]
+            (a browser that vanished mid-drag).
+        grip_window: How long a grip press outside a drag supervises [s].
+        clock: Monotonic clock [s]; injectable for tests.
+    """
+
+    def __init__(
+        self,
+        *,
+        max_speed: float,
+        workspace: tuple[float, float, float, float],
+        gain: float = 4.0,
+        stale_after: float = 0.5,
+        grip_window: float = 0.5,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        if not (np.isfinite(max_speed) and max_speed > 0):
+            raise ConfigError(f"max_speed must be a positive number [m/s], got {max_speed!r}")
+        self._max_speed = float(max_speed)
+        self._workspace = tuple(float(v) for v in workspace)
+        self._gain = float(gain)
+        self._stale_after = float(stale_after)
+        self.grip_window = float(grip_window)
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._target: np.ndarray | None = None
+        self._dragging = False
+        self._last_update = -np.inf
+        self._grip = 0.0
+        self._client: int | None = None
+        self._grip_until = -np.inf
+        self.rejected = 0  # count of ignored bad inputs, for the status panel
+
+    # -- writers (any thread) ------------------------------------------------
+    def begin_drag(self, client_id: int | None = None) -> None:
+        """A drag started (gizmo phase ``"start"``)."""
+        with self._lock:
+            self._dragging = True
+            self._client = client_id
+            self._last_update = self._clock()
+
+    def set_target(self, xz: ArrayLike, *, client_id: int | None = None) -> None:
+        """A new drag target [m]; NaN/inf are ignored and logged, far targets clamped."""
+        try:
+            p = np.asarray(xz, dtype=float).reshape(-1)[:2]
+        except (TypeError, ValueError):
+            p = np.array([np.nan, np.nan])
+        if p.shape != (2,) or not np.all(np.isfinite(p)):
+            with self._lock:
+                self.rejected += 1
+            _log.warning("mouse target ignored: not two finite numbers: %r", xz)
+            return
+        x0, x1, z0, z1 = self._workspace
+        clamped = np.array([min(max(p[0], x0), x1), min(max(p[1], z0), z1)])
+        if not np.array_equal(clamped, p):
+            _log.info("mouse target %s clamped to the workspace: %s", p.tolist(), clamped.tolist())
+        with self._lock:
+            self._target = clamped
+            self._dragging = True
+            self._client = client_id
+            self._last_update = self._clock()
+
+    def end_drag(self, client_id: int | None = None) -> None:
+        """The drag ended (phase ``"end"``, blur or a disconnect)."""
+        with self._lock:
+            if client_id is None or self._client in (None, client_id):
+                self._dragging = False
+
+    def set_grip(self, closed: bool) -> None:
+        """Grip command: True closes the fingers.
+
+        Outside a drag, a grip change is a momentary supervision of its own: for
+        ``grip_window`` seconds the supervisor is active, holds the gripper where it
+        is and commands the new grip, so the actor learns where to close and open.
+        """
+        with self._lock:
+            self._grip = 1.0 if closed else 0.0
+            self._grip_until = self._clock() + self.grip_window
+
+    def toggle_grip(self) -> bool:
+        """Flip the grip command; returns the new state (True = closed)."""
+        with self._lock:
+            closed = self._grip < 0.5
+        self.set_grip(closed)
+        return closed
+
+    # -- readers -------------------------------------------------------------
+    @property
+    def active(self) -> bool:
+        """A drag is in progress and has been updated within ``stale_after``."""
+        with self._lock:
+            return self._active_locked()
+
+    def _active_locked(self) -> bool:
+        now = self._clock()
+        dragging = self._dragging and (now - self._last_update) <= self._stale_after
+        return dragging or now < self._grip_until
+
+    def _dragging_locked(self) -> bool:
+        return self._dragging and (self._clock() - self._last_update) <= self._stale_after
+
+    @property
+    def dragging(self) -> bool:
+        """A drag is in progress (and fresh)."""
+        with self._lock:
+            return self._dragging_locked()
+
+    @property
+    def target(self) -> np.ndarray | None:
+        """The last accepted target (2,) [m], workspace-clamped, or None."""
+        with self._lock:
+            return None if self._target is None else self._target.copy()
+
+    @property
+    def grip(self) -> bool:
+        """The person's grip command (True = closed)."""
+        with self._lock:
+            return self._grip >= 0.5
+
+    def reset(self, slot: str | None = None) -> None:
+        """A new trial: any drag in progress ends (the arm is back at home)."""
+        with self._lock:
+            self._dragging = False
+            self._target = None
+
+    def act(self, observation: Observation) -> np.ndarray | None:
+        """aS toward the drag target (speed-limited), or None when not supervising."""
+        with self._lock:
+            if not self._active_locked():
+                return None
+            grip = self._grip
+            if not self._dragging_locked() or self._target is None:
+                return np.array([0.0, 0.0, grip])  # a grip press: hold here
+            target = self._target.copy()
+        v = self._gain * (target - np.asarray(observation.gripper_xz, dtype=float))
+        speed = float(np.hypot(v[0], v[1]))
+        if speed > self._max_speed:
+            v *= self._max_speed / speed
+        return np.array([v[0], v[1], grip])
