@@ -53,6 +53,9 @@ class SimConfig:
     """Finger joint target when open [m] (pads 5 cm apart)."""
     finger_closed: float = 0.022
     """Finger joint target when closed [m]; past the peg, so the pads squeeze it."""
+    finger_speed: float = 0.05
+    """Largest speed of each finger's target [m/s]: a full close takes about 0.45 s, as a
+    real parallel gripper does, instead of one control period."""
     max_qvel: float = 1e3
     """A joint speed above this counts as unstable physics [m/s or rad/s]."""
 
@@ -251,6 +254,7 @@ class ArmSim:
         self._jac = np.zeros((3, 3))
         self._damp = (config.ik_damping**2) * np.eye(3)
         self._q_ref = np.zeros(3)
+        self._finger_ref = 0.0
         self._xmat = self.data.site_xmat[self._site]
         self._xpos = self.data.site_xpos[self._site]
         self._warning_counts = self.data.warning.number  # live view, (mjNWARNING,)
@@ -272,7 +276,24 @@ class ArmSim:
         d.qpos[self._peg_qadr + 1] += peg_offset[1]
         mujoco.mj_forward(m, d)
         self._q_ref[:] = d.qpos[self._arm_qadr]
+        self._finger_ref = float(d.ctrl[self._finger_act[0]])
         self._warnings_seen = int(self._warning_counts.sum())
+
+    def controller_state(self) -> np.ndarray:
+        """The Cartesian controller's own state, (4,): arm joint targets [rad] and finger target [m].
+
+        Together with ``mj_getState(..., mjSTATE_INTEGRATION)`` this is everything a
+        re-simulation needs to continue bit for bit.
+        """
+        return np.append(self._q_ref, self._finger_ref)
+
+    def set_controller_state(self, state: np.ndarray) -> None:
+        """Restores :meth:`controller_state` (after ``mj_setState``)."""
+        state = np.asarray(state, dtype=float)
+        if state.shape != (4,) or not np.all(np.isfinite(state)):
+            raise ConfigError(f"controller state must be 4 finite numbers, got {state!r}")
+        self._q_ref[:] = state[:3]
+        self._finger_ref = float(state[3])
 
     @property
     def time(self) -> float:
@@ -357,7 +378,10 @@ class ArmSim:
         np.clip(q_ref, q - cfg.max_lag, q + cfg.max_lag, out=q_ref)
         np.clip(q_ref, self._arm_range[:, 0], self._arm_range[:, 1], out=q_ref)
         d.ctrl[self._arm_act] = q_ref + self._lead * dq
-        d.ctrl[self._finger_act] = cfg.finger_closed if grip >= 0.5 else cfg.finger_open
+        goal = cfg.finger_closed if grip >= 0.5 else cfg.finger_open
+        step = cfg.finger_speed * cfg.control_dt
+        self._finger_ref = min(max(goal, self._finger_ref - step), self._finger_ref + step)
+        d.ctrl[self._finger_act] = self._finger_ref
 
         mujoco.mj_step(m, d, self.n_substeps)
         return self._check()

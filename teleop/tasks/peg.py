@@ -65,7 +65,7 @@ class PegConfig:
 
     max_time: float = 30.0
     """Trial length before ``timeout`` [s]."""
-    success_depth: float = 0.03
+    success_depth: float = 0.025
     """Depth of the peg's tip past the board's front face that counts as inserted [m]."""
     wrong_depth: float = 0.01
     """Depth in a slot other than the target that ends the trial as ``wrong_slot`` [m]."""
