@@ -128,6 +128,7 @@ CHANNEL_FIELDS: Mapping[str, tuple[FieldSpec, ...]] = {
         FieldSpec("a", "floats", doc="action applied to the simulator, [vx, vz, grip] ([m/s], [m/s], [0, 1])"),
         FieldSpec("reset", "bool", doc="the simulator was reset to the start of a trial before this step"),
         FieldSpec("slot", "str", nullable=True, doc="target slot (upper, middle, lower) or null"),
+        FieldSpec("trial", "int", required=False, doc="trial index within the session"),
     ),
     "/step": (
         FieldSpec("t", "float", doc="session time [s]"),
