@@ -17,7 +17,9 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable, Protocol, runtime_checkable
 
 import numpy as np
@@ -33,6 +35,7 @@ __all__ = [
     "IntermittentSupervisor",
     "MouseSupervisor",
     "PHASES",
+    "ReplayedSupervisor",
     "ScriptedConfig",
     "ScriptedSupervisor",
     "Supervisor",
@@ -287,16 +290,22 @@ class IntermittentSupervisor:
     * the prediction heads for a wrong slot while the peg is held (the paper's
       Figure 4(b): "a momentary correction ... places the robot on track"), or
     * the actor stalls: its predicted displacement is below ``stall_distance``
-      while the scripted supervisor wants to move, or the two disagree on the
-      grip.
+      while the scripted supervisor wants to move, or the gripper has really moved
+      less than ``stall_distance`` over the last ``stall_steps`` (pushing against
+      the board, which the kinematic prediction cannot see), or the two disagree
+      on the grip.
+
+    Run it with k = 0, so that an intervention takes over (the supervisor
+    "sets k = 0 whenever it loses confidence", section 2), and k = 1 otherwise.
 
     Once it takes over it keeps control for ``hold_steps`` steps, so the
     correction is momentary but not a flicker.
 
     Args:
         scripted: The supervisor whose actions are used when supervising.
-        stall_distance: Predicted displacement over the horizon below which the
-            actor counts as stalled [m].
+        stall_distance: Predicted (or actual, over ``stall_steps``) displacement
+            below which the actor counts as stalled [m].
+        stall_steps: Window for the actual-displacement check [control steps].
         hold_steps: Minimum length of an intervention [control steps].
         slot_reach: A prediction "heads for" a slot when its end point is within
             this distance of the slot's mouth, in z [m].
@@ -307,11 +316,14 @@ class IntermittentSupervisor:
         scripted: ScriptedSupervisor,
         *,
         stall_distance: float = 0.01,
+        stall_steps: int = 20,
         hold_steps: int = 10,
         slot_reach: float = 0.05,
     ) -> None:
         self.scripted = scripted
         self.stall_distance = float(stall_distance)
+        self.stall_steps = int(stall_steps)
+        self._recent: deque[np.ndarray] = deque(maxlen=self.stall_steps)
         self.hold_steps = int(hold_steps)
         self.slot_reach = float(slot_reach)
         self._predict: Callable[[np.ndarray], np.ndarray] | None = None
@@ -319,6 +331,8 @@ class IntermittentSupervisor:
         self._slot = ""
         self._slot_z: dict[str, float] = {}
         self._slot_x = 0.0
+        self._wall_x = 0.0
+        self._clearance = 0.0
         self._countdown = 0
         self.interventions = 0
 
@@ -328,6 +342,9 @@ class IntermittentSupervisor:
         self._actor = lambda s: session.learner.act(s)
         geometry = session.task.geometry
         self._slot_z = dict(geometry.slot_z)
+        self._wall_x = float(geometry.wall_x)
+        # Largest tip height error that still enters the opening (with 0.5 mm to spare).
+        self._clearance = min(geometry.slot_half_height.values()) - geometry.peg_half_width - 0.0005
         # The tip leads the gripper by half the peg; "near the board" in gripper x.
         self._slot_x = geometry.wall_x - geometry.peg_half_length
 
@@ -335,6 +352,7 @@ class IntermittentSupervisor:
         self.scripted.reset(slot)
         self._slot = slot
         self._countdown = 0
+        self._recent.clear()
 
     def needs_help(self, observation, a_scripted: np.ndarray) -> bool:
         """Would the actor, left alone, go wrong from here?"""
@@ -345,17 +363,34 @@ class IntermittentSupervisor:
         moved = float(np.hypot(*(end - observation.gripper_xz)))
         if (self._actor(observation.s)[2] >= 0.5) != (a_scripted[2] >= 0.5):
             return True
-        if moved < self.stall_distance and float(np.hypot(a_scripted[0], a_scripted[1])) > 1e-3:
+        wants_to_move = float(np.hypot(a_scripted[0], a_scripted[1])) > 1e-3
+        if moved < self.stall_distance and wants_to_move:
             return True
-        if observation.held and end[0] > self._slot_x - 0.1:
-            nearest = min(self._slot_z, key=lambda n: abs(self._slot_z[n] - end[1]))
-            if nearest != self._slot and abs(self._slot_z[nearest] - end[1]) < self.slot_reach:
+        if len(self._recent) == self.stall_steps and wants_to_move:
+            if float(np.hypot(*(observation.gripper_xz - self._recent[0]))) < self.stall_distance:
                 return True
+        if observation.held and end[0] > self._slot_x - 0.1:
+            # Where the peg's tip would be: the gripper's path plus the tip's offset
+            # in the hand (the peg sags a little).
+            sag = float(observation.peg_tip[2] - observation.gripper_xz[1])
+            tip_z = path[:, 1] + sag
+            nearest = min(self._slot_z, key=lambda n: abs(self._slot_z[n] - tip_z[-1]))
+            if nearest != self._slot and abs(self._slot_z[nearest] - tip_z[-1]) < self.slot_reach:
+                return True
+            # About to reach the board's face off the target slot's opening: it
+            # would hit the wall (and the peg slip in the hand).
+            reach = path[:, 0] + float(observation.peg_tip[0] - observation.gripper_xz[0])
+            at_face = reach >= self._wall_x - 0.003
+            if at_face.any():
+                i = int(np.argmax(at_face))
+                if abs(tip_z[i] - self._slot_z[self._slot]) > self._clearance:
+                    return True
         return False
 
     def act(self, observation: Observation) -> np.ndarray | None:
         """The scripted action while intervening, else None (the actor drives)."""
         a = self.scripted.act(observation)
+        self._recent.append(np.array(observation.gripper_xz, dtype=float))
         if self._countdown > 0:
             self._countdown -= 1
             return a
@@ -520,3 +555,93 @@ class MouseSupervisor:
         if speed > self._max_speed:
             v *= self._max_speed / speed
         return np.array([v[0], v[1], grip])
+
+
+# -- replayed ------------------------------------------------------------------------------
+
+class ReplayedSupervisor:
+    """A recorded session's supervisor actions, fed to a fresh session step by step.
+
+    Trial i of the new session gets the aS of the i-th recorded trial that was
+    recorded from its start (a trial the recording joined mid-way is skipped),
+    step by step within the trial: the recorded action, or None where the
+    supervisor was inactive. Past the end of a recorded trial (the new actor
+    is slower) and after the last recorded trial it returns None, so the actor
+    drives alone. With the recording's seed, slot and parameters, a session
+    driven by this supervisor repeats the recorded one bit for bit; a person's
+    browser session becomes a headless regression test.
+
+    Args:
+        trials: Per trial, the recorded aS of every step, (3,) arrays or None.
+        slots: The recorded target slot of each trial.
+        metadata: The recording's metadata, to warn about a session that differs.
+        source: Where the actions came from, for messages.
+    """
+
+    def __init__(
+        self,
+        trials: list[list[np.ndarray | None]],
+        slots: list[str | None] | None = None,
+        *,
+        metadata: dict | None = None,
+        source: str = "recording",
+    ) -> None:
+        self.trials = trials
+        self.slots = slots if slots is not None else [None] * len(trials)
+        self.metadata = metadata or {}
+        self.source = source
+        self._trial = -1
+        self._step = 0
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> ReplayedSupervisor:
+        """Reads the supervisor actions of a recording.
+
+        Raises:
+            RecordingError: The file is not a usable recording (one line).
+        """
+        from teleop.replay import load
+
+        rs = load(path, check=False)  # the session checks nothing here; any model may replay actions
+        by_trial: dict[int, list[np.ndarray | None]] = {}
+        slots: dict[int, str | None] = {}
+        for st in rs.steps:
+            if st.trial not in rs.trial_starts:
+                continue  # joined mid-trial: its first steps are unknown
+            by_trial.setdefault(st.trial, []).append(st.a_super)
+            slots.setdefault(st.trial, st.slot)
+        order = sorted(by_trial)
+        return cls([by_trial[t] for t in order], [slots[t] for t in order], metadata=rs.metadata,
+                   source=str(path))
+
+    @property
+    def trial_index(self) -> int:
+        """Index of the recorded trial being replayed (-1 before the first reset)."""
+        return self._trial
+
+    def bind(self, session) -> None:
+        """Warn when the session differs from the recorded one (its replay will then diverge)."""
+        recorded = (self.metadata.get("parameters") or {}).get("session") or {}
+        for key in ("seed", "slot", "k"):
+            if key in recorded and recorded[key] != getattr(session.config, key, None):
+                _log.warning("replayed supervisor from %s: recorded %s = %r, this session has %r",
+                             self.source, key, recorded[key], getattr(session.config, key, None))
+
+    def reset(self, slot: str | None = None) -> None:
+        """The next trial: move on to the next recorded one."""
+        self._trial += 1
+        self._step = 0
+        if self._trial < len(self.slots) and slot is not None and self.slots[self._trial] not in (None, slot):
+            _log.warning("replayed supervisor: trial %d was recorded for slot %r, now %r",
+                         self._trial + 1, self.slots[self._trial], slot)
+
+    def act(self, observation: Observation) -> np.ndarray | None:
+        """The recorded aS of this step in this trial (a copy), or None."""
+        if not 0 <= self._trial < len(self.trials):
+            return None
+        actions = self.trials[self._trial]
+        i = self._step
+        self._step += 1
+        if i >= len(actions) or actions[i] is None:
+            return None
+        return actions[i].copy()
