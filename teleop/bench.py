@@ -144,5 +144,18 @@ def cli_main(args: argparse.Namespace) -> int:
         b = bench_ship()
         _print_ship(b, 10, 1000)
         return 0
+    if which == "replay":
+        from teleop.replay import bench_replay
+
+        r = bench_replay()
+        print(f"teleop bench replay: scripted session, {int(r['steps'])} steps per run, median of 3 alternating runs")
+        print(f"  session step without recording {r['step_us_plain']:8.0f} us")
+        print(f"  session step with recording    {r['step_us_recording']:8.0f} us")
+        print(f"  ratio (recording / plain)      {r['recording_ratio']:8.3f}x  (+{100 * (r['recording_ratio'] - 1):.1f} %)")
+        print(f"  --verify, 1 process            {r['verify_speed_1']:8.0f}x real time (sim-s per wall-s)")
+        print(f"  --verify, {int(r['jobs'])} processes          {r['verify_speed_all']:8.0f}x real time "
+              f"({r['verify_resim_speed_all']:.0f}x re-simulation alone)")
+        print(f"  max |qpos deviation|           {r['max_deviation']:8.3g}")
+        return 0
     print(f"teleop bench {which}: not available yet")
     return 2

@@ -126,6 +126,77 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return bench.cli_main(args)
 
 
+def _add_replay(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("replay", help="re-simulate a recording bit for bit (--verify) or play it in a browser (--serve)")
+    p.add_argument("file", type=Path, help="a recorded session (.mcap)")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--verify", action="store_true",
+                      help="re-simulate and report the largest qpos deviation (default); exit 1 unless exactly 0")
+    mode.add_argument("--serve", action="store_true", help="play the session back in the browser with a timeline")
+    p.add_argument("--model", type=existing_file, default=None, metavar="XML",
+                   help="the MJCF scene it was recorded with, if not the built-in one")
+    p.add_argument("--jobs", type=positive_int, default=None, metavar="N",
+                   help="processes for --verify (default: every core)")
+    p.add_argument("--host", default="127.0.0.1", help="--serve: interface to bind (default: loopback only)")
+    p.add_argument("--port", type=int, default=8080, help="--serve: TCP port (0 = any free port)")
+    p.set_defaults(func=_cmd_replay)
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    if args.serve:
+        from web import playback
+
+        return playback.cli_main(args)
+    from teleop import replay
+
+    r = replay.verify(args.file, args.model, jobs=args.jobs)
+    cut = " (file cut off: its recovered prefix)" if r.truncated else ""
+    where = "" if r.worst_step is None else f" at step {r.worst_step}"
+    print(
+        f"{r.path}: {r.steps} steps in {r.trials} trials re-simulated{cut}; max |qpos deviation| = "
+        f"{r.max_deviation:.3g}{where} over {r.compared} steps; {r.speed:.0f}x real time "
+        f"({r.sim_seconds:.1f} sim-s in {r.wall_seconds:.2f} s, {r.jobs} processes)"
+    )
+    return 0 if r.exact else 1
+
+
+def _add_inspect(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("inspect", help="summarise a recording: duration, trials, outcomes, supervisor share, metadata")
+    p.add_argument("file", type=Path, help="a recorded session (.mcap)")
+    p.add_argument("--model", type=existing_file, default=None, metavar="XML",
+                   help="the MJCF scene it was recorded with, if not the built-in one")
+    p.set_defaults(func=_cmd_inspect)
+
+
+def _cmd_inspect(args: argparse.Namespace) -> int:
+    from teleop import replay
+
+    print(replay.format_summary(args.file, args.model))
+    return 0
+
+
+def _add_train(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train", help="pass recorded sessions through a fresh learner and save it")
+    p.add_argument("files", type=Path, nargs="+", metavar="FILE", help="recorded sessions (.mcap)")
+    p.add_argument("--save-learner", type=Path, required=True, metavar="F", help="where to save the learner (.npz)")
+    p.add_argument("--epochs", type=positive_int, default=1, help="passes over the recordings")
+    p.add_argument("--seed", type=int, default=None, help="seed of the fresh learner (default: the recording's)")
+    p.add_argument("--model", type=existing_file, default=None, metavar="XML",
+                   help="the MJCF scene they were recorded with, if not the built-in one")
+    p.set_defaults(func=_cmd_train)
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from teleop import replay
+
+    r = replay.train(args.files, args.save_learner, model_path=args.model, epochs=args.epochs, seed=args.seed)
+    print(
+        f"trained a fresh learner on {r.recordings} recording(s): {r.trials} trials, {r.transitions} updates "
+        f"over {r.epochs} epoch(s), {100 * r.supervised_share:.0f}% supervised -> {args.save_learner}"
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The full ``teleop`` parser."""
     parser = _Parser(prog="teleop", description=__doc__.splitlines()[0])
@@ -133,6 +204,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_ship(sub)
     _add_run(sub)
     _add_bench(sub)
+    _add_replay(sub)
+    _add_inspect(sub)
+    _add_train(sub)
     return parser
 
 

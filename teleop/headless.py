@@ -100,15 +100,12 @@ def run(cfg: RunConfig, *, progress: bool = True, on_trial: Callable[[TrialResul
     """Run ``cfg.trials`` trials headless; returns the session and its trial results."""
     from tqdm import tqdm
 
-    recorder = None
+    session = _build_session(cfg)
     if cfg.record is not None:
-        from teleop.recording import open_session_recorder
-
-        recorder = open_session_recorder(cfg.record, cfg)
+        # Built after the session exists, between trials: the first trial is recorded
+        # whole (metadata, MJCF, learner snapshot, initial state; see teleop.replay).
+        session.start_recording(cfg.record)
     try:
-        session = _build_session(cfg, recorder=recorder)
-        if recorder is not None:
-            recorder.start(session)
         bar = tqdm(total=cfg.trials, unit="trial", disable=not progress, dynamic_ncols=True, leave=True)
         results: list[TrialResult] = []
         try:
@@ -123,8 +120,8 @@ def run(cfg: RunConfig, *, progress: bool = True, on_trial: Callable[[TrialResul
         finally:
             bar.close()
     finally:
-        if recorder is not None:
-            recorder.close()
+        if cfg.record is not None:
+            session.stop_recording()
     if cfg.save_learner is not None:
         session.save_learner(cfg.save_learner)
     return session, results

@@ -286,9 +286,7 @@ class Session:
         self._trial_super = 0
         self._trial_return = 0.0
         if self.recorder is not None:
-            self.recorder.event(
-                0.0, "trial_start", trial=self.trial, slot=slot, state=self.sim_state().tolist()
-            )
+            self._record_trial_start()
 
     def _end_trial(self, outcome: str) -> TrialResult:
         steps = max(self._trial_steps, 1)
@@ -310,10 +308,7 @@ class Session:
         if self._learning:
             self.gain.end_trial()
         if self.recorder is not None:
-            self.recorder.event(
-                result.time_s, "trial_end", trial=self.trial, slot=self.task.slot,
-                outcome=outcome, time_s=result.time_s, steps=result.steps,
-            )
+            self._record_trial_end(result)
         return result
 
     def _next_slot(self) -> str:
@@ -382,19 +377,140 @@ class Session:
             self._begin_trial(self._next_slot())
         return record
 
-    def _record(self, rec: StepRecord) -> None:
-        step = self.steps
-        self.recorder.inputs(rec.t, {"step": step, "t": rec.t, "a": rec.a, "trial": rec.trial})
-        self.recorder.step(
-            rec.t,
-            {
-                "step": step, "trial": rec.trial, "t": rec.t, "s": rec.s, "aS": rec.a_super,
-                "aA": rec.a_actor, "aE": rec.a_explore, "k": rec.k, "a": rec.a, "r": rec.r,
-                "delta": rec.delta, "supervisor_active": rec.supervisor_active,
-            },
+    # -- recording ---------------------------------------------------------------
+    # Every log time is the session clock (control steps since the session started
+    # times control_dt), one monotonic time for all channels; per-trial times restart
+    # at 0 and cannot order a file. /inputs and /step carry the start of their step,
+    # /state the end (it is the state after the step), events the moment they happen.
+    _rec_settings: tuple[Any, ...] | None = None
+    _rec_learner: SupervisedActorCritic | None = None
+
+    @property
+    def session_time(self) -> float:
+        """Session clock: control steps since the session started times ``control_dt`` [s]."""
+        return self.steps * self.sim.config.control_dt
+
+    @property
+    def recording(self) -> Path | None:
+        """The file being recorded to, or None."""
+        rec = self.recorder
+        return None if rec is None else rec.path
+
+    def start_recording(self, path: str | Path) -> Path:
+        """Start recording this session to an ``.mcap`` file (any thread).
+
+        The file starts with the metadata (every parameter, seeds, versions, model
+        sha256), the MJCF files and a snapshot of the learner as attachments, and
+        the full initial state (``mj_getState`` with ``mjSTATE_INTEGRATION``
+        followed by the controller's own state). Called between trials (as
+        ``teleop run --record`` does) the current trial is recorded whole;
+        called mid-trial, the recording starts at the next control step.
+
+        Args:
+            path: The file to create, or an existing directory: then a new file
+                named by the start time (``session-YYYYmmdd-HHMMSS.mcap``).
+
+        Returns:
+            The file being written.
+
+        Raises:
+            RecordingError: The file cannot be created (exists, no permission, ...).
+            ConfigError: A recording is already running.
+        """
+        from teleop.recording import session_filename
+        from teleop.replay import open_session_recording
+
+        p = Path(path)
+        if p.is_dir():
+            p = session_filename(p)
+        with self.lock:
+            if self.recorder is not None:
+                raise ConfigError(f"already recording to {str(self.recorder.path)!r}; stop that recording first")
+            if self._trial_steps > 0:
+                # After mj_step the derived kinematics the controller reads (site pose,
+                # Jacobian) are one physics step older than qpos, and mj_getState does
+                # not hold them. Recomputing them here makes the recorded start state
+                # reproducible (replay runs the same mj_forward); between trials they
+                # are fresh already and this is skipped, so the session is unchanged.
+                mujoco.mj_forward(self.sim.model, self.sim.data)
+            self.recorder = open_session_recording(self, p)
+            self._rec_settings = self._recorded_settings()
+            self._rec_learner = self.learner
+            if self._trial_steps == 0:
+                self._record_trial_start()
+            else:
+                self.recorder.event(self.session_time, "note", text="recording started mid-trial",
+                                    trial=self.trial, trial_step=self._trial_steps)
+        return p
+
+    def stop_recording(self) -> Path | None:
+        """Stop recording and close the file (any thread); returns its path, or None.
+
+        Raises:
+            RecordingError: Writing failed at some point (the file holds what was written).
+        """
+        with self.lock:
+            rec, self.recorder = self.recorder, None
+            if rec is not None:
+                rec.event(self.session_time, "note", text="recording stopped")
+        if rec is None:
+            return None
+        rec.close()  # outside the lock: it waits for the writer thread
+        return rec.path
+
+    def record_event(self, kind: str, **fields: Any) -> None:
+        """Add an ``/events`` message (e.g. ``operator_change``) if recording; else nothing."""
+        with self.lock:
+            if self.recorder is not None:
+                self.recorder.event(self.session_time, kind, trial=self.trial, **fields)
+
+    def _recorded_settings(self) -> tuple[Any, ...]:
+        return (self._k_mode, self._k_slider, self._learning, self._exploration, self._when_released)
+
+    def _record_trial_start(self) -> None:
+        # A reset draws a new peg jitter: replay restores this post-reset state
+        # (physics and controller) instead of drawing again.
+        self.recorder.event(
+            self.session_time, "trial_start", trial=self.trial, slot=self.task.slot,
+            state=self.sim_state(), controller=self.sim.controller_state(),
         )
-        self.recorder.state(rec.t, {"step": step, "t": rec.t, "qpos": self.sim.data.qpos.copy(),
-                                    "qvel": self.sim.data.qvel.copy()})
+
+    def _record_trial_end(self, result: TrialResult) -> None:
+        # s_next: the learner state after the trial's last step, which that step's
+        # update saw; the next /step message is already past the reset.
+        self.recorder.event(
+            self.session_time, "trial_end", trial=result.trial, slot=result.slot,
+            outcome=result.outcome, time_s=result.time_s, steps=result.steps,
+            return_=result.return_, s_next=self.task.observe().s,
+        )
+
+    def _record(self, rec: StepRecord) -> None:
+        """Queue the step's /inputs, /step and /state messages (called after the step)."""
+        r = self.recorder
+        step = self.steps - 1  # this step's index in the session, from 0
+        dt = self.sim.config.control_dt
+        t = step * dt
+        settings = self._recorded_settings()
+        if settings != self._rec_settings:
+            old = self._rec_settings or (None,) * len(settings)
+            if settings[:2] != old[:2]:
+                r.event(t, "k_change", mode=settings[0], slider=settings[1])
+            for name, new, was in zip(("learning", "exploration", "when_released"), settings[2:], old[2:]):
+                if new != was:
+                    r.event(t, "note", text="setting changed", setting=name, value=new)
+            self._rec_settings = settings
+        if self.learner is not self._rec_learner:
+            r.event(t, "note", text="learner replaced", setting="learner")
+            self._rec_learner = self.learner
+        r.inputs(t, {"step": step, "a": rec.a, "reset": self._trial_steps == 1, "slot": self.task.slot,
+                     "trial": rec.trial})
+        r.step(t, {
+            "step": step, "trial": rec.trial, "s": rec.s, "aS": rec.a_super, "aA": rec.a_actor,
+            "aE": rec.a_explore, "k": rec.k, "a": rec.a, "r": rec.r, "delta": rec.delta,
+            "supervisor_active": rec.supervisor_active,
+        })
+        d = self.sim.data
+        r.state(t + dt, {"step": step, "qpos": d.qpos, "qvel": d.qvel})
 
     def set_supervisor(self, supervisor: Supervisor | None) -> None:
         """Replace the supervisor; it is told the current trial's slot (and bound, if it wants)."""

@@ -1,0 +1,855 @@
+"""Replay of recorded sessions: bit-exact re-simulation, playback data, learning from recordings.
+
+A recording (:mod:`teleop.recording`) holds, per control step, the action the
+simulator received (``/inputs``), the learner's view of the step (``/step``) and
+the state after it (``/state``); at every trial start the full post-reset state
+(``mj_getState`` with ``mjSTATE_INTEGRATION`` plus the Cartesian controller's
+own state, :meth:`teleop.sim.ArmSim.controller_state`). This module
+
+* opens a session's recording (:func:`open_session_recording`: metadata,
+  MJCF and learner snapshot attachments, initial state);
+* checks that a recording belongs to the model at hand (:func:`check_model`,
+  sha256 over the MJCF files, :func:`model_sha256`);
+* re-simulates it (:func:`verify`): the same :meth:`ArmSim.step`, the same
+  action per step, the recorded post-reset state restored at every trial start
+  (a reset draws a random peg jitter, which replay must not draw again), and
+  reports the largest deviation of qpos from the recorded ``/state``. On the
+  same MuJoCo version and machine it is exactly 0. Trials are independent given
+  their start states, so they are re-simulated in parallel processes;
+* rebuilds the bars the person saw (:func:`recorded_bars`) by replaying the
+  learner's recorded updates from the learner snapshot attached at the start;
+* trains a fresh learner from recordings (:func:`train`).
+
+"As recorded" in :func:`train`: the recorded transitions (s, aS, aE, k, r, s')
+are fed to a fresh learner, but its actor's own ``aA = πA(s)`` is recomputed,
+so the supervisory error of Eq. 1 is ``aS − aA_fresh`` (the recorded aA belongs
+to another actor and would teach the fresh one the old actor's mistakes), and
+the TD error is the fresh critic's δ on the recorded reward and states (the
+recorded δ came from the old critic). The recorded aE and k are used as they
+were, so the exploration term ``k δ aE`` credits the exploration that actually
+happened.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import multiprocessing
+import os
+import tempfile
+import time
+import xml.etree.ElementTree as ET
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Iterable, Sequence
+
+import mujoco
+import numpy as np
+
+from teleop.errors import ConfigError, ModelError, RecordingError
+from teleop.paths import scene_path
+
+if TYPE_CHECKING:
+    from teleop.learner import SupervisedActorCritic
+    from teleop.recording import Recorder, Recording
+    from teleop.session import Session
+    from teleop.sim import ArmSim, SimConfig
+
+__all__ = [
+    "LEARNER_ATTACHMENT",
+    "RecordedSession",
+    "RecordedStep",
+    "TrainResult",
+    "VerifyResult",
+    "bench_replay",
+    "check_model",
+    "format_summary",
+    "load",
+    "model_files",
+    "model_sha256",
+    "open_session_recording",
+    "recorded_bars",
+    "sim_config_of",
+    "train",
+    "verify",
+]
+
+LEARNER_ATTACHMENT = "learner.npz"
+"""Name of the attachment holding the learner as it was when the recording started."""
+
+_STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
+
+
+# ====================================================================== model identity
+
+
+def model_files(scene: str | Path | None = None) -> dict[str, bytes]:
+    """The MJCF scene and every file it pulls in (includes, meshes, textures), by relative name.
+
+    Args:
+        scene: The scene file; None for the built-in ``models/scene.xml``.
+
+    Returns:
+        ``{name: bytes}``, names relative to the scene's folder (posix style),
+        the scene itself first.
+
+    Raises:
+        ModelError: A file is missing or is not XML.
+    """
+    scene = Path(scene) if scene is not None else scene_path()
+    root_dir = scene.resolve().parent
+    out: dict[str, bytes] = {}
+    todo = [scene.resolve()]
+    while todo:
+        path = todo.pop(0)
+        name = path.relative_to(root_dir).as_posix() if path.is_relative_to(root_dir) else path.name
+        if name in out:
+            continue
+        try:
+            blob = path.read_bytes()
+        except OSError as exc:
+            raise ModelError(f"model file {str(path)!r} cannot be read: {exc.strerror or exc}") from None
+        out[name] = blob
+        if path.suffix.lower() != ".xml":
+            continue
+        try:
+            tree = ET.fromstring(blob)
+        except ET.ParseError as exc:
+            raise ModelError(f"model file {str(path)!r} is not XML: {exc}") from None
+        for el in tree.iter():
+            ref = el.get("file")
+            if ref:
+                # MuJoCo resolves includes and assets against the main file's folder.
+                todo.append((root_dir / ref).resolve())
+    return out
+
+
+def model_sha256(files: dict[str, bytes]) -> str:
+    """sha256 over the model's files (name, length and content of each, sorted by name).
+
+    The MJCF text, not the compiled model, so that the same scene has the same
+    digest under every MuJoCo version.
+    """
+    h = hashlib.sha256()
+    for name in sorted(files):
+        blob = files[name]
+        h.update(name.encode())
+        h.update(b"\0")
+        h.update(len(blob).to_bytes(8, "little"))
+        h.update(blob)
+    return h.hexdigest()
+
+
+def check_model(recording: Recording, model_path: str | Path | None = None) -> str:
+    """Check that ``recording`` was made with the model at ``model_path``.
+
+    Args:
+        recording: A recording read by :func:`teleop.recording.read_recording`.
+        model_path: The scene to replay with; None for the built-in one.
+
+    Returns:
+        The model's sha256.
+
+    Raises:
+        RecordingError: The digests differ or the recording has none (one line).
+    """
+    current = model_sha256(model_files(model_path))
+    recorded = recording.model_sha256
+    where = "the built-in scene" if model_path is None else repr(str(model_path))
+    if recorded is None:
+        raise RecordingError(f"{str(recording.path)!r} names no model_sha256; it cannot be checked against {where}")
+    if recorded != current:
+        names = ", ".join(sorted(n for n in recording.attachments if n != LEARNER_ATTACHMENT)) or "none"
+        raise RecordingError(
+            f"{str(recording.path)!r} was recorded with a different model (sha256 {recorded[:12]}...) than "
+            f"{where} (sha256 {current[:12]}...); pass that scene with --model (the recording holds "
+            f"its MJCF files as attachments: {names})"
+        )
+    return current
+
+
+# ====================================================================== writing
+
+
+def open_session_recording(session: Session, path: str | Path) -> Recorder:
+    """A :class:`~teleop.recording.Recorder` for ``session``, started now.
+
+    Call with ``session.lock`` held (``Session.start_recording`` does), so the
+    state does not move while it is copied.
+
+    Metadata: ``model_sha256``, ``model_files``, ``parameters`` (session, sim,
+    task), ``learner`` (its config), ``seeds``, ``supervisor`` (its class),
+    ``settings`` (runtime settings in force), ``state_layout``, ``start``
+    (session step, trial and step within it). Attachments: the MJCF files and
+    ``learner.npz`` (the learner as it is now, for the playback's bars).
+    Initial state: ``mj_getState(mjSTATE_INTEGRATION)`` followed by
+    ``controller_state()``.
+
+    Raises:
+        RecordingError: The file cannot be created.
+    """
+    from teleop.recording import Recorder
+
+    sim = session.sim
+    files = model_files(sim.model_path)
+    state = session.sim_state()
+    controller = sim.controller_state()
+    cfg = session.config
+    supervisor = session.supervisor
+    status = session.status()
+    metadata: dict[str, Any] = {
+        "model_sha256": model_sha256(files),
+        "model_files": list(files),
+        "parameters": session.parameters(),
+        "learner": asdict(session.learner.config),
+        "seeds": {"master": cfg.seed,
+                  "derivation": "np.random.SeedSequence(master).spawn(3): slot draw, task (peg jitter), learner"},
+        "supervisor": None if supervisor is None else type(supervisor).__name__,
+        "settings": {"k_mode": status.k_mode, "k_slider": session.k_slider, "learning": status.learning,
+                     "exploration": status.exploration, "when_released": status.when_released},
+        "state_layout": {"integration": int(state.size), "controller": int(controller.size),
+                         "spec": "mjSTATE_INTEGRATION"},
+        "start": {"step": session.steps, "trial": session.trial, "trial_step": session._trial_steps},
+        "control_dt": sim.config.control_dt,
+    }
+    with tempfile.TemporaryDirectory() as tmp:
+        snap = Path(tmp) / LEARNER_ATTACHMENT
+        session.learner.save(snap)
+        learner_blob = snap.read_bytes()
+    attachments = {**files, LEARNER_ATTACHMENT: learner_blob}
+    return Recorder(path, metadata=metadata, attachments=attachments,
+                    initial_state=np.concatenate([state, controller]))
+
+
+# ====================================================================== reading
+
+
+@dataclass(frozen=True, eq=False)
+class RecordedStep:
+    """One control step of a recording, from its /inputs, /step and /state messages."""
+
+    step: int
+    """Index of the step in the session."""
+    trial: int
+    """Trial number (from 1)."""
+    t: float
+    """Session time at the start of the step [s]."""
+    reset: bool
+    """The step is the first of its trial (the world was reset before it)."""
+    slot: str | None
+    """Target slot."""
+    a: np.ndarray
+    """Action applied, (3,)."""
+    s: np.ndarray | None
+    """Learner state, (3,); None if the /step message is missing (cut-off file)."""
+    a_super: np.ndarray | None
+    """aS, (3,), or None when not supervising."""
+    a_actor: np.ndarray | None
+    """aA, (3,)."""
+    a_explore: np.ndarray | None
+    """aE, (3,)."""
+    k: float
+    """Gain used."""
+    r: float
+    """Reward."""
+    delta: float
+    """TD error as recorded."""
+    qpos: np.ndarray | None
+    """MuJoCo qpos after the step, (nq,); None if /state is missing."""
+    learning: bool
+    """Learning was on in this step (from the settings and their change events)."""
+
+
+@dataclass
+class RecordedSession:
+    """A recording laid out for replay: steps in order, trial starts and ends."""
+
+    recording: Recording
+    """The file as read."""
+    steps: list[RecordedStep]
+    """Every step with its /inputs message, in order."""
+    trial_starts: dict[int, dict[str, Any]]
+    """trial -> its trial_start event (``state``, ``controller``, ``slot``)."""
+    trial_ends: dict[int, dict[str, Any]]
+    """trial -> its trial_end event (``outcome``, ``s_next``, ...)."""
+    events: list[dict[str, Any]]
+    """Every /events message, in order."""
+    initial_state: np.ndarray
+    """Integration state at the start, (n,)."""
+    initial_controller: np.ndarray
+    """Controller state at the start, (4,)."""
+    learner_valid_until: int = field(default=-1)
+    """Steps (from 0) up to which the attached learner snapshot plus recorded updates
+    reproduce the session's learner (a "learner replaced" note ends it)."""
+
+    @property
+    def metadata(self) -> dict[str, Any]:
+        return self.recording.metadata
+
+    @property
+    def control_dt(self) -> float:
+        return float(self.metadata.get("control_dt") or self.metadata["parameters"]["sim"]["control_dt"])
+
+    def trials(self) -> list[int]:
+        """Trial numbers that have steps, in order."""
+        seen: dict[int, None] = {}
+        for st in self.steps:
+            seen.setdefault(st.trial, None)
+        return list(seen)
+
+
+def _vec(x: Any) -> np.ndarray | None:
+    if x is None:
+        return None
+    # null inside a list was a non-finite value (the writer marks it): NaN here.
+    return np.array([math.nan if v is None else v for v in x], dtype=np.float64)
+
+
+def _num(x: Any) -> float:
+    return math.nan if x is None else float(x)
+
+
+def load(path: str | Path, model_path: str | Path | None = None, *, check: bool = True) -> RecordedSession:
+    """Read a recording and lay it out for replay.
+
+    Args:
+        path: The ``.mcap`` file.
+        model_path: The scene it should belong to; None for the built-in one.
+        check: Check the model's sha256 (:func:`check_model`).
+
+    Raises:
+        RecordingError: Not a recording, damaged, incompatible, or a different model (one line).
+    """
+    from teleop.recording import read_recording
+
+    rec = read_recording(path)
+    if check:
+        check_model(rec, model_path)
+    name = str(rec.path)
+    try:
+        md = rec.metadata
+        layout = md["state_layout"]
+        n_int, n_ctrl = int(layout["integration"]), int(layout["controller"])
+        if rec.initial_state.size != n_int + n_ctrl:
+            raise RecordingError(f"{name!r}: initial state has {rec.initial_state.size} numbers, "
+                                 f"the layout says {n_int} + {n_ctrl}")
+        settings = md.get("settings") or {}
+        learning = bool(settings.get("learning", md["parameters"]["session"].get("learning", True)))
+        steps_by: dict[int, dict[str, Any]] = {}
+        order: list[int] = []
+        starts: dict[int, dict[str, Any]] = {}
+        ends: dict[int, dict[str, Any]] = {}
+        events: list[dict[str, Any]] = []
+        learning_at: dict[int, bool] = {}
+        valid_until: int | None = None
+        for m in rec.messages:
+            d = m.data
+            if m.channel == "/events":
+                events.append(d)
+                kind = d.get("kind")
+                if kind == "trial_start":
+                    starts[int(d["trial"])] = d
+                elif kind == "trial_end":
+                    ends[int(d["trial"])] = d
+                elif kind == "note" and d.get("setting") == "learning":
+                    learning = bool(d.get("value"))
+                elif kind == "note" and d.get("setting") == "learner" and valid_until is None:
+                    valid_until = len(order)
+                continue
+            i = int(d["step"])
+            entry = steps_by.get(i)
+            if entry is None:
+                entry = steps_by[i] = {}
+                order.append(i)
+                learning_at[i] = learning
+            entry[m.channel] = d
+        steps: list[RecordedStep] = []
+        for i in order:
+            e = steps_by[i]
+            inp = e.get("/inputs")
+            if inp is None:
+                continue  # /step or /state without its /inputs: a cut-off tail
+            st = e.get("/step") or {}
+            state = e.get("/state")
+            steps.append(RecordedStep(
+                step=i, trial=int(inp.get("trial", st.get("trial", 0))), t=float(inp["t"]),
+                reset=bool(inp["reset"]), slot=inp.get("slot"), a=_vec(inp["a"]),
+                s=_vec(st.get("s")), a_super=_vec(st.get("aS")), a_actor=_vec(st.get("aA")),
+                a_explore=_vec(st.get("aE")), k=_num(st.get("k", math.nan)), r=_num(st.get("r", math.nan)),
+                delta=_num(st.get("delta", math.nan)),
+                qpos=None if state is None else _vec(state["qpos"]), learning=learning_at[i],
+            ))
+        for i in range(1, len(steps)):
+            if steps[i].step <= steps[i - 1].step:
+                raise RecordingError(f"{name!r}: control steps out of order ({steps[i - 1].step} then {steps[i].step})")
+    except RecordingError:
+        raise
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise RecordingError(f"{name!r} is not a usable session recording: missing or malformed "
+                             f"field ({type(exc).__name__}: {exc})") from None
+    return RecordedSession(
+        recording=rec, steps=steps, trial_starts=starts, trial_ends=ends, events=events,
+        initial_state=rec.initial_state[:n_int].copy(), initial_controller=rec.initial_state[n_int:].copy(),
+        learner_valid_until=len(steps) if valid_until is None else valid_until,
+    )
+
+
+def sim_config_of(session: RecordedSession) -> SimConfig:
+    """The recorded controller settings as a :class:`~teleop.sim.SimConfig`.
+
+    Raises:
+        RecordingError: A recorded setting is unknown to this version (incompatible).
+    """
+    from teleop.sim import SimConfig
+
+    return _config(SimConfig, session.metadata["parameters"]["sim"], str(session.recording.path))
+
+
+def _config(cls: type, values: dict[str, Any], name: str) -> Any:
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise RecordingError(f"{name!r} was recorded with {cls.__name__} settings this teleop does not know: "
+                             f"{unknown}; it is incompatible with this version")
+    try:
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
+    except (TypeError, ConfigError) as exc:
+        raise RecordingError(f"{name!r} has unusable {cls.__name__} settings: {exc}") from None
+
+
+# ====================================================================== re-simulation
+
+
+@dataclass(frozen=True)
+class VerifyResult:
+    """The outcome of :func:`verify`."""
+
+    path: Path
+    """The recording."""
+    steps: int
+    """Control steps re-simulated."""
+    compared: int
+    """Steps whose qpos was compared with the recorded /state."""
+    trials: int
+    """Trials (segments starting at a recorded state) re-simulated."""
+    max_deviation: float
+    """Largest |qpos − recorded qpos| over every compared step and coordinate."""
+    worst_step: int | None
+    """Session step of the largest deviation (None when it is 0)."""
+    sim_seconds: float
+    """Simulated time re-simulated [s]."""
+    wall_seconds: float
+    """Wall time of the re-simulation, reading included [s]."""
+    resim_seconds: float
+    """Wall time of the re-simulation alone [s]."""
+    jobs: int
+    """Processes used."""
+    truncated: bool
+    """The file was cut off (a crash); its prefix was verified."""
+    skipped: int
+    """Steps not compared: the last step of an ``unstable`` trial (its recorded state
+    is already the reset one) and steps whose /state was cut off."""
+
+    @property
+    def speed(self) -> float:
+        """Simulated seconds per wall second (reading included)."""
+        return self.sim_seconds / self.wall_seconds if self.wall_seconds > 0 else math.inf
+
+    @property
+    def exact(self) -> bool:
+        return self.max_deviation == 0.0 and self.compared > 0
+
+
+@dataclass(frozen=True)
+class _Segment:
+    state: np.ndarray
+    controller: np.ndarray
+    actions: np.ndarray  # (n, 3)
+    expected: np.ndarray  # (n, nq), NaN rows where nothing is compared
+    compare: np.ndarray  # (n,) bool
+    step_ids: np.ndarray  # (n,)
+
+
+_WORKER_SIM: dict[tuple[str, str], ArmSim] = {}
+
+
+def _worker_sim(model_path: str, sim_config: SimConfig) -> ArmSim:
+    from teleop.sim import ArmSim
+
+    key = (model_path, repr(sim_config))
+    sim = _WORKER_SIM.get(key)
+    if sim is None:
+        sim = _WORKER_SIM[key] = ArmSim(model_path, sim_config)
+    return sim
+
+
+def _resimulate(model_path: str, sim_config: SimConfig, seg: _Segment) -> tuple[float, int]:
+    """Re-simulate one segment; returns (max deviation, index of it in the segment)."""
+    sim = _worker_sim(model_path, sim_config)
+    m, d = sim.model, sim.data
+    mujoco.mj_setState(m, d, seg.state, _STATE_SPEC)
+    # The live session ran mj_forward on this state too (ArmSim.reset, or
+    # Session.start_recording): the controller reads the derived kinematics.
+    mujoco.mj_forward(m, d)
+    sim.set_controller_state(seg.controller)
+    n = len(seg.actions)
+    out = np.empty((n, m.nq))
+    step = sim.step
+    qpos = d.qpos
+    for i in range(n):
+        step(seg.actions[i])
+        out[i] = qpos
+    if not seg.compare.any():
+        return 0.0, -1
+    dev = np.abs(out[seg.compare] - seg.expected[seg.compare]).max(axis=1)
+    j = int(np.argmax(dev))
+    return float(dev[j]), int(np.flatnonzero(seg.compare)[j])
+
+
+def _segments(rs: RecordedSession, nq: int) -> tuple[list[_Segment], int]:
+    name = str(rs.recording.path)
+    segs: list[_Segment] = []
+    skipped = 0
+    cur: list[RecordedStep] = []
+    start: tuple[np.ndarray, np.ndarray] = (rs.initial_state, rs.initial_controller)
+
+    def close() -> None:
+        nonlocal skipped
+        if not cur:
+            return
+        expected = np.full((len(cur), nq), np.nan)
+        compare = np.zeros(len(cur), dtype=bool)
+        for j, st in enumerate(cur):
+            last_of_unstable = (rs.trial_ends.get(st.trial, {}).get("outcome") == "unstable"
+                                and (j == len(cur) - 1))
+            if st.qpos is None or last_of_unstable or st.qpos.shape != (nq,):
+                skipped += 1
+                continue
+            expected[j] = st.qpos
+            compare[j] = True
+        segs.append(_Segment(start[0], start[1], np.array([st.a for st in cur]), expected, compare,
+                             np.array([st.step for st in cur])))
+
+    for st in rs.steps:
+        if st.reset:
+            close()
+            cur = []
+            ev = rs.trial_starts.get(st.trial)
+            if ev is not None:
+                start = (np.asarray(ev["state"], dtype=np.float64),
+                         np.asarray(ev["controller"], dtype=np.float64))
+            elif segs:  # only the very first trial may start from the initial state alone
+                raise RecordingError(f"{name!r}: trial {st.trial} has no trial_start state; cannot re-simulate")
+        cur.append(st)
+    close()
+    return segs, skipped
+
+
+def verify(path: str | Path, model_path: str | Path | None = None, *, jobs: int | None = None) -> VerifyResult:
+    """Re-simulate a recording and compare every qpos with the recorded one.
+
+    Args:
+        path: The ``.mcap`` file.
+        model_path: The scene it was recorded with; None for the built-in one.
+        jobs: Processes to spread the trials over; None uses every core.
+
+    Returns:
+        The deviation and speed; ``max_deviation == 0`` on the same MuJoCo and machine.
+
+    Raises:
+        RecordingError: Not a recording, damaged, incompatible, a different model,
+            or a state that does not fit the model (one line).
+    """
+    t0 = time.perf_counter()
+    rs = load(path, model_path)
+    name = str(rs.recording.path)
+    sim_config = sim_config_of(rs)
+    mp = str(model_path) if model_path is not None else str(scene_path())
+    try:
+        sim = _worker_sim(mp, sim_config)
+    except ConfigError as exc:
+        raise RecordingError(f"{name!r}: its settings do not fit the model: {exc}") from None
+    need = mujoco.mj_stateSize(sim.model, _STATE_SPEC)
+    if rs.initial_state.size != need:
+        raise RecordingError(f"{name!r}: recorded state has {rs.initial_state.size} numbers, "
+                             f"the model's integration state {need}")
+    segs, skipped = _segments(rs, sim.model.nq)
+    for seg in segs:
+        if seg.state.size != need or seg.controller.shape != (4,):
+            raise RecordingError(f"{name!r}: a trial_start state does not fit the model")
+    n_jobs = max(1, min(jobs or (os.cpu_count() or 1), len(segs)))
+    t1 = time.perf_counter()
+    if n_jobs == 1:
+        results = [_resimulate(mp, sim_config, s) for s in segs]
+    else:
+        ctx = multiprocessing.get_context("fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
+        # Longest segments first, so no worker is left with a long one at the end.
+        order = sorted(range(len(segs)), key=lambda i: -len(segs[i].actions))
+        with ProcessPoolExecutor(n_jobs, mp_context=ctx) as pool:
+            futures = {i: pool.submit(_resimulate, mp, sim_config, segs[i]) for i in order}
+            results = [futures[i].result() for i in range(len(segs))]
+    t2 = time.perf_counter()
+    worst, worst_step = 0.0, None
+    for seg, (dev, j) in zip(segs, results):
+        if dev > worst or (math.isnan(dev) and not math.isnan(worst)):
+            worst, worst_step = dev, int(seg.step_ids[j])
+    n_steps = sum(len(s.actions) for s in segs)
+    return VerifyResult(
+        path=rs.recording.path, steps=n_steps, compared=sum(int(s.compare.sum()) for s in segs),
+        trials=len(segs), max_deviation=worst, worst_step=worst_step,
+        sim_seconds=n_steps * sim_config.control_dt, wall_seconds=time.perf_counter() - t0,
+        resim_seconds=t2 - t1, jobs=n_jobs, truncated=rs.recording.truncated, skipped=skipped,
+    )
+
+
+# ====================================================================== learning from recordings
+
+
+def _transitions(rs: RecordedSession) -> Iterable[tuple[RecordedStep, np.ndarray, bool, bool]]:
+    """(step, s_next, terminal, first_of_trial) for every step whose transition is complete."""
+    steps = rs.steps
+    for i, st in enumerate(steps):
+        if st.s is None or st.a_explore is None:
+            continue
+        nxt = steps[i + 1] if i + 1 < len(steps) else None
+        first = st.reset or i == 0
+        if nxt is not None and nxt.trial == st.trial and not nxt.reset and nxt.s is not None:
+            yield st, nxt.s, False, first
+            continue
+        end = rs.trial_ends.get(st.trial)
+        if end is None or end.get("s_next") is None:
+            continue  # cut off before the trial's end: the transition is unknown
+        # A reset by hand ends the trial without a terminal update (Session.step).
+        yield st, _vec(end["s_next"]), end.get("outcome") != "reset", first
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """What :func:`train` did."""
+
+    recordings: int
+    """Files used."""
+    transitions: int
+    """Learner updates made (over all epochs)."""
+    trials: int
+    """Recorded trials passed through (per epoch)."""
+    supervised_share: float
+    """Share of the transitions with a supervisor action and k < 1."""
+    epochs: int
+    """Passes over the recordings."""
+
+
+def _learner_for(rs: RecordedSession, seed: int | None) -> SupervisedActorCritic:
+    from teleop.session import SessionConfig, make_learner
+
+    name = str(rs.recording.path)
+    cfg = _config(SessionConfig, rs.metadata["parameters"]["session"], name)
+    seed = cfg.seed if seed is None else seed
+    return make_learner(cfg, sim_config_of(rs), np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[2]))
+
+
+def train(paths: Sequence[str | Path], save: str | Path, *, model_path: str | Path | None = None,
+          epochs: int = 1, seed: int | None = None) -> TrainResult:
+    """Pass recorded sessions through a fresh learner and save it.
+
+    For every recorded step, in order, with ``begin_trial`` at every trial start:
+    ``aA = πA(s)`` of the fresh actor, then ``update(s, aA, aE, aS, k, r, s',
+    terminal)`` with the recorded aE, aS, k, r and states (see the module
+    docstring for why aA is recomputed). Steps of a trial cut off before its end
+    are used up to the last complete transition.
+
+    Args:
+        paths: Recordings (same model and learner parameters: the first one's are used).
+        save: The ``.npz`` to write the learner to.
+        model_path: The scene they were recorded with; None for the built-in one.
+        epochs: Passes over all recordings.
+        seed: Seed of the fresh learner's generator; None takes the first recording's.
+
+    Raises:
+        RecordingError: A file is unusable or from another model.
+        ConfigError: No files, or ``epochs`` < 1.
+    """
+    if not paths:
+        raise ConfigError("teleop train needs at least one recording")
+    if epochs < 1:
+        raise ConfigError(f"epochs must be >= 1, got {epochs}")
+    sessions = [load(p, model_path) for p in paths]
+    learner = _learner_for(sessions[0], seed)
+    n = supervised = trials = 0
+    for _ in range(epochs):
+        trials = 0
+        for rs in sessions:
+            for st, s_next, terminal, first in _transitions(rs):
+                if first:
+                    learner.begin_trial()
+                    trials += 1
+                a_actor = learner.act(st.s)
+                learner.update(st.s, a_actor, st.a_explore, st.a_super, st.k, st.r, s_next, terminal)
+                n += 1
+                supervised += st.a_super is not None and st.k < 1.0
+    learner.save(save)
+    return TrainResult(recordings=len(sessions), transitions=n, trials=trials,
+                       supervised_share=supervised / n if n else 0.0, epochs=epochs)
+
+
+# ====================================================================== playback data
+
+
+def recorded_bars(rs: RecordedSession, horizon: int | None = None) -> tuple[np.ndarray, int]:
+    """The bars the person saw at every step, rebuilt from the learner snapshot.
+
+    The learner attached at the start is loaded and the session's own updates
+    are replayed (recorded aA, aE, aS, k, r, states; only where learning was
+    on), so its actor is the session's at every step. Each step's rebuilt aA is
+    checked against the recorded one; from the first mismatch (or a "learner
+    replaced" note) on, no bars are given.
+
+    Args:
+        rs: The recording.
+        horizon: Steps of the forecast; None = 1 s (as :meth:`Session.predict_steps`).
+
+    Returns:
+        ``(bars, n_valid)``: ``bars`` is (n_steps, horizon, 2) [m], NaN where unknown;
+        steps ``0 .. n_valid - 1`` have bars.
+    """
+    from teleop.learner import SupervisedActorCritic
+    from teleop.sim import predict
+
+    sim_config = sim_config_of(rs)
+    h = horizon if horizon is not None else max(1, round(1.0 / sim_config.control_dt))
+    n = len(rs.steps)
+    bars = np.full((n, h, 2), np.nan)
+    blob = rs.recording.attachments.get(LEARNER_ATTACHMENT)
+    if blob is None:
+        return bars, 0
+    with tempfile.TemporaryDirectory() as tmp:
+        p = Path(tmp) / LEARNER_ATTACHMENT
+        p.write_bytes(blob)
+        try:
+            learner = SupervisedActorCritic.load(p)
+        except ConfigError:
+            return bars, 0
+    index = {st.step: i for i, st in enumerate(rs.steps)}
+    trans = {st.step: (s_next, terminal) for st, s_next, terminal, _ in _transitions(rs)}
+    valid = 0
+    for i, st in enumerate(rs.steps[: rs.learner_valid_until]):
+        if st.s is None or st.a_actor is None:
+            break
+        if st.reset:
+            learner.begin_trial()
+        if not np.array_equal(learner.act(st.s), st.a_actor):
+            break
+        bars[i] = predict(learner.act, st.s, sim_config, h)
+        valid = i + 1
+        if st.learning:
+            tr = trans.get(st.step)
+            if tr is None:
+                break
+            learner.update(st.s, st.a_actor, st.a_explore, st.a_super, st.k, st.r, tr[0], tr[1])
+    del index
+    return bars, valid
+
+
+# ====================================================================== inspect
+
+
+def format_summary(path: str | Path, model_path: str | Path | None = None) -> str:
+    """The text ``teleop inspect`` prints: duration, trials and outcomes, supervisor share, metadata.
+
+    Raises:
+        RecordingError: Not a recording, damaged, incompatible, or a different model.
+    """
+    from teleop.recording import read_recording, summarize
+
+    rec = read_recording(path)
+    check_model(rec, model_path)
+    s = summarize(rec)
+    md = rec.metadata
+    sw = rec.software
+    n_steps = s["messages"].get("/inputs", 0)
+    lines = [
+        f"{s['path']}: {'CUT OFF (crash or partial copy); everything up to the last flush' if s['truncated'] else 'complete'}",
+        f"  duration      {s['duration_s']:.2f} s of session time, {n_steps} control steps",
+    ]
+    outcomes = ", ".join(f"{k} {v}" for k, v in s["outcomes"].items()) or "none finished"
+    lines.append(f"  trials        {s['trials']} finished: {outcomes}")
+    share = s["supervisor_share"]
+    lines.append(f"  supervisor    {'-' if share is None else f'{100 * share:.1f} % of steps active'}"
+                 f" ({md.get('supervisor') or 'none'})")
+    if rec.steps:
+        ks = np.array([m.data.get("k") or 0.0 for m in rec.steps], dtype=float)
+        lines.append(f"  k             mean {ks.mean():.3f}, k = 1 in {100 * np.mean(ks >= 1.0):.1f} % of steps")
+    if s["nonfinite"]:
+        lines.append(f"  nonfinite     {s['nonfinite']} messages held NaN/inf (written as null)")
+    lines.append(f"  recorded      {sw.get('start_time_utc', '?')} with teleop {sw.get('teleop_version', '?')}, "
+                 f"mujoco {sw.get('mujoco_version', '?')}, python {sw.get('python_version', '?')} "
+                 f"on {sw.get('platform', '?')}")
+    lines.append(f"  model sha256  {s['model_sha256']} (matches)")
+    seeds = md.get("seeds") or {}
+    lines.append(f"  seed          {seeds.get('master', '?')}")
+    params = md.get("parameters") or {}
+    for group in ("session", "sim", "task"):
+        vals = params.get(group) or {}
+        lines.append(f"  {group:<13} " + ", ".join(f"{k}={v}" for k, v in vals.items()))
+    if md.get("learner"):
+        lines.append("  learner       " + ", ".join(f"{k}={v}" for k, v in md["learner"].items()))
+    lines.append("  attachments   " + ", ".join(f"{n} ({b} B)" for n, b in s["attachments"].items()))
+    lines.append("  messages      " + ", ".join(f"{t} {c}" for t, c in s["messages"].items()))
+    return "\n".join(lines)
+
+
+# ====================================================================== benchmark
+
+
+def bench_replay(*, trials: int = 3, repeats: int = 3, seed: int = 0,
+                 directory: str | Path | None = None) -> dict[str, float]:
+    """``teleop bench replay``: what recording costs a session, and how fast ``--verify`` is.
+
+    Recording overhead: the same headless session (scripted supervisor, same
+    seed, so the very same steps) is run ``repeats`` times without and with
+    recording, alternating; the ratio of the median step times (wall, the
+    writer thread running concurrently) is the overhead. Verify speed:
+    re-simulating the recordings just made, in one process and in every core,
+    as simulated seconds per wall second (reading the file included).
+
+    Returns:
+        ``step_us_plain``, ``step_us_recording``, ``recording_ratio``,
+        ``verify_speed_1`` and ``verify_speed_all`` (sim-s per wall-s),
+        ``jobs``, ``max_deviation``, ``steps``.
+    """
+    from teleop.session import Session, SessionConfig
+    from teleop.supervisors import ScriptedSupervisor
+
+    def one(path: Path | None) -> tuple[float, int]:
+        s = Session(SessionConfig(slot="upper", seed=seed))
+        s.set_supervisor(ScriptedSupervisor(s.task.geometry, s.sim.config))
+        if path is not None:
+            s.start_recording(path)
+        t0 = time.perf_counter()
+        for _ in range(trials):
+            s.run_trial()
+        dt = time.perf_counter() - t0
+        n = s.steps
+        if path is not None:
+            s.stop_recording()
+        return dt / n * 1e6, n
+
+    plain, recorded = [], []
+    with tempfile.TemporaryDirectory(dir=directory) as tmp:
+        files = []
+        for rep in range(repeats):
+            plain.append(one(None)[0])
+            f = Path(tmp) / f"bench{rep}.mcap"
+            us, n = one(f)
+            recorded.append(us)
+            files.append(f)
+        v1 = verify(files[0], jobs=1)
+        va = verify(files[0])
+    p, r = float(np.median(plain)), float(np.median(recorded))
+    return {
+        "steps": float(n), "step_us_plain": p, "step_us_recording": r, "recording_ratio": r / p,
+        "verify_speed_1": v1.speed, "verify_speed_all": va.speed, "jobs": float(va.jobs),
+        "verify_resim_speed_all": va.sim_seconds / va.resim_seconds,
+        "max_deviation": max(v1.max_deviation, va.max_deviation),
+    }
