@@ -1,0 +1,141 @@
+"""The control step (teleop/session.py) on the peg task: the paper's shift of control.
+
+These are the issue's claims, run on the real world with small budgets.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from teleop.errors import ConfigError
+from teleop.session import Session, SessionConfig
+from teleop.supervisors import IntermittentSupervisor, MouseSupervisor, ScriptedSupervisor
+from teleop.tasks.peg import SLOTS
+
+
+def scripted_session(**kw) -> Session:
+    session = Session(SessionConfig(**kw))
+    session.set_supervisor(ScriptedSupervisor(session.task.geometry, session.sim.config))
+    return session
+
+
+def evaluate_alone(session: Session) -> str:
+    """One trial of the actor alone: no supervisor, no exploration, no learning."""
+    session.set_supervisor(None)
+    session.set_learning(False)
+    session.set_exploration(False)
+    return session.run_trial().outcome
+
+
+@pytest.mark.parametrize("slot", SLOTS)
+def test_full_supervision_succeeds_on_trial_one_for_ten_seeds(slot):
+    outcomes = [scripted_session(slot=slot, k=0.0, seed=seed).run_trial().outcome for seed in range(10)]
+    assert outcomes == ["success"] * 10
+
+
+def test_actor_alone_inserts_after_ten_supervised_trials():
+    """Section 3.2: after a handful of supervised trials the actor can propose the task."""
+    wins = 0
+    for seed in range(10):
+        session = scripted_session(slot="upper", k=0.0, seed=seed)
+        for _ in range(10):
+            assert session.run_trial().outcome == "success"
+        wins += evaluate_alone(session) == "success"
+    assert wins >= 8
+
+
+def test_visitation_histogram_hands_over_control_and_keeps_success():
+    """k from the state-visitation histogram: 90% of steps at k = 1 by trial 50, success >= 95%."""
+    results = []
+    for seed in (0, 1):
+        session = scripted_session(slot="upper", k="auto", seed=seed)
+        trials = [session.run_trial() for _ in range(50)]
+        assert trials[0].k1_share == 0.0 and trials[0].mean_k == 0.0  # starts fully supervised
+        assert trials[-1].k1_share >= 0.9
+        results += trials
+    success = np.mean([r.outcome == "success" for r in results])
+    assert success >= 0.95
+
+
+def test_intermittent_supervisor_with_hidden_random_target():
+    """The target slot is hidden from the actor; the supervisor steps in only when needed."""
+    session = Session(SessionConfig(slot="random", k=0.0, seed=0))
+    session.set_supervisor(IntermittentSupervisor(ScriptedSupervisor(session.task.geometry, session.sim.config)))
+    trials = [session.run_trial() for _ in range(100)]
+    assert {r.slot for r in trials} == set(SLOTS)
+    assert np.mean([r.outcome == "success" for r in trials]) >= 0.95
+    first = trials[0].supervisor_active_share
+    last = np.mean([r.supervisor_active_share for r in trials[-20:]])
+    assert last < 0.5 * first
+
+
+def test_same_seed_same_trajectory_bit_for_bit():
+    def trajectory(seed: int) -> np.ndarray:
+        session = scripted_session(slot="random", k="auto", seed=seed)
+        rows = []
+        for _ in range(300):
+            record = session.step()
+            rows.append(np.concatenate([session.sim.data.qpos, record.a, [record.delta]]))
+        return np.array(rows)
+
+    a, b = trajectory(3), trajectory(3)
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a, trajectory(4))
+
+
+def test_composite_action_is_the_papers_blend():
+    session = scripted_session(slot="middle", k=0.25, seed=0, exploration=True)
+    for _ in range(40):
+        r = session.step()
+        expected = 0.25 * (r.a_actor + r.a_explore) + 0.75 * r.a_super
+        assert np.allclose(r.a, expected, atol=1e-12)
+        assert r.k == 0.25
+
+
+def test_supervisor_inactive_actor_drives_or_holds():
+    session = Session(SessionConfig(slot="upper", k=0.0, seed=0))
+    clock = [0.0]
+    mouse = MouseSupervisor(max_speed=0.25, workspace=session.sim.config.workspace, clock=lambda: clock[0])
+    session.set_supervisor(mouse)
+    r = session.step()
+    assert not r.supervisor_active and r.k == 1.0  # released: the actor drives alone
+    session.set_when_released("hold")
+    start = session.sim.gripper_xz().copy()
+    for _ in range(10):
+        r = session.step()
+    assert r.k == 0.0 and np.allclose(r.a[:2], 0.0)
+    assert np.linalg.norm(session.sim.gripper_xz() - start) < 0.005
+    mouse.set_target(start + [0.05, 0.0])
+    for _ in range(10):
+        r = session.step()
+    assert r.supervisor_active
+    assert session.sim.gripper_xz()[0] > start[0] + 0.02
+
+
+def test_runtime_settings_validate():
+    session = Session(SessionConfig(slot="upper", k=0.5))
+    session.set_k(7.0)
+    assert session.k_slider == 1.0
+    with pytest.raises(ConfigError):
+        session.set_k(float("nan"))
+    with pytest.raises(ConfigError, match="valid slots"):
+        session.set_slot("attic")
+    with pytest.raises(ConfigError):
+        session.set_k_mode("magic")
+    with pytest.raises(ConfigError, match="valid slots"):
+        SessionConfig(slot="attic")
+    with pytest.raises(ConfigError):
+        SessionConfig(k=1.5)
+
+
+def test_save_and_load_learner_drives_the_same(tmp_path):
+    session = scripted_session(slot="lower", k=0.0, seed=2)
+    for _ in range(3):
+        session.run_trial()
+    path = tmp_path / "learner.npz"
+    session.save_learner(path)
+    other = Session(SessionConfig(slot="lower", seed=9))
+    other.load_learner(path)
+    s = np.array([0.3, 0.3, 1.0])
+    assert np.array_equal(other.learner.act(s), session.learner.act(s))
