@@ -1,0 +1,60 @@
+"""`teleop run` end to end in a subprocess, as a user runs it."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+
+def teleop(*args, cwd):
+    return subprocess.run(
+        [sys.executable, "-m", "teleop.cli", *args], cwd=cwd, capture_output=True, text=True, timeout=300
+    )
+
+
+def test_run_writes_results_and_figure_and_eval_reuses_the_learner(tmp_path):
+    out = tmp_path / "out"
+    learner = tmp_path / "learner.npz"
+    r = teleop("run", "--trials", "3", "--slot", "middle", "--k", "0", "--seed", "1",
+               "--out", str(out), "--save-learner", str(learner), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    results = json.loads((out / "results.json").read_text())
+    assert [t["outcome"] for t in results["trials"]] == ["success"] * 3
+    row = results["trials"][0]
+    for key in ("slot", "outcome", "time_s", "steps", "mean_k", "supervisor_active_share", "return"):
+        assert key in row
+    assert row["slot"] == "middle" and row["mean_k"] == 0.0 and row["supervisor_active_share"] == 1.0
+    assert set(results["supervisor_time_s"]) == {"upper", "middle", "lower"}
+    assert results["parameters"]["session"]["seed"] == 1
+    assert (out / "learning.png").stat().st_size > 10_000
+    r = teleop("run", "--eval", "--load-learner", str(learner), "--slot", "middle", "--trials", "1",
+               "--out", str(tmp_path / "eval"), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    ev = json.loads((tmp_path / "eval" / "results.json").read_text())
+    assert ev["eval"] is True and ev["trials"][0]["supervisor_active_share"] == 0.0
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--slot", "attic"], "invalid choice"),
+        (["--k", "1.5"], "[0, 1]"),
+        (["--k", "nan"], "[0, 1]"),
+        (["--trials", "0"], "positive integer"),
+        (["--model", "missing.xml"], "no such file"),
+        (["--model", "bad.xml"], "cannot load model"),
+        (["--supervisor", "wizard"], "unknown supervisor"),
+        (["--load-learner", "bad.xml"], "learner"),
+        (["--out", "/proc/forbidden"], "cannot write"),
+    ],
+)
+def test_bad_input_is_one_line_and_nonzero(tmp_path, args, words):
+    (tmp_path / "bad.xml").write_text("<mujoco><worldbody><geom type='sphere' size='x'/></worldbody></mujoco>")
+    r = teleop("run", "--trials", "1", "--out", str(tmp_path / "o"), *args, cwd=tmp_path)
+    assert r.returncode != 0
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert words in lines[0]
