@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 from teleop.tasks import ship
 
-__all__ = ["ShipBench", "bench_ship", "cli_main"]
+__all__ = ["PegBench", "ShipBench", "bench_peg", "bench_ship", "cli_main"]
 
 
 @dataclass(frozen=True)
@@ -137,12 +137,106 @@ def _print_ship(b: ShipBench, runs: int, trials: int) -> None:
     )
 
 
+@dataclass(frozen=True)
+class PegBench:
+    """Measured speeds of a headless peg session against raw ``mj_step``."""
+
+    control_steps: int
+    """Control steps per timed run."""
+    substeps: int
+    """Physics steps per control step."""
+    session_pps: float
+    """Physics steps per second inside a learning session (best of the repeats)."""
+    raw_pps: float
+    """Physics steps per second of raw ``mj_step`` on the same model and controls."""
+    control_dt: float
+    """Control period [s]."""
+
+    @property
+    def ratio(self) -> float:
+        return self.session_pps / self.raw_pps
+
+    @property
+    def realtime(self) -> float:
+        """Simulated seconds per wall second inside the session."""
+        return self.session_pps * self.control_dt / self.substeps
+
+
+def bench_peg(control_steps: int = 1500, repeats: int = 3, seed: int = 0) -> PegBench:
+    """A headless session against raw ``mj_step`` on the same physics.
+
+    The session runs with the scripted supervisor, k from the visitation
+    histogram, learning and exploration on. The baseline replays the controls the
+    session set, from the same start state and with the same trial resets (the
+    recorded post-reset states), through bare ``mj_step``: the same physics bit
+    for bit, without the Python around it. The two alternate; best of ``repeats``.
+    """
+    import mujoco
+    import numpy as np
+
+    from teleop.session import Session, SessionConfig
+    from teleop.supervisors import ScriptedSupervisor
+
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+
+    def session_run() -> tuple[float, np.ndarray, np.ndarray, dict[int, np.ndarray], Session]:
+        session = Session(SessionConfig(slot="random", k="auto", seed=seed))
+        session.set_supervisor(ScriptedSupervisor(session.task.geometry, session.sim.config))
+        for _ in range(200):  # warm caches and the learner's tables
+            session.step()
+        d = session.sim.data
+        start = session.sim_state()
+        ctrls = np.empty((control_steps, d.ctrl.size))
+        resets: dict[int, np.ndarray] = {}
+        t0 = time.perf_counter()
+        for i in range(control_steps):
+            record = session.step()
+            ctrls[i] = d.ctrl  # as set for this step (after a reset: the keyframe's, replaced by the reset state)
+            if record.outcome is not None:
+                resets[i + 1] = session.sim_state()
+        elapsed = time.perf_counter() - t0
+        return elapsed, start, ctrls, resets, session
+
+    def raw_run(model, start, ctrls, resets, n_sub: int) -> float:
+        data = mujoco.MjData(model)
+        mujoco.mj_setState(model, data, start, spec)
+        t0 = time.perf_counter()
+        for i, c in enumerate(ctrls):
+            if i in resets:
+                mujoco.mj_setState(model, data, resets[i], spec)
+            data.ctrl[:] = c
+            mujoco.mj_step(model, data, n_sub)
+        return time.perf_counter() - t0
+
+    best_session, best_raw = float("inf"), float("inf")
+    n_sub = dt = 0
+    for _ in range(repeats):
+        elapsed, start, ctrls, resets, session = session_run()
+        model, n_sub, dt = session.sim.model, session.sim.n_substeps, session.sim.config.control_dt
+        best_session = min(best_session, elapsed)
+        best_raw = min(best_raw, raw_run(model, start, ctrls, resets, n_sub))
+    physics = control_steps * n_sub
+    return PegBench(control_steps, n_sub, physics / best_session, physics / best_raw, dt)
+
+
+def _print_peg(b: PegBench) -> None:
+    print(f"teleop bench peg: learning session (scripted supervisor, histogram k, exploration) vs raw mj_step,"
+          f" {b.control_steps} control steps x {b.substeps} physics steps, best of 3")
+    print(f"  raw mj_step        {b.raw_pps:10,.0f} physics steps/s")
+    print(f"  session            {b.session_pps:10,.0f} physics steps/s")
+    print(f"  ratio              {b.ratio:10.2f}   (aim >= 0.6)")
+    print(f"  real-time factor   {b.realtime:10.0f}x  (aim >= 100x)")
+
+
 def cli_main(args: argparse.Namespace) -> int:
     """``teleop bench <which>``: runs one benchmark and prints its ratio to the baseline."""
     which = args.which
     if which == "ship":
         b = bench_ship()
         _print_ship(b, 10, 1000)
+        return 0
+    if which == "peg":
+        _print_peg(bench_peg())
         return 0
     if which == "replay":
         from teleop.replay import bench_replay

@@ -180,6 +180,23 @@ def predict(
     return out
 
 
+def _solve3(a: np.ndarray, b0: float, b1: float, b2: float) -> np.ndarray:
+    """Solves the 3x3 system ``a x = b`` by Cramer's rule.
+
+    ``a`` is symmetric positive definite here (J J^T + lambda^2 I), so this is
+    well conditioned; ``np.linalg.solve`` costs ~20 us of call overhead for it.
+    """
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = a.tolist()
+    c0 = a11 * a22 - a12 * a21
+    c1 = a12 * a20 - a10 * a22
+    c2 = a10 * a21 - a11 * a20
+    det = a00 * c0 + a01 * c1 + a02 * c2
+    x0 = (b0 * c0 + a01 * (a12 * b2 - b1 * a22) + a02 * (b1 * a21 - a11 * b2)) / det
+    x1 = (a00 * (b1 * a22 - a12 * b2) + b0 * c1 + a02 * (a10 * b2 - b1 * a20)) / det
+    x2 = (a00 * (a11 * b2 - b1 * a21) + a01 * (b1 * a20 - a10 * b2) + b0 * c2) / det
+    return np.array([x0, x1, x2])
+
+
 def _id(model: mujoco.MjModel, kind: mujoco.mjtObj, name: str, plural: str, count: int) -> int:
     """The id of a named element, or a ModelError listing the names there are."""
     i = mujoco.mj_name2id(model, kind, name)
@@ -370,7 +387,7 @@ class ArmSim:
         jac[1] = self._jacp[2, dof]
         jac[2] = self._jacr[1, dof]
         wy = -cfg.wrist_gain * self.gripper_pitch()
-        dq = jac.T @ np.linalg.solve(jac @ jac.T + self._damp, np.array([vx, vz, wy]))
+        dq = jac.T @ _solve3(jac @ jac.T + self._damp, vx, vz, wy)
 
         q = d.qpos[self._arm_qadr]
         q_ref = self._q_ref
