@@ -24,7 +24,10 @@ def test_bench_ship_prints_decisions_per_second_and_ratio(capsys: pytest.Capture
     assert "decisions/s" in out and "ratio" in out and "reference" in out
 
 
-@pytest.mark.parametrize("which", ["peg", "web", "replay"])
-def test_other_benchmarks_say_not_available_yet(which: str, capsys: pytest.CaptureFixture[str]) -> None:
-    assert bench.cli_main(argparse.Namespace(which=which)) == 2
-    assert capsys.readouterr().out.strip() == f"teleop bench {which}: not available yet"
+def test_bench_peg_smoke_measures_session_against_raw_mj_step() -> None:
+    b = bench.bench_peg(control_steps=60, repeats=1)
+    assert b.substeps == 25 and b.control_steps == 60
+    assert b.session_pps > 0 and b.raw_pps > 0
+    # The baseline is the same physics without the Python around it: it cannot be slower
+    # by much (timing noise aside), and the session cannot be free.
+    assert 0.05 < b.ratio < 1.5
