@@ -149,14 +149,24 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         return playback.cli_main(args)
     from teleop import replay
 
+    # Exit 0: complete file, re-simulated exactly. 1: a deviation, or a file cut off
+    # (its recovered prefix is verified, but the recording is incomplete). 2: unusable.
     r = replay.verify(args.file, args.model, jobs=args.jobs)
-    cut = " (file cut off: its recovered prefix)" if r.truncated else ""
     where = "" if r.worst_step is None else f" at step {r.worst_step}"
-    print(
-        f"{r.path}: {r.steps} steps in {r.trials} trials re-simulated{cut}; max |qpos deviation| = "
+    line = (
+        f"{r.path}: {r.steps} steps in {r.trials} trials re-simulated; max |qpos deviation| = "
         f"{r.max_deviation:.3g}{where} over {r.compared} steps; {r.speed:.0f}x real time "
         f"({r.sim_seconds:.1f} sim-s in {r.wall_seconds:.2f} s, {r.jobs} processes)"
     )
+    if r.truncated and r.steps == 0:
+        print(f"teleop: error: {r.path} was cut off (crash or partial copy) before its first flushed "
+              "control step; nothing to re-simulate", file=sys.stderr)
+        return 1
+    if r.truncated:
+        print(f"teleop: error: {line}, but the file was cut off (crash or partial copy): "
+              "only its recovered prefix was verified", file=sys.stderr)
+        return 1
+    print(line)
     return 0 if r.exact else 1
 
 
@@ -171,7 +181,12 @@ def _add_inspect(sub: argparse._SubParsersAction) -> None:
 def _cmd_inspect(args: argparse.Namespace) -> int:
     from teleop import replay
 
-    print(replay.format_summary(args.file, args.model))
+    text, truncated = replay.format_summary(args.file, args.model)
+    print(text)
+    if truncated:
+        print(f"teleop: error: {args.file} was cut off (crash or partial copy); the summary covers "
+              "everything up to its last flush", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -32,6 +32,7 @@ happened.
 
 from __future__ import annotations
 
+import gzip
 import hashlib
 import math
 import multiprocessing
@@ -75,8 +76,9 @@ __all__ = [
     "verify",
 ]
 
-LEARNER_ATTACHMENT = "learner.npz"
-"""Name of the attachment holding the learner as it was when the recording started."""
+LEARNER_ATTACHMENT = "learner.npz.gz"
+"""Name of the attachment holding the learner as it was when the recording started
+(its ``.npz`` file, gzip-compressed: mostly untouched initial weights, ~1 MB becomes a few kB)."""
 
 _STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
 
@@ -216,7 +218,8 @@ def open_session_recording(session: Session, path: str | Path) -> Recorder:
     with tempfile.TemporaryDirectory() as tmp:
         snap = Path(tmp) / LEARNER_ATTACHMENT
         session.learner.save(snap)
-        learner_blob = snap.read_bytes()
+        # mtime=0: the same learner gives the same bytes.
+        learner_blob = gzip.compress(snap.read_bytes(), 6, mtime=0)
     attachments = {**files, LEARNER_ATTACHMENT: learner_blob}
     return Recorder(path, metadata=metadata, attachments=attachments,
                     initial_state=np.concatenate([state, controller]))
@@ -724,11 +727,11 @@ def recorded_bars(rs: RecordedSession, horizon: int | None = None) -> tuple[np.n
     if blob is None:
         return bars, 0
     with tempfile.TemporaryDirectory() as tmp:
-        p = Path(tmp) / LEARNER_ATTACHMENT
-        p.write_bytes(blob)
+        p = Path(tmp) / "learner.npz"
         try:
+            p.write_bytes(gzip.decompress(blob))
             learner = SupervisedActorCritic.load(p)
-        except ConfigError:
+        except (ConfigError, OSError, EOFError):
             return bars, 0
     index = {st.step: i for i, st in enumerate(rs.steps)}
     trans = {st.step: (s_next, terminal) for st, s_next, terminal, _ in _transitions(rs)}
@@ -754,8 +757,11 @@ def recorded_bars(rs: RecordedSession, horizon: int | None = None) -> tuple[np.n
 # ====================================================================== inspect
 
 
-def format_summary(path: str | Path, model_path: str | Path | None = None) -> str:
+def format_summary(path: str | Path, model_path: str | Path | None = None) -> tuple[str, bool]:
     """The text ``teleop inspect`` prints: duration, trials and outcomes, supervisor share, metadata.
+
+    Returns:
+        ``(text, truncated)``: the summary and whether the file was cut off.
 
     Raises:
         RecordingError: Not a recording, damaged, incompatible, or a different model.
@@ -796,7 +802,7 @@ def format_summary(path: str | Path, model_path: str | Path | None = None) -> st
         lines.append("  learner       " + ", ".join(f"{k}={v}" for k, v in md["learner"].items()))
     lines.append("  attachments   " + ", ".join(f"{n} ({b} B)" for n, b in s["attachments"].items()))
     lines.append("  messages      " + ", ".join(f"{t} {c}" for t, c in s["messages"].items()))
-    return "\n".join(lines)
+    return "\n".join(lines), bool(s["truncated"])
 
 
 # ====================================================================== benchmark

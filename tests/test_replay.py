@@ -1,0 +1,254 @@
+"""teleop.replay and the replay CLI: bit-exact --verify, bad files, model check, replayed
+supervisor, training from recordings, inspect, and browser playback (web/playback.py)."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from conftest import wait_until
+from teleop import replay
+from teleop.cli import main
+from teleop.errors import ConfigError, RecordingError
+from teleop.headless import RunConfig, run
+from teleop.learner import SupervisedActorCritic
+from teleop.paths import models_dir
+from teleop.recording import read_recording
+from teleop.session import Session, SessionConfig
+from teleop.supervisors import ReplayedSupervisor, ScriptedSupervisor
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A headless recording (``teleop run --record``, in process): 2 scripted trials."""
+    path = tmp_path_factory.mktemp("replay") / "run.mcap"
+    run(RunConfig(session=SessionConfig(slot="upper", seed=2), trials=2, record=path), progress=False)
+    return path
+
+
+def _cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
+    code = main(list(argv))
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+# -- re-simulation ------------------------------------------------------------------
+
+
+def test_headless_recording_replays_with_deviation_zero(recorded: Path) -> None:
+    r = replay.verify(recorded)
+    assert r.exact and r.max_deviation == 0.0 and r.worst_step is None
+    assert r.steps == r.compared == len(read_recording(recorded).inputs) and r.trials == 2
+    assert not r.truncated and r.sim_seconds == pytest.approx(r.steps * 0.05)
+    assert replay.verify(recorded, jobs=1).max_deviation == 0.0
+
+
+def test_verify_reports_a_deviation(tmp_path: Path) -> None:
+    """A world nudged behind the recorder's back (what non-determinism would do) is caught."""
+    s = Session(SessionConfig(slot="upper", seed=2))
+    s.set_supervisor(ScriptedSupervisor(s.task.geometry, s.sim.config))
+    path = s.start_recording(tmp_path / "nudged.mcap")
+    for i in range(60):
+        if i == 40:
+            s.sim.data.qvel[0] += 1e-9
+        s.step()
+    s.stop_recording()
+    r = replay.verify(path, jobs=1)
+    assert 0.0 < r.max_deviation < 1e-5 and r.worst_step is not None and 40 <= r.worst_step < 60
+    assert not r.exact
+
+
+def test_cli_verify_prints_one_line_and_exits_0(recorded: Path) -> None:
+    proc = subprocess.run([sys.executable, "-m", "teleop.cli", "replay", str(recorded), "--verify"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.strip().splitlines()
+    assert len(lines) == 1 and "max |qpos deviation| = 0 " in lines[0] and "real time" in lines[0]
+    assert proc.stderr == ""
+
+
+# -- bad files ------------------------------------------------------------------------
+
+CUT_FRACTIONS = [0.0005, 0.002, 0.01, 0.03] + np.linspace(0.05, 0.95, 14).tolist() + [0.99, 0.9999]
+
+
+@pytest.fixture(scope="module")
+def other_model(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """A scene that differs from the built-in one in one number, and a recording made with it."""
+    d = tmp_path_factory.mktemp("other")
+    for f in models_dir().glob("*.xml"):
+        shutil.copy(f, d / f.name)
+    board = (d / "board.xml").read_text()
+    assert "<geom" in board
+    (d / "board.xml").write_text(board.replace("<geom", "<geom margin=\"0.0001\"", 1))
+    s = Session(SessionConfig(slot="upper", seed=2), model_path=d / "scene.xml")
+    s.set_supervisor(ScriptedSupervisor(s.task.geometry, s.sim.config))
+    path = s.start_recording(d / "other.mcap")
+    for _ in range(30):
+        s.step()
+    s.stop_recording()
+    return d / "scene.xml", path
+
+
+def _bad_files(recorded: Path, tmp: Path, other: Path) -> list[tuple[str, Path]]:
+    data = recorded.read_bytes()
+    out = []
+    for i, frac in enumerate(CUT_FRACTIONS):
+        p = tmp / f"cut{i}.mcap"
+        p.write_bytes(data[: max(1, int(len(data) * frac))])
+        out.append((f"cut at {frac:.4f}", p))
+    for frac in (0.001, 0.3, 0.7, 0.999):
+        pos = int(len(data) * frac)
+        p = tmp / f"flip{frac}.mcap"
+        p.write_bytes(data[:pos] + bytes([data[pos] ^ 0xFF]) + data[pos + 1:])
+        out.append((f"flip at {frac}", p))
+    (tmp / "empty.mcap").write_bytes(b"")
+    (tmp / "notes.txt").write_text("this is a text file\nnot a recording\n")
+    out += [("empty", tmp / "empty.mcap"), ("text", tmp / "notes.txt"), ("other model", other),
+            ("missing", tmp / "nope.mcap")]
+    return out
+
+
+def test_bad_files_give_one_clear_line_and_a_nonzero_exit(recorded: Path, tmp_path: Path,
+                                                          other_model: tuple[Path, Path],
+                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    cases = _bad_files(recorded, tmp_path, other_model[1])
+    assert sum(name.startswith("cut") for name, _ in cases) == 20
+    for name, path in cases:
+        for argv in (("replay", str(path), "--verify", "--jobs", "1"), ("inspect", str(path))):
+            code, out, err = _cli(capsys, *argv)  # any other exception would fail the test here
+            assert code != 0, (name, argv, out)
+            lines = err.strip().splitlines()
+            assert len(lines) == 1 and lines[0].startswith("teleop: error: "), (name, argv, err)
+            assert "Traceback" not in err + out
+            if name.startswith(("cut", "flip", "empty", "text", "missing")):
+                assert path.name in lines[0] or str(path) in lines[0], (name, lines[0])
+    code, _, err = _cli(capsys, "replay", str(other_model[1]), "--verify", "--jobs", "1")
+    assert code == 2 and "different model" in err and "--model" in err
+
+
+def test_a_cut_file_still_verifies_its_prefix(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    s = Session(SessionConfig(slot="upper", seed=2))
+    s.set_supervisor(ScriptedSupervisor(s.task.geometry, s.sim.config))
+    full = s.start_recording(tmp_path / "full.mcap")
+    s.run_trial()
+    wait_until(lambda: len(read_recording(full).inputs) == s.steps, timeout=5)  # flushed: one chunk
+    for _ in range(40):
+        s.step()
+    s.stop_recording()
+    data = full.read_bytes()
+    with open(full, "rb") as f:
+        last_chunk = max(c.chunk_start_offset for c in make_reader(f).get_summary().chunk_indexes)
+    p = tmp_path / "half.mcap"
+    p.write_bytes(data[: last_chunk + 40])  # a crash while writing the last chunk
+    r = replay.verify(p, jobs=1)
+    assert r.truncated and r.max_deviation == 0.0 and r.compared > 50
+    code, out, err = _cli(capsys, "replay", str(p), "--verify", "--jobs", "1")
+    assert code == 1 and out == "" and "cut off" in err and "deviation| = 0 " in err
+
+
+def test_recording_of_another_model_verifies_with_that_model(other_model: tuple[Path, Path]) -> None:
+    scene, path = other_model
+    with pytest.raises(RecordingError, match="different model"):
+        replay.verify(path)
+    assert replay.verify(path, scene, jobs=1).max_deviation == 0.0
+    assert replay.model_sha256(replay.model_files(scene)) != replay.model_sha256(replay.model_files())
+
+
+def test_model_files_follow_includes() -> None:
+    files = replay.model_files()
+    assert list(files)[0] == "scene.xml" and {"arm.xml", "board.xml"} <= set(files)
+    changed = dict(files, **{"arm.xml": files["arm.xml"] + b" "})
+    assert replay.model_sha256(changed) != replay.model_sha256(files)
+
+
+# -- inspect --------------------------------------------------------------------------
+
+
+def test_inspect_prints_a_summary(recorded: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, err = _cli(capsys, "inspect", str(recorded))
+    assert code == 0 and err == ""
+    assert ": complete" in out.splitlines()[0]
+    assert "2 finished: success 2" in out
+    assert "100.0 % of steps active (ScriptedSupervisor)" in out
+    assert "duration" in out and "seed          2" in out and "mujoco" in out and "scene.xml" in out
+
+
+# -- a recorded person becomes a supervisor -----------------------------------------------
+
+
+def test_replayed_supervisor_reproduces_the_recorded_trials(tmp_path: Path) -> None:
+    path = tmp_path / "intermittent.mcap"
+    cfg = SessionConfig(slot="middle", seed=4, k=0.5)
+    _, original = run(RunConfig(session=cfg, supervisor="intermittent", trials=3, record=path), progress=False)
+    sup = ReplayedSupervisor.from_file(path)
+    assert len(sup.trials) == 3
+    flat = [a for t in sup.trials for a in t]
+    assert any(a is None for a in flat) and any(a is not None for a in flat)
+    _, again = run(RunConfig(session=cfg, supervisor=f"replay:{path}", trials=3), progress=False)
+    assert [r.outcome for r in again] == [r.outcome for r in original]
+    assert again == original  # steps, k, supervisor share, return: the same trials
+    # A different seed draws other peg positions: the same actions no longer fit exactly.
+    _, other = run(RunConfig(session=SessionConfig(slot="middle", seed=99, k=0.5),
+                             supervisor=f"replay:{path}", trials=3), progress=False)
+    assert other != original
+
+
+def test_replayed_supervisor_returns_none_past_the_recording() -> None:
+    a = np.array([0.1, 0.0, 1.0])
+    sup = ReplayedSupervisor([[a, None]], ["upper"])
+    assert sup.act(None) is None  # before the first reset
+    sup.reset("upper")
+    got = sup.act(None)
+    assert np.array_equal(got, a) and got is not a
+    assert sup.act(None) is None and sup.act(None) is None
+    sup.reset("upper")
+    assert sup.act(None) is None
+
+
+# -- learning from recordings --------------------------------------------------------------
+
+
+def test_actor_trained_only_from_recordings_succeeds_alone(tmp_path: Path,
+                                                           capsys: pytest.CaptureFixture[str]) -> None:
+    files = []
+    for part in range(2):  # 10 scripted trials in two recordings
+        f = tmp_path / f"scripted{part}.mcap"
+        run(RunConfig(session=SessionConfig(slot="upper", seed=part), trials=5, record=f), progress=False)
+        files.append(str(f))
+    learner = tmp_path / "learner.npz"
+    code, out, _ = _cli(capsys, "train", *files, "--save-learner", str(learner))
+    assert code == 0 and "10 trials" in out and learner.is_file()
+    evaluation = RunConfig(session=SessionConfig(slot="upper", seed=7), trials=2, eval=True,
+                           load_learner=learner)
+    _, results = run(evaluation, progress=False)
+    assert [r.outcome for r in results] == ["success", "success"]
+    assert all(r.k1_share == 1.0 and r.supervisor_active_share == 0.0 for r in results)
+    # The untrained actor does not: the success comes from the recordings.
+    fresh = tmp_path / "fresh.npz"
+    Session(SessionConfig(slot="upper")).save_learner(fresh)
+    _, untrained = run(RunConfig(session=SessionConfig(slot="upper", seed=7), trials=1, eval=True,
+                                 load_learner=fresh), progress=False)
+    assert untrained[0].outcome != "success"
+
+
+def test_training_on_a_fresh_learners_recording_rebuilds_that_learner(tmp_path: Path) -> None:
+    """A session that started from a fresh learner, learning every step: passing its recording
+    through a fresh learner (aA recomputed, recorded aE, aS, k, r, s') repeats every update,
+    so the result is the session's own learner bit for bit (terminal steps, s' included)."""
+    path = tmp_path / "fresh.mcap"
+    session, _ = run(RunConfig(session=SessionConfig(slot="upper", seed=6, k=0.3), supervisor="intermittent",
+                               trials=2, record=path), progress=False)
+    result = replay.train([path], tmp_path / "l.npz")
+    assert result.transitions == session.steps and result.trials == 2
+    trained = SupervisedActorCritic.load(tmp_path / "l.npz")
+    assert np.array_equal(trained.actor_weights, session.learner.actor_weights)
+    assert np.array_equal(trained.critic_weights, session.learner.critic_weights)
+    with pytest.raises(ConfigError):
+        replay.train([], tmp_path / "none.npz")
