@@ -6,6 +6,7 @@ from __future__ import annotations
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -252,3 +253,84 @@ def test_training_on_a_fresh_learners_recording_rebuilds_that_learner(tmp_path: 
     assert np.array_equal(trained.critic_weights, session.learner.critic_weights)
     with pytest.raises(ConfigError):
         replay.train([], tmp_path / "none.npz")
+
+
+# -- browser playback (teleop replay FILE --serve) -------------------------------------------
+
+_PEG_JS = """(name) => {
+  const o = window.__viserMutable.nodeRefFromName[name];
+  if (!o) return null;
+  let out = null;
+  o.traverse(c => {
+    if (out === null && c.isInstancedMesh && c.count > 0) {
+      const m = c.matrix.clone();
+      c.getMatrixAt(0, m);  // the body's pose in the scene's (z-up) frame
+      out = [m.elements[12], m.elements[13], m.elements[14]];
+    }
+  });
+  return out;
+}"""
+
+
+def test_playback_in_a_real_browser(tmp_path: Path, open_viewer) -> None:
+    import mujoco
+
+    from web.playback import PlaybackApp
+
+    s = Session(SessionConfig(slot="upper", seed=0))
+    s.set_supervisor(ScriptedSupervisor(s.task.geometry, s.sim.config))
+    path = s.start_recording(tmp_path / "play.mcap")
+    first = s.run_trial()
+    for _ in range(30):
+        s.step()
+    s.stop_recording()
+    app = PlaybackApp(replay.load(path), port=0, env_map=False, shadows=False)
+    app.start()
+    try:
+        assert app.n == first.steps + 30 and app.bars_valid == app.n
+        v = open_viewer(app.server)
+        page = v.page
+        wait_until(lambda: "Step 1 / " in page.inner_text("body"), timeout=20)
+        names = v.node_names()
+        assert "/playback/bars" in names and "/bodies/peg/group0" in names
+        peg = mujoco.mj_name2id(app.model, mujoco.mjtObj.mjOBJ_BODY, "peg")
+
+        def expected(i: int) -> np.ndarray:
+            d = mujoco.MjData(app.model)
+            d.qpos[:] = app._start_qpos[i]
+            mujoco.mj_forward(app.model, d)
+            return d.xpos[peg].copy()
+
+        def shown() -> np.ndarray | None:
+            p = page.evaluate(_PEG_JS, "/bodies/peg/group0")
+            return None if p is None else np.array(p)
+
+        wait_until(lambda: shown() is not None and np.allclose(shown(), expected(0), atol=1e-5), timeout=20)
+        # Scrub with the timeline slider: End, then back into trial 1 with the peg in its slot.
+        slider = page.get_by_role("slider").first
+        slider.focus()
+        slider.press("End")
+        wait_until(lambda: app.index == app.n - 1, timeout=20)
+        wait_until(lambda: "trial 1 ends: success" in page.inner_text("body"), timeout=20)  # events so far
+        back = 30 + 5
+        for _ in range(back):
+            page.keyboard.press("ArrowLeft")
+        target = app.n - 1 - back
+        wait_until(lambda: app.index == target, timeout=20)
+        assert expected(target)[0] > expected(0)[0] + 0.05  # carried to the board: a distinct state
+        wait_until(lambda: np.allclose(shown(), expected(target), atol=1e-5), timeout=20)
+        wait_until(lambda: f"Step {target + 1} / {app.n}" in page.inner_text("body"), timeout=20)
+        assert f"k = {app.rs.steps[target].k:.3f}" in page.inner_text("body")
+        text = page.inner_text("body")
+        assert "trial 1 ends" not in text and "trial 1 starts" in text  # not yet, at this step
+        assert "ended: success" in text
+        # Play and pause from the page.
+        page.get_by_role("button", name="Play").click()
+        wait_until(lambda: app.playing and app.index > target, timeout=20)
+        page.get_by_role("button", name="Pause").click()
+        wait_until(lambda: not app.playing, timeout=20)
+        stopped = app.index
+        time.sleep(0.3)
+        assert app.index == stopped
+    finally:
+        app.stop()
