@@ -3,7 +3,8 @@
 
      Board: a 4 cm thick wall, front face at x = 0.60 m. Each slot is a
      rectangular hole through it, 2.6 cm high and 2.6 cm wide (3 mm clearance
-     around the 2 cm square peg), centred at z = 0.18 / 0.30 / 0.42 m.
+     around the 2 cm square peg), centred at z = 0.18 / 0.30 / 0.42 m, with a
+     5 mm 45-degree lead-in chamfer above and below each opening.
      Slot sites mark the centre of each opening on the front face.
      Stand: two posts under the peg's ends leave a gap in the middle for the
      fingers. Peg: 12 cm long along x, 2 cm square, 50 g, at rest its centre
@@ -50,6 +51,20 @@
       <geom name="bar_middle_upper_visual" class="board_visual" pos="0 0 0.36" size="0.02 0.013 0.047"/>
       <geom name="bar_above_upper" class="board_collision" pos="0 0 0.4915" size="0.02 0.013 0.0585"/>
       <geom name="bar_above_upper_visual" class="board_visual" pos="0 0 0.4915" size="0.02 0.013 0.0585"/>
+      <!-- Lead-in chamfers at each opening: 45-degree lips that widen it by 5 mm at the face,
+           as real peg-in-hole fixtures have, so a peg up to ~8 mm off centre is guided in. -->
+      <geom name="chamfer_lower_top" class="board_collision" pos="-0.02144 0 0.19656" euler="0 0.785398 0" size="0.00354 0.013 0.0015"/>
+      <geom name="chamfer_lower_top_visual" class="board_visual" pos="-0.02144 0 0.19656" euler="0 0.785398 0" size="0.00354 0.013 0.0015"/>
+      <geom name="chamfer_lower_bottom" class="board_collision" pos="-0.02144 0 0.16344" euler="0 -0.785398 0" size="0.00354 0.013 0.0015"/>
+      <geom name="chamfer_lower_bottom_visual" class="board_visual" pos="-0.02144 0 0.16344" euler="0 -0.785398 0" size="0.00354 0.013 0.0015"/>
+      <geom name="chamfer_middle_top" class="board_collision" pos="-0.02144 0 0.31656" euler="0 0.785398 0" size="0.00354 0.013 0.0015"/>
+      <geom name="chamfer_middle_top_visual" class="board_visual" pos="-0.02144 0 0.31656" euler="0 0.785398 0" size="0.00354 0.013 0.0015"/>
+      <geom name="chamfer_middle_bottom" class="board_collision" pos="-0.02144 0 0.28344" euler="0 -0.785398 0" size="0.00354 0.013 0.0015"/>
+      <geom name="chamfer_middle_bottom_visual" class="board_visual" pos="-0.02144 0 0.28344" euler="0 -0.785398 0" size="0.00354 0.013 0.0015"/>
+      <geom name="chamfer_upper_top" class="board_collision" pos="-0.02144 0 0.43656" euler="0 0.785398 0" size="0.00354 0.013 0.0015"/>
+      <geom name="chamfer_upper_top_visual" class="board_visual" pos="-0.02144 0 0.43656" euler="0 0.785398 0" size="0.00354 0.013 0.0015"/>
+      <geom name="chamfer_upper_bottom" class="board_collision" pos="-0.02144 0 0.40344" euler="0 -0.785398 0" size="0.00354 0.013 0.0015"/>
+      <geom name="chamfer_upper_bottom_visual" class="board_visual" pos="-0.02144 0 0.40344" euler="0 -0.785398 0" size="0.00354 0.013 0.0015"/>
       <site name="slot_lower" pos="-0.02 0 0.18" size="0.004" rgba="0 0.8 0 1"/>
       <site name="slot_middle" pos="-0.02 0 0.3" size="0.004" rgba="0 0.8 0 1"/>
       <site name="slot_upper" pos="-0.02 0 0.42" size="0.004" rgba="0 0.8 0 1"/>
