@@ -242,14 +242,18 @@ def cli_main(args: argparse.Namespace) -> int:
         from teleop.replay import bench_replay
 
         r = bench_replay()
-        print(f"teleop bench replay: scripted session, {int(r['steps'])} steps per run, median of 3 alternating runs")
-        print(f"  session step without recording {r['step_us_plain']:8.0f} us")
-        print(f"  session step with recording    {r['step_us_recording']:8.0f} us")
-        print(f"  ratio (recording / plain)      {r['recording_ratio']:8.3f}x  (+{100 * (r['recording_ratio'] - 1):.1f} %)")
-        print(f"  --verify, 1 process            {r['verify_speed_1']:8.0f}x real time (sim-s per wall-s)")
-        print(f"  --verify, {int(r['jobs'])} processes          {r['verify_speed_all']:8.0f}x real time "
+        print(f"teleop bench replay: scripted session, {int(r['steps'])} steps per run, "
+              "median of 5 alternating runs each")
+        print(f"  session step, wall:  plain {r['step_us_plain']:7.0f} us, recording {r['step_us_recording']:7.0f} us,"
+              f" ratio {r['recording_ratio']:.3f}x (+{100 * (r['recording_ratio'] - 1):.1f} %;"
+              f" fastest runs {r['recording_ratio_best']:.3f}x)")
+        print(f"  session step, CPU:   plain {r['cpu_us_plain']:7.0f} us, recording {r['cpu_us_recording']:7.0f} us,"
+              f" ratio {r['cpu_ratio']:.3f}x (+{100 * (r['cpu_ratio'] - 1):.1f} %)")
+        print(f"  --verify, 1 process:  {r['verify_speed_1']:5.0f}x real time (sim-s per wall-s); "
+              f"{r['verify_speed_cpu']:.0f}x per CPU-s of re-simulation")
+        print(f"  --verify, {int(r['jobs'])} processes: {r['verify_speed_all']:5.0f}x real time "
               f"({r['verify_resim_speed_all']:.0f}x re-simulation alone)")
-        print(f"  max |qpos deviation|           {r['max_deviation']:8.3g}")
+        print(f"  max |qpos deviation|: {r['max_deviation']:.3g}")
         return 0
     print(f"teleop bench {which}: not available yet")
     return 2

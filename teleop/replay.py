@@ -808,54 +808,70 @@ def format_summary(path: str | Path, model_path: str | Path | None = None) -> tu
 # ====================================================================== benchmark
 
 
-def bench_replay(*, trials: int = 3, repeats: int = 3, seed: int = 0,
+def bench_replay(*, trials: int = 8, repeats: int = 5, seed: int = 0,
                  directory: str | Path | None = None) -> dict[str, float]:
     """``teleop bench replay``: what recording costs a session, and how fast ``--verify`` is.
 
     Recording overhead: the same headless session (scripted supervisor, same
     seed, so the very same steps) is run ``repeats`` times without and with
-    recording, alternating; the ratio of the median step times (wall, the
-    writer thread running concurrently) is the overhead. Verify speed:
-    re-simulating the recordings just made, in one process and in every core,
-    as simulated seconds per wall second (reading the file included).
+    recording, alternating (against drift of the machine's load); the ratio of
+    the median step times is the overhead. Wall time (the writer thread runs
+    concurrently) is what a session sees but is noisy on a shared machine;
+    process CPU time (both threads) is the steadier measure of the same cost.
+    Verify speed: re-simulating a recording just made, in one process and in
+    every core, as simulated seconds per wall second (reading included), and
+    per CPU second of the re-simulating process (the speed of one free core).
 
     Returns:
-        ``step_us_plain``, ``step_us_recording``, ``recording_ratio``,
-        ``verify_speed_1`` and ``verify_speed_all`` (sim-s per wall-s),
+        ``step_us_plain``/``step_us_recording``/``recording_ratio`` (wall),
+        ``cpu_us_plain``/``cpu_us_recording``/``cpu_ratio``, ``verify_speed_1``,
+        ``verify_speed_all``, ``verify_resim_speed_all``, ``verify_speed_cpu``,
         ``jobs``, ``max_deviation``, ``steps``.
     """
     from teleop.session import Session, SessionConfig
     from teleop.supervisors import ScriptedSupervisor
 
-    def one(path: Path | None) -> tuple[float, int]:
+    def one(path: Path | None) -> tuple[float, float, int]:
         s = Session(SessionConfig(slot="upper", seed=seed))
         s.set_supervisor(ScriptedSupervisor(s.task.geometry, s.sim.config))
         if path is not None:
             s.start_recording(path)
-        t0 = time.perf_counter()
+        w0, c0 = time.perf_counter(), time.process_time()
         for _ in range(trials):
             s.run_trial()
-        dt = time.perf_counter() - t0
-        n = s.steps
         if path is not None:
+            # Counted in: the writer's work still queued (the last chunk's compression)
+            # is part of what recording these steps costs.
             s.stop_recording()
-        return dt / n * 1e6, n
+        w, c, n = time.perf_counter() - w0, time.process_time() - c0, s.steps
+        return w / n * 1e6, c / n * 1e6, n
 
     plain, recorded = [], []
     with tempfile.TemporaryDirectory(dir=directory) as tmp:
         files = []
         for rep in range(repeats):
-            plain.append(one(None)[0])
+            plain.append(one(None))
             f = Path(tmp) / f"bench{rep}.mcap"
-            us, n = one(f)
-            recorded.append(us)
+            recorded.append(one(f))
             files.append(f)
         v1 = verify(files[0], jobs=1)
         va = verify(files[0])
-    p, r = float(np.median(plain)), float(np.median(recorded))
+        rs = load(files[0])
+        segs, _ = _segments(rs, _worker_sim(str(scene_path()), sim_config_of(rs)).model.nq)
+        c0 = time.process_time()
+        for seg in segs:
+            _resimulate(str(scene_path()), sim_config_of(rs), seg)
+        cpu = time.process_time() - c0
+    med = lambda xs: float(np.median(xs))  # noqa: E731
+    pw, rw = med([x[0] for x in plain]), med([x[0] for x in recorded])
+    pc, rc = med([x[1] for x in plain]), med([x[1] for x in recorded])
+    best = min(x[0] for x in recorded) / min(x[0] for x in plain)
     return {
-        "steps": float(n), "step_us_plain": p, "step_us_recording": r, "recording_ratio": r / p,
+        "steps": float(plain[0][2]), "step_us_plain": pw, "step_us_recording": rw, "recording_ratio": rw / pw,
+        "recording_ratio_best": best,
+        "cpu_us_plain": pc, "cpu_us_recording": rc, "cpu_ratio": rc / pc,
         "verify_speed_1": v1.speed, "verify_speed_all": va.speed, "jobs": float(va.jobs),
         "verify_resim_speed_all": va.sim_seconds / va.resim_seconds,
+        "verify_speed_cpu": v1.sim_seconds / cpu,
         "max_deviation": max(v1.max_deviation, va.max_deviation),
     }
