@@ -114,6 +114,23 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return headless.cli_run(args)
 
 
+def _add_serve(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("serve", help="teleoperate the arm from a browser (viser)")
+    p.add_argument("--host", default="127.0.0.1", help="interface to bind (default: loopback only)")
+    p.add_argument("--port", type=int, default=8080, help="TCP port, 0..65535 (0 = any free port)")
+    p.add_argument("--slot", choices=["upper", "middle", "lower"], default="upper", help="initial target slot")
+    p.add_argument("--load-learner", metavar="F", default=None, help="start from a saved learner (.npz)")
+    p.add_argument("--seed", type=int, default=0, help="master seed")
+    # --record DIR arrives with the recording work: add it here and pass it to web.app.serve.
+    p.set_defaults(func=_cmd_serve)
+
+
+def _cmd_serve(args: argparse.Namespace) -> int:
+    from web import app
+
+    return app.cli_main(args)
+
+
 def _add_bench(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="benchmarks, each printing a ratio to a baseline from the same run")
     p.add_argument("which", choices=["ship", "peg", "web", "replay"], help="what to measure")
@@ -218,6 +235,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     _add_ship(sub)
     _add_run(sub)
+    _add_serve(sub)
     _add_bench(sub)
     _add_replay(sub)
     _add_inspect(sub)

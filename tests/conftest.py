@@ -171,7 +171,7 @@ def make_app() -> Iterator[Callable[..., Any]]:
 
         session, mouse = webapp.make_session(**session_kwargs)
         a = webapp.TeleopApp(
-            session, mouse, webapp.WebConfig(host="127.0.0.1", port=0, env_map=False, shadows=False)
+            session, mouse, webapp.WebConfig(host="127.0.0.1", port=0, env_map=False, shadows=False, nice=None)
         )
         apps.append(a)
         a.start()

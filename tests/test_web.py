@@ -144,13 +144,21 @@ def test_k_slider_changes_k_in_the_session(make_app, open_viewer) -> None:
     v.page.get_by_text("k from").locator("xpath=ancestor::*[.//input][1]").locator("input").first.click()
     v.page.get_by_role("option", name="slider").click()
     wait_until(lambda: app._settings.k_mode == "slider", timeout=10)
+    session = app.session
+    k0 = session.k_slider
+    want = round(k0 + 0.05, 2)
     slider = v.page.get_by_role("slider").first
     slider.focus()
     for _ in range(5):
         v.page.keyboard.press("ArrowRight")
-    wait_until(lambda: math.isclose(app._settings.k, 0.55, abs_tol=1e-9), timeout=10)
-    wait_until(lambda: abs(app.session.status().k - 0.55) < 1e-9, timeout=10)
-    wait_until(lambda: "k in force: 0.55" in v.page.inner_text("body"), timeout=10)
+    wait_until(lambda: math.isclose(app._settings.k, want, abs_tol=1e-9), timeout=10)
+    wait_until(lambda: session.k_mode == "slider" and abs(session.k_slider - want) < 1e-9, timeout=10)
+    # k in force is the slider's while the person supervises (otherwise the actor
+    # drives alone, k = 1): start a drag through the callbacks' code path.
+    app.on_gizmo(v.client_id, v.client_id, "start", [*session.sim.gripper_xz()[:1], 0.0, session.sim.gripper_xz()[1]])
+    wait_until(lambda: abs(session.status().k - want) < 1e-9, timeout=10)
+    wait_until(lambda: f"k in force: {want:.2f}" in v.page.inner_text("body"), timeout=10)
+    app.on_gizmo(v.client_id, v.client_id, "end", [0.0, 0.0, 0.0])
 
 
 @pytest.mark.browser
@@ -273,11 +281,10 @@ def test_bad_input_from_a_browser_is_clamped_or_ignored(make_app, open_viewer) -
             f" name: '/teleop/gizmo', owner: o, wxyz: [1, 0, 0, 0], position: {pos}}})",
             owner,
         )
-    wait_until(lambda: app.rejected_inputs >= 3, timeout=5)
-    wait_until(lambda: app.mouse.target is not None, timeout=5)
-    target = app.mouse.target
-    assert np.all(np.isfinite(target))
-    np.testing.assert_allclose(target, [x1, z0])
+    wait_until(lambda: app.rejected_inputs >= 3, timeout=5)  # NaN and the infinities
+    # The far-away target is clamped to the workspace's corner.
+    wait_until(lambda: app.mouse.target is not None and np.allclose(app.mouse.target, [x1, z0]), timeout=5)
+    assert np.all(np.isfinite(app.mouse.target))
     # k from the slider's wire message: NaN, out of range, not a number.
     k_uuid = app._panels[v.client_id].handles["k"]._impl.uuid
     app.on_k_mode(v.client_id, "slider")
@@ -306,3 +313,54 @@ def test_bad_input_from_a_browser_is_clamped_or_ignored(make_app, open_viewer) -
         assert np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))
     assert app.loop.stats().error is None
     assert 0.0 <= app._settings.k <= 1.0
+
+
+def test_teleop_serve_prints_the_url_and_stops_cleanly_on_ctrl_c(tmp_path) -> None:
+    import os
+    import signal
+    import subprocess
+    import sys
+    import urllib.request
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "teleop.cli", "serve", "--port", "0", "--slot", "middle"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=tmp_path,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    try:
+        url = None
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            if "teleop: open http://127.0.0.1:" in line:
+                url = line.split()[2]
+                break
+        assert url is not None
+        with urllib.request.urlopen(url, timeout=10) as r:  # the page is served, on loopback
+            assert r.status == 200
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert "stopped after" in out
+    assert "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []  # nothing saved on the way out
+
+
+def test_teleop_serve_rejects_bad_flags_in_one_line() -> None:
+    import subprocess
+    import sys
+
+    for argv, words in (
+        (["--port", "70000"], "port"),
+        (["--slot", "sideways"], "slot"),
+        (["--load-learner", "/no/such/learner.npz"], "load-learner"),
+    ):
+        r = subprocess.run([sys.executable, "-m", "teleop.cli", "serve", *argv], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2, r.stderr
+        assert words in r.stderr and "Traceback" not in r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1

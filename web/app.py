@@ -33,9 +33,9 @@ import viser
 from mjviser import ViserMujocoScene
 
 from teleop.errors import ConfigError, TeleopError
-from web.runner import LoopStats, RealTimeLoop
+from web.runner import LoopStats, RealTimeLoop, request_priority
 
-__all__ = ["SLOTS", "TeleopApp", "WebConfig", "bar_segments", "make_session"]
+__all__ = ["SLOTS", "TeleopApp", "WebConfig", "bar_segments", "cli_main", "make_session", "serve"]
 
 _log = logging.getLogger(__name__)
 
@@ -44,6 +44,9 @@ SLOTS: tuple[str, ...] = ("upper", "middle", "lower")
 
 _K_MODES = {"slider": "slider", "learned (visitation)": "auto"}
 _RELEASED = {"actor drives": "actor", "hold still": "hold"}
+_FRONT = 0.07
+"""Overlays (bars, target marker) sit this far in front of the arm's plane, towards
+the camera, so the gripper's fingers (3 cm either side of the plane) never hide them [m]."""
 _SLOT_COLOURS = {"upper": (230, 80, 60), "middle": (240, 170, 30), "lower": (60, 160, 230)}
 
 
@@ -68,12 +71,15 @@ class WebConfig:
     keepalive_hz: float = 5.0
     """While a drag is held still the held target is re-sent this often [Hz], so the
     mouse inbox's staleness timer only releases browsers that really went away."""
-    bar_half_length: float = 0.015
+    bar_half_length: float = 0.018
     """Half the length of one predictor bar, perpendicular to the path [m]."""
     gizmo_scale: float = 0.12
     """Size of the drag gizmo [m]."""
     verbose: bool = False
     """Let viser print its own banner and connection log."""
+    nice: int | None = -10
+    """Nice value requested for the server's threads before they start (needs
+    privileges; refused quietly otherwise); None leaves the priority alone."""
 
     def __post_init__(self) -> None:
         if not (0 <= self.port <= 65535):
@@ -263,6 +269,8 @@ class TeleopApp:
             self.plane_y = float(data.site_xpos[self._grip_site][1]) if self._grip_site is not None else 0.0
             self._slot_xyz = self._slot_positions(model, data)
 
+        # Before any server thread exists, so that all of them inherit it.
+        self.priority_raised = request_priority(config.nice) if config.nice is not None else False
         self.server = viser.ViserServer(host=config.host, port=config.port, verbose=config.verbose)
         self.server.gui.configure_theme(control_width="medium", show_share_button=False, brand_color=(40, 90, 170))
         self.server.gui.main_panel.dock_right()
@@ -321,17 +329,24 @@ class TeleopApp:
 
     # -- construction helpers --------------------------------------------------
     def _initial_settings(self) -> _Settings:
+        """The settings the session starts with (its status, else its config)."""
         cfg = self.session.config
+        try:
+            st = self.session.status()
+        except Exception:  # a session that cannot report yet: fall back to its config
+            st = None
         k_cfg = getattr(cfg, "k", "auto")
-        k_mode = "auto" if k_cfg == "auto" else "slider"
-        k = 0.5 if k_cfg == "auto" else float(np.clip(float(k_cfg), 0.0, 1.0))
+        k_mode = getattr(st, "k_mode", None) or ("auto" if k_cfg == "auto" else "slider")
+        k = getattr(self.session, "k_slider", None)
+        if k is None:
+            k = 0.0 if k_cfg == "auto" else float(k_cfg)
         return _Settings(
-            k=k,
-            k_mode=k_mode,
-            slot=str(getattr(cfg, "slot", "upper")),
-            when_released=str(getattr(cfg, "when_released", "actor")),
-            learning=bool(getattr(cfg, "learning", True)),
-            exploration=bool(getattr(cfg, "exploration", True)),
+            k=float(np.clip(float(k), 0.0, 1.0)),
+            k_mode=str(k_mode),
+            slot=str(getattr(st, "slot", None) or getattr(cfg, "slot", "upper")),
+            when_released=str(getattr(st, "when_released", None) or getattr(cfg, "when_released", "actor")),
+            learning=bool(getattr(st, "learning", getattr(cfg, "learning", True))),
+            exploration=bool(getattr(st, "exploration", getattr(cfg, "exploration", True))),
         )
 
     @staticmethod
@@ -352,13 +367,16 @@ class TeleopApp:
 
     def _set_initial_camera(self) -> None:
         x0, x1, z0, z1 = self.workspace
-        centre = np.array([(x0 + x1) / 2, self.plane_y, (z0 + z1) / 2])
-        span = max(x1 - x0, z1 - z0)
-        # Looking along +y at the arm's plane, a little from above and the side,
-        # so the x-z gizmo is seen face-on and drags map cleanly to the plane.
-        self.server.initial_camera.look_at = centre
-        self.server.initial_camera.position = centre + np.array([0.25 * span, -1.7 * span, 0.35 * span])
-        self.server.initial_camera.up = (0.0, 0.0, 1.0)
+        # Frame the arm's base (x = 0), the board's face and the floor.
+        centre = np.array([0.34, self.plane_y, 0.30])
+        # Looking mostly along +y at the arm's plane, from a little above and from
+        # the arm's side, so the x-z gizmo is seen nearly face-on (drags map cleanly
+        # to the plane) and the board's slotted face is still in view.
+        ic = self.server.initial_camera
+        ic.fov = np.deg2rad(40.0)
+        ic.look_at = centre
+        ic.position = centre + np.array([-0.33, -1.25, 0.33])
+        ic.up = (0.0, 0.0, 1.0)
 
     def _build_scene_overlays(self) -> None:
         sc = self.server.scene
@@ -366,8 +384,8 @@ class TeleopApp:
         self.bars = sc.add_line_segments(
             "/teleop/bars",
             points=bar_segments(np.zeros((h, 2)), self.config.bar_half_length, self.plane_y),
-            colors=(255, 120, 0),
-            thickness=0.004,
+            colors=(255, 110, 0),
+            thickness=0.006,
         )
         self.target_marker = sc.add_icosphere(
             "/teleop/target", radius=0.012, color=(255, 60, 160), visible=False
@@ -398,7 +416,7 @@ class TeleopApp:
         tip = np.array([xyz[0] - 0.015, self.plane_y - 0.06, xyz[2] + 0.01])
         tail = tip + np.array([-0.07, 0.0, 0.045])
         self.slot_marker.points = np.array([[tail, tip]])
-        self.slot_marker.colors = np.array([_SLOT_COLOURS[slot]] * 2, dtype=np.uint8)[None]
+        self.slot_marker.colors = np.array([_SLOT_COLOURS[slot]], dtype=np.uint8)
         self.slot_marker.visible = True
         self.slot_label.position = tail + np.array([0.0, 0.0, 0.015])
         self.slot_label.text = f"target: {slot}"
@@ -732,14 +750,16 @@ class TeleopApp:
         _log.warning("ignored an unknown %s from a browser: %r", what, value)
 
     def _sync_panels(self, source: int | None) -> None:
-        """Show the current settings in every panel but the one they came from."""
+        """Show the current settings in every panel.
+
+        The panel an input came from already holds the value (viser stores it
+        before the callback runs), so assigning it again sends nothing.
+        """
         with self._lock:
             s = self._settings
-            for cid, panel in self._panels.items():
+            for panel in self._panels.values():
                 hd = panel.handles
                 hd["grip"].label = self._grip_label(s.grip)
-                if cid == source:
-                    continue
                 hd["k"].value = s.k
                 hd["k_mode"].value = _key_for(_K_MODES, s.k_mode)
                 hd["slot"].value = s.slot
@@ -791,9 +811,9 @@ class TeleopApp:
             )
             self.clock_probe.position = (float(step), 0.0, 0.0)
             if bars is not None:
-                self.bars.points = bar_segments(bars, self.config.bar_half_length, self.plane_y - 0.02)
+                self.bars.points = bar_segments(bars, self.config.bar_half_length, self.plane_y - _FRONT)
             if active and target is not None:
-                self.target_marker.position = (float(target[0]), self.plane_y, float(target[1]))
+                self.target_marker.position = (float(target[0]), self.plane_y - _FRONT, float(target[1]))
             self.target_marker.visible = active
         self._update_gizmos(gripper)
         if do_status:
@@ -833,12 +853,21 @@ class TeleopApp:
         share = _finite_float(getattr(st, "supervisor_share", float("nan")))
         outcomes = getattr(st, "outcomes", None) or getattr(st, "last_outcomes", ()) or ()
         with self._lock:
-            mode = "slider" if self._settings.k_mode == "slider" else "learned"
+            mode = "slider" if self._settings.k_mode == "slider" else "learned schedule"
             slot = self._settings.slot
+            released = self._settings.when_released
+            k_slider = self._settings.k
+        if active:
+            k_why = mode
+        elif released == "actor":
+            k_why = "nobody drags: the actor drives alone"
+        else:
+            k_why = "nobody drags: holding still"
         sup = "**active** (dragging)" if active else "inactive"
         lines = [
             f"**Trial {trial}** · {t:.1f} s · target **{slot}**" if t is not None else f"**Trial {trial}**",
-            f"k in force: **{k:.2f}** ({mode})" if k is not None else f"k in force: ? ({mode})",
+            (f"k in force: **{k:.2f}** ({k_why})" if k is not None else f"k in force: ? ({k_why})")
+            + (f" · slider {k_slider:.2f}" if mode == "slider" else ""),
             f"Supervisor: {sup}" + (f" · share {100 * share:.0f} %" if share is not None else ""),
             "Last outcomes: " + (", ".join(str(o) for o in list(outcomes)[-5:]) or "—"),
             f"Overruns: {loop.overruns} of {loop.steps} steps ({100 * loop.overrun_fraction:.1f} %)",
@@ -858,3 +887,96 @@ def _key_for(table: dict[str, str], value: str) -> str:
         if v == value:
             return k
     return next(iter(table))
+
+
+_LOOPBACK = ("127.0.0.1", "localhost", "::1")
+
+
+def serve(
+    *,
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    slot: str = "upper",
+    load_learner: str | Path | None = None,
+    seed: int = 0,
+    web_config: WebConfig | None = None,
+    until: Callable[[], bool] | None = None,
+    out: Callable[[str], None] = print,
+) -> int:
+    """Serve the teleoperation app until Ctrl-C (or ``until()`` turns true).
+
+    Args:
+        host: Interface to bind; anything but loopback prints a warning.
+        port: TCP port (0 = any free port).
+        slot: Initial target slot.
+        load_learner: Optional ``.npz`` learner to start from.
+        seed: Master seed of the session.
+        web_config: Drawing settings (host and port are taken from the arguments).
+        until: Polled twice a second; True stops the server (tests, benchmarks).
+        out: Where the URL and status lines go.
+
+    Returns:
+        Exit status 0. Nothing is saved on the way out, so an interrupt leaves
+        no half-written file behind.
+
+    Raises:
+        ConfigError: Bad slot, port or learner file.
+    """
+    from dataclasses import replace
+
+    if load_learner is not None and not Path(load_learner).is_file():
+        raise ConfigError(f"--load-learner: no such file {str(load_learner)!r}")
+    cfg = replace(web_config or WebConfig(), host=host, port=port)  # validates the port
+    session, mouse = make_session(slot, seed=seed, load_learner=load_learner)
+    if host not in _LOOPBACK:
+        out(f"warning: serving on {host!r}: anyone who can reach this machine can steer the arm")
+    app = TeleopApp(session, mouse, cfg)
+    _stop_on_signals()
+    app.start()
+    out(f"teleop: open {app.url} in a browser (Ctrl-C stops)")
+    try:
+        while until is None or not until():
+            time.sleep(0.5)
+            err = app.stats().error
+            if err:
+                out(f"teleop: the control loop stopped: {err}")
+                break
+    except KeyboardInterrupt:
+        pass
+    finally:
+        st = app.stats()
+        app.stop()
+        out(
+            f"teleop: stopped after {st.steps} control steps, {st.overruns} overruns "
+            f"({100 * st.overrun_fraction:.2f} %)"
+        )
+    return 0
+
+
+def _stop_on_signals() -> None:
+    """Ctrl-C and SIGTERM both end :func:`serve` through its ``KeyboardInterrupt`` path.
+
+    SIGINT is re-armed explicitly because a process started in the background
+    of a non-interactive shell inherits it ignored.
+    """
+    import signal
+
+    if threading.current_thread() is not threading.main_thread():
+        return
+
+    def _interrupt(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, _interrupt)
+    signal.signal(signal.SIGTERM, _interrupt)
+
+
+def cli_main(args: Any) -> int:
+    """``teleop serve``: argparse namespace to :func:`serve`."""
+    return serve(
+        host=args.host,
+        port=args.port,
+        slot=args.slot,
+        load_learner=args.load_learner,
+        seed=args.seed,
+    )

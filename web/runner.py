@@ -11,6 +11,7 @@ fast-forward of the past).
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from collections import deque
@@ -19,9 +20,39 @@ from typing import Callable
 
 from teleop.errors import ConfigError
 
-__all__ = ["LoopStats", "RealTimeLoop"]
+__all__ = ["LoopStats", "RealTimeLoop", "request_priority"]
 
 _log = logging.getLogger(__name__)
+
+
+def request_priority(nice: int) -> bool:
+    """Ask the OS to run the calling thread, and threads it starts later, at ``nice``.
+
+    Linux keeps a nice value per thread and new threads inherit their creator's,
+    so calling this before the server starts its threads raises all of them. A
+    browser on the same machine (software WebGL keeps a core busy) otherwise
+    delays the control thread's wake-ups by tens of milliseconds. Lowering the
+    nice value needs privileges (CAP_SYS_NICE); without them nothing changes and
+    the refusal is logged.
+
+    Args:
+        nice: Target nice value, -20 (most favoured) .. 19.
+
+    Returns:
+        True if the calling thread now runs at ``nice``.
+    """
+    if not -20 <= nice <= 19:
+        raise ConfigError(f"nice must be in -20..19, got {nice}")
+    try:
+        tid = threading.get_native_id()
+        if os.getpriority(os.PRIO_PROCESS, tid) == nice:
+            return True
+        os.setpriority(os.PRIO_PROCESS, tid, nice)
+        return True
+    except (OSError, AttributeError) as exc:  # no privilege, or not a POSIX system
+        _log.info("could not set the server's nice value to %d (%s); the control loop may "
+                  "overrun while other programs keep the CPU busy", nice, exc)
+        return False
 
 
 @dataclass(frozen=True)
