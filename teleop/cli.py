@@ -192,12 +192,18 @@ def _add_inspect(sub: argparse._SubParsersAction) -> None:
     p.add_argument("file", type=Path, help="a recorded session (.mcap)")
     p.add_argument("--model", type=existing_file, default=None, metavar="XML",
                    help="the MJCF scene it was recorded with, if not the built-in one")
+    p.add_argument("--extract-model", type=Path, default=None, metavar="DIR",
+                   help="write the MJCF files the recording holds to DIR (then replay with --model DIR/scene.xml)")
     p.set_defaults(func=_cmd_inspect)
 
 
 def _cmd_inspect(args: argparse.Namespace) -> int:
     from teleop import replay
 
+    if args.extract_model is not None:
+        scene = replay.extract_model(args.file, args.extract_model)
+        print(f"{args.file}: model written to {args.extract_model}; replay with --model {scene}")
+        return 0
     text, truncated = replay.format_summary(args.file, args.model)
     print(text)
     if truncated:

@@ -65,6 +65,7 @@ __all__ = [
     "VerifyResult",
     "bench_replay",
     "check_model",
+    "extract_model",
     "format_summary",
     "load",
     "model_files",
@@ -169,6 +170,37 @@ def check_model(recording: Recording, model_path: str | Path | None = None) -> s
             f"its MJCF files as attachments: {names})"
         )
     return current
+
+
+def extract_model(path: str | Path, directory: str | Path) -> Path:
+    """Write the MJCF files a recording holds to ``directory``; returns the scene's path.
+
+    For a recording made with another version of the scene: replay it with
+    ``--model DIRECTORY/scene.xml``. Existing files are never replaced.
+
+    Raises:
+        RecordingError: Not a recording, it holds no MJCF, or a file exists already.
+    """
+    from teleop.recording import read_recording
+
+    rec = read_recording(path)
+    names = [n for n in rec.metadata.get("model_files") or [] if n in rec.attachments]
+    if not names:
+        raise RecordingError(f"{str(rec.path)!r} holds no MJCF files")
+    out = Path(directory)
+    for name in names:
+        target = (out / name).resolve()
+        if not target.is_relative_to(out.resolve()):
+            raise RecordingError(f"{str(rec.path)!r} names a model file outside its folder: {name!r}")
+        try:
+            target.parent.mkdir(parents=True, exist_ok=True)
+            with open(target, "xb") as f:
+                f.write(rec.attachments[name])
+        except FileExistsError:
+            raise RecordingError(f"{str(target)!r} exists already; extract into an empty folder") from None
+        except OSError as exc:
+            raise RecordingError(f"cannot write {str(target)!r}: {exc.strerror or exc}") from None
+    return out / names[0]
 
 
 # ====================================================================== writing
@@ -733,7 +765,6 @@ def recorded_bars(rs: RecordedSession, horizon: int | None = None) -> tuple[np.n
             learner = SupervisedActorCritic.load(p)
         except (ConfigError, OSError, EOFError):
             return bars, 0
-    index = {st.step: i for i, st in enumerate(rs.steps)}
     trans = {st.step: (s_next, terminal) for st, s_next, terminal, _ in _transitions(rs)}
     valid = 0
     for i, st in enumerate(rs.steps[: rs.learner_valid_until]):
@@ -750,7 +781,6 @@ def recorded_bars(rs: RecordedSession, horizon: int | None = None) -> tuple[np.n
             if tr is None:
                 break
             learner.update(st.s, st.a_actor, st.a_explore, st.a_super, st.k, st.r, tr[0], tr[1])
-    del index
     return bars, valid
 
 

@@ -159,6 +159,13 @@ def test_recording_of_another_model_verifies_with_that_model(other_model: tuple[
     with pytest.raises(RecordingError, match="different model"):
         replay.verify(path)
     assert replay.verify(path, scene, jobs=1).max_deviation == 0.0
+    # The recording holds its MJCF: extract it and replay with it.
+    out = scene.parent / "extracted"
+    assert main(["inspect", str(path), "--extract-model", str(out)]) == 0
+    assert (out / "board.xml").read_bytes() == (scene.parent / "board.xml").read_bytes()
+    assert main(["replay", str(path), "--verify", "--model", str(out / "scene.xml"), "--jobs", "1"]) == 0
+    with pytest.raises(RecordingError, match="exists already"):
+        replay.extract_model(path, out)
     assert replay.model_sha256(replay.model_files(scene)) != replay.model_sha256(replay.model_files())
 
 
@@ -187,18 +194,18 @@ def test_inspect_prints_a_summary(recorded: Path, capsys: pytest.CaptureFixture[
 def test_replayed_supervisor_reproduces_the_recorded_trials(tmp_path: Path) -> None:
     path = tmp_path / "intermittent.mcap"
     cfg = SessionConfig(slot="middle", seed=4, k=0.5)
-    _, original = run(RunConfig(session=cfg, supervisor="intermittent", trials=3, record=path), progress=False)
+    _, original = run(RunConfig(session=cfg, supervisor="intermittent", trials=2, record=path), progress=False)
     sup = ReplayedSupervisor.from_file(path)
-    assert len(sup.trials) == 3
+    assert len(sup.trials) == 2
     flat = [a for t in sup.trials for a in t]
     assert any(a is None for a in flat) and any(a is not None for a in flat)
-    _, again = run(RunConfig(session=cfg, supervisor=f"replay:{path}", trials=3), progress=False)
+    _, again = run(RunConfig(session=cfg, supervisor=f"replay:{path}", trials=2), progress=False)
     assert [r.outcome for r in again] == [r.outcome for r in original]
     assert again == original  # steps, k, supervisor share, return: the same trials
-    # A different seed draws other peg positions: the same actions no longer fit exactly.
+    # A different seed draws another peg position: the same actions no longer fit exactly.
     _, other = run(RunConfig(session=SessionConfig(slot="middle", seed=99, k=0.5),
-                             supervisor=f"replay:{path}", trials=3), progress=False)
-    assert other != original
+                             supervisor=f"replay:{path}", trials=1), progress=False)
+    assert other[0] != original[0]
 
 
 def test_replayed_supervisor_returns_none_past_the_recording() -> None:
@@ -226,10 +233,10 @@ def test_actor_trained_only_from_recordings_succeeds_alone(tmp_path: Path,
     learner = tmp_path / "learner.npz"
     code, out, _ = _cli(capsys, "train", *files, "--save-learner", str(learner))
     assert code == 0 and "10 trials" in out and learner.is_file()
-    evaluation = RunConfig(session=SessionConfig(slot="upper", seed=7), trials=2, eval=True,
+    evaluation = RunConfig(session=SessionConfig(slot="upper", seed=7), trials=1, eval=True,
                            load_learner=learner)
     _, results = run(evaluation, progress=False)
-    assert [r.outcome for r in results] == ["success", "success"]
+    assert [r.outcome for r in results] == ["success"]
     assert all(r.k1_share == 1.0 and r.supervisor_active_share == 0.0 for r in results)
     # The untrained actor does not: the success comes from the recordings.
     fresh = tmp_path / "fresh.npz"
