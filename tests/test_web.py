@@ -83,6 +83,8 @@ def test_web_config_rejects_bad_values() -> None:
         WebConfig(port=70000)
     with pytest.raises(ConfigError, match="render_hz"):
         WebConfig(render_hz=float("nan"))
+    with pytest.raises(ConfigError, match="realtime_priority"):
+        WebConfig(realtime_priority=120)
 
 
 # -- in the browser ----------------------------------------------------------------

@@ -63,7 +63,8 @@ class WebConfig:
     shadows: bool = True
     """Let the default lights cast shadows (costly in software WebGL)."""
     render_hz: float = 30.0
-    """Scene updates per second sent to the browsers [Hz]."""
+    """Least scene updates per second sent to the browsers [Hz]; a frame also goes
+    out right after every control step."""
     bars_hz: float = 15.0
     """Predictor-bar updates per second [Hz]."""
     status_hz: float = 4.0
@@ -80,6 +81,12 @@ class WebConfig:
     nice: int | None = -10
     """Nice value requested for the server's threads before they start (needs
     privileges; refused quietly otherwise); None leaves the priority alone."""
+    realtime_priority: int = 10
+    """SCHED_RR priority (1..99) asked for the control thread alone, 0 for none.
+    Measured with four software-rendering browsers on two shared cores: about 9 %
+    of control periods overran without it, under 1 % with it (``teleop bench web``).
+    The thread sleeps most of each period, and Linux caps real-time threads at
+    95 % of a core, so a runaway step cannot freeze the machine."""
 
     def __post_init__(self) -> None:
         if not (0 <= self.port <= 65535):
@@ -88,6 +95,8 @@ class WebConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and 0.1 <= value <= 240):
                 raise ConfigError(f"{name} must be in [0.1, 240] Hz, got {value!r}")
+        if not 0 <= self.realtime_priority <= 99:
+            raise ConfigError(f"realtime_priority must be in 0..99, got {self.realtime_priority}")
 
 
 class _SessionLike(Protocol):
@@ -249,6 +258,7 @@ class TeleopApp:
         sim_config = session.sim.config
         self.workspace = tuple(float(v) for v in sim_config.workspace)
         self.loop = RealTimeLoop(session.step, float(sim_config.control_dt))
+        self.loop.realtime_priority = config.realtime_priority
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._lock = threading.RLock()  # panels, operator, settings
@@ -773,23 +783,33 @@ class TeleopApp:
             return np.asarray(self.session.sim.gripper_xz(), dtype=float).copy()
 
     def _render_loop(self) -> None:
+        """Draw right after every control step, and at least ``render_hz`` times a second.
+
+        The state only changes inside a step, so drawing on the step's event
+        sends each new pose at once instead of up to one render period later;
+        the timer keeps the page fresh when no step comes (a stopped loop).
+        """
         period = 1.0 / self.config.render_hz
-        bars_every = max(1, round(self.config.render_hz / self.config.bars_hz))
-        status_every = max(1, round(self.config.render_hz / self.config.status_hz))
-        frame = 0
-        next_t = time.perf_counter()
+        bars_period = 1.0 / self.config.bars_hz
+        status_period = 1.0 / self.config.status_hz
+        last_bars = last_status = -np.inf
+        stepped = self.loop.stepped
         while not self._stop.is_set():
+            stepped.wait(period)
+            stepped.clear()
+            if self._stop.is_set():
+                break
+            now = time.perf_counter()
+            do_bars = now - last_bars >= bars_period * 0.9
+            do_status = now - last_status >= status_period * 0.9
             try:
-                self._render_frame(frame % bars_every == 0, frame % status_every == 0)
+                self._render_frame(do_bars, do_status)
             except Exception:  # keep drawing; a broken frame must not freeze the page
                 _log.exception("render frame failed")
-            frame += 1
-            next_t += period
-            delay = next_t - time.perf_counter()
-            if delay < 0:
-                next_t = time.perf_counter()
-            else:
-                self._stop.wait(delay)
+            if do_bars:
+                last_bars = now
+            if do_status:
+                last_status = now
 
     def _render_frame(self, do_bars: bool, do_status: bool) -> None:
         t0 = time.perf_counter()
@@ -824,10 +844,11 @@ class TeleopApp:
 
     def _update_gizmos(self, gripper: np.ndarray) -> None:
         now = time.monotonic()
+        live = self.server.get_clients()
         with self._lock:
             for cid, panel in self._panels.items():
                 g = panel.gizmo
-                if g is None:
+                if g is None or cid not in live:  # gone: its disconnect callback is on the way
                     continue
                 if panel.dragging:
                     # The person holds the button still: nothing arrives from the
@@ -835,8 +856,7 @@ class TeleopApp:
                     # inbox's staleness only catches browsers that are gone.
                     if panel.last_target is not None and now - panel.last_keepalive > 1.0 / self.config.keepalive_hz:
                         panel.last_keepalive = now
-                        if cid in self.server.get_clients():
-                            self.mouse.set_target(panel.last_target, client_id=cid)
+                        self.mouse.set_target(panel.last_target, client_id=cid)
                     continue
                 # Between drags the gizmo sits on the gripper, so the next drag
                 # starts where the arm is.

@@ -60,6 +60,9 @@ class LatencyResult:
     """Mouse move in the page -> end of the first control step that saw the target."""
     step_to_scene: np.ndarray
     """End of a control step -> first animation frame whose scene graph holds it."""
+    message_to_inbox: np.ndarray
+    """A gizmo message sent by page script -> target in the inbox (no pointer, no
+    gizmo: the websocket and server part of mouse -> inbox)."""
 
 
 @dataclass(frozen=True)
@@ -219,10 +222,35 @@ def measure_latency(
                 mouse_step.append(t_step - t0)
                 time.sleep(0.12 - (time.time() - t0) % 0.12)
             page.mouse.up()
+            _wait(lambda: not app._panels[client.client_id].dragging, 5, "drag end")
+
+            # -- page message -> inbox: the same path without pointer and gizmo.
+            x0, _, z0 = (float(v) for v in np.asarray(app._panels[client.client_id].gizmo.position))
+            x0 = min(max(x0, app.workspace[0]), app.workspace[1] - 0.02)
+            n_in = len(inbox)
+            sent = page.evaluate(
+                """async ([name, owner, x0, z0, n]) => { const m = window.__viserMutable; const out = [];
+                   m.sendMessage({type: 'TransformControlsDragStartMessage', name, owner});
+                   for (let i = 0; i < n; i++) { await new Promise(r => setTimeout(r, 100));
+                     out.push(performance.timeOrigin + performance.now());
+                     m.sendMessage({type: 'TransformControlsUpdateMessage', name, owner,
+                                    wxyz: [1, 0, 0, 0], position: [x0 + i * 1e-4, 0, z0]}); }
+                   m.sendMessage({type: 'TransformControlsDragEndMessage', name, owner});
+                   return out; }""",
+                ["/teleop/gizmo", str(client.client_id), x0, z0, n_moves],
+            )
+            time.sleep(0.5)
+            msg_lat = []
+            got_in = inbox[n_in:]
+            for i, t_ms in enumerate(sent):
+                x = x0 + i * 1e-4
+                hits = [t for t, xi, _ in got_in if abs(xi - x) < 3e-5]
+                if hits:
+                    msg_lat.append(min(hits) - (t_ms / 1000.0 - offset))
             browser.close()
     finally:
         app.stop()
-    return LatencyResult(np.array(mouse_lat), np.array(mouse_step), np.array(step_lat))
+    return LatencyResult(np.array(mouse_lat), np.array(mouse_step), np.array(step_lat), np.array(msg_lat))
 
 
 def _clock_offset(page: Any) -> float:
@@ -394,12 +422,15 @@ def bench_web(n_moves: int = 120, seconds: float = 60.0, factory: str = "web.app
     ms = lambda x, q: 1000 * _pct(x, q)  # noqa: E731
     print(f"  mouse move -> inbox target     n={len(lat.mouse_to_inbox):4d}  p50 {ms(lat.mouse_to_inbox, 50):6.1f} ms  p95 {ms(lat.mouse_to_inbox, 95):6.1f} ms")
     print(f"  mouse move -> control step     n={len(lat.mouse_to_step):4d}  p50 {ms(lat.mouse_to_step, 50):6.1f} ms  p95 {ms(lat.mouse_to_step, 95):6.1f} ms")
+    print(f"  page message -> inbox target   n={len(lat.message_to_inbox):4d}  p50 {ms(lat.message_to_inbox, 50):6.1f} ms  p95 {ms(lat.message_to_inbox, 95):6.1f} ms")
     print(f"  control step -> page scene     n={len(lat.step_to_scene):4d}  p50 {ms(lat.step_to_scene, 50):6.1f} ms  p95 {ms(lat.step_to_scene, 95):6.1f} ms")
     e2e = _pct(lat.mouse_to_step, 95) + _pct(lat.step_to_scene, 95)
     print(f"  end to end (p95 + p95, move -> step -> pose on the page): {1000 * e2e:.1f} ms")
+    print("teleop bench web: the machine's floor: an empty step in the same real-time loop, 10 s ...", flush=True)
+    empty = _empty_loop(10.0)
     print(f"teleop bench web: real time, {seconds:.0f} s with one dragging operator and 3 watchers ...", flush=True)
     base, load, worst = measure_load(seconds, factory=factory)
-    for name, r in (("no browser ", base), ("4 browsers ", load)):
+    for name, r in (("empty step ", empty), ("no browser ", base), ("4 browsers ", load)):
         print(
             f"  {name} {r.steps:5d} steps in {r.seconds:5.1f} s, overruns {r.overruns} "
             f"({100 * r.overruns / max(r.steps, 1):.2f} %), server CPU {100 * r.cpu:5.1f} % of a core, "
@@ -408,4 +439,22 @@ def bench_web(n_moves: int = 120, seconds: float = 60.0, factory: str = "web.app
     print(f"  worst lateness of a control step: {1000 * worst:.1f} ms")
     ratio = load.mean_step_time / base.mean_step_time if base.mean_step_time > 0 else float("nan")
     print(f"  ratio: mean control-step time with 4 browsers / without = {ratio:.2f}")
+    f_load = load.overruns / max(load.steps, 1)
+    f_empty = empty.overruns / max(empty.steps, 1)
+    print(f"  ratio: overrun fraction with 4 browsers / empty-step floor = "
+          f"{f_load / f_empty if f_empty > 0 else float('inf'):.2f} ({100 * f_load:.2f} % vs {100 * f_empty:.2f} %)")
     return 0
+
+
+def _empty_loop(seconds: float) -> LoadResult:
+    """The same real-time loop stepping nothing: what the machine alone costs in overruns."""
+    from web.runner import RealTimeLoop
+
+    loop = RealTimeLoop(lambda: None, 0.05)
+    t0, c0 = time.monotonic(), sum(os.times()[:2])
+    loop.start()
+    time.sleep(seconds)
+    loop.stop()
+    st = loop.stats()
+    wall = time.monotonic() - t0
+    return LoadResult(wall, st.steps, st.overruns, (sum(os.times()[:2]) - c0) / wall, st.mean_step_time)

@@ -114,10 +114,14 @@ class RealTimeLoop:
         self._max_late = 0.0
         self._t_start: float | None = None
         self._error: str | None = None
+        self.realtime_priority = 0
+        """If > 0, the loop thread asks for SCHED_RR at this priority (needs privileges)."""
         self.paused = False
         """While True the loop keeps time but does not step (nothing is counted)."""
         self.step_times: deque[tuple[int, float]] = deque(maxlen=history)
         """(step index, ``time.time()`` when that step finished) for latency probes."""
+        self.stepped = threading.Event()
+        """Set after every step, so a renderer can send the new state at once."""
 
     @property
     def steps(self) -> int:
@@ -159,6 +163,11 @@ class RealTimeLoop:
             )
 
     def _run(self) -> None:
+        if self.realtime_priority:
+            try:  # round-robin real-time class for this thread only (pid 0 = the caller)
+                os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(self.realtime_priority))
+            except (OSError, AttributeError) as exc:
+                _log.info("no real-time scheduling for the control thread (%s)", exc)
         clock = self._clock
         self._t_start = clock()
         deadline = self._t_start + self.period
@@ -184,6 +193,7 @@ class RealTimeLoop:
                     self._overruns += 1
                     self._max_late = max(self._max_late, t1 - deadline)
             self.step_times.append((self._steps, time.time()))
+            self.stepped.set()
             if t1 > deadline:
                 deadline = t1  # re-anchor: never burst to catch up
             else:
