@@ -38,9 +38,11 @@ import math
 import multiprocessing
 import os
 import tempfile
+import threading
 import time
 import xml.etree.ElementTree as ET
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Iterable, Sequence
@@ -618,12 +620,21 @@ def verify(path: str | Path, model_path: str | Path | None = None, *, jobs: int 
     if n_jobs == 1:
         results = [_resimulate(mp, sim_config, s) for s in segs]
     else:
-        ctx = multiprocessing.get_context("fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
+        # fork is fast (the workers inherit the loaded model) but unsafe in a process
+        # with other threads (a lock held at the fork stays held in the child).
+        methods = multiprocessing.get_all_start_methods()
+        safe_fork = "fork" in methods and threading.active_count() == 1
+        ctx = multiprocessing.get_context("fork" if safe_fork else "forkserver" if "forkserver" in methods
+                                          else "spawn")
         # Longest segments first, so no worker is left with a long one at the end.
         order = sorted(range(len(segs)), key=lambda i: -len(segs[i].actions))
-        with ProcessPoolExecutor(n_jobs, mp_context=ctx) as pool:
-            futures = {i: pool.submit(_resimulate, mp, sim_config, segs[i]) for i in order}
-            results = [futures[i].result() for i in range(len(segs))]
+        try:
+            with ProcessPoolExecutor(n_jobs, mp_context=ctx) as pool:
+                futures = {i: pool.submit(_resimulate, mp, sim_config, segs[i]) for i in order}
+                results = [futures[i].result() for i in range(len(segs))]
+        except BrokenProcessPool:  # workers could not start (e.g. no importable __main__)
+            n_jobs = 1
+            results = [_resimulate(mp, sim_config, s) for s in segs]
     t2 = time.perf_counter()
     worst, worst_step = 0.0, None
     for seg, (dev, j) in zip(segs, results):
