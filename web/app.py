@@ -378,14 +378,14 @@ class TeleopApp:
     def _set_initial_camera(self) -> None:
         x0, x1, z0, z1 = self.workspace
         # Frame the arm's base (x = 0), the board's face and the floor.
-        centre = np.array([0.34, self.plane_y, 0.30])
+        centre = np.array([0.34, self.plane_y, 0.34])
         # Looking mostly along +y at the arm's plane, from a little above and from
         # the arm's side, so the x-z gizmo is seen nearly face-on (drags map cleanly
         # to the plane) and the board's slotted face is still in view.
         ic = self.server.initial_camera
         ic.fov = np.deg2rad(40.0)
         ic.look_at = centre
-        ic.position = centre + np.array([-0.33, -1.25, 0.33])
+        ic.position = centre + np.array([-0.38, -1.45, 0.34])
         ic.up = (0.0, 0.0, 1.0)
 
     def _build_scene_overlays(self) -> None:
@@ -445,7 +445,9 @@ class TeleopApp:
             title="Learning curve",
             aspect=1.6,
             order=1000,
+            visible=False,  # shown from the first insertion on; an empty chart is just a box
         )
+        self._curve_hint = gui.add_markdown("*Learning curve: appears after the first insertion.*", order=999)
         self._curve_len = -1
 
     # -- per-browser panels ------------------------------------------------------
@@ -900,6 +902,8 @@ class TeleopApp:
             self._curve_len = len(curve)
             arr = np.asarray(curve, dtype=float).reshape(-1, 2)
             self.curve.data = (arr[:, 0], arr[:, 1])
+            self.curve.visible = len(arr) > 0
+            self._curve_hint.visible = len(arr) == 0
 
 
 def _key_for(table: dict[str, str], value: str) -> str:

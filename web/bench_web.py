@@ -451,6 +451,7 @@ def _empty_loop(seconds: float) -> LoadResult:
     from web.runner import RealTimeLoop
 
     loop = RealTimeLoop(lambda: None, 0.05)
+    loop.realtime_priority = 10  # as the app's control thread (WebConfig.realtime_priority)
     t0, c0 = time.monotonic(), sum(os.times()[:2])
     loop.start()
     time.sleep(seconds)
