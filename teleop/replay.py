@@ -296,6 +296,9 @@ class RecordedStep:
     """MuJoCo qpos after the step, (nq,); None if /state is missing."""
     learning: bool
     """Learning was on in this step (from the settings and their change events)."""
+    changes: tuple[tuple[str, Any], ...] = ()
+    """Runtime settings changed just before this step, in order: ``("k_mode", "slider")``,
+    ``("k", 0.4)``, ``("learning", False)``, ``("exploration", ...)``, ``("when_released", ...)``."""
 
 
 @dataclass
@@ -379,6 +382,8 @@ def load(path: str | Path, model_path: str | Path | None = None, *, check: bool 
         ends: dict[int, dict[str, Any]] = {}
         events: list[dict[str, Any]] = []
         learning_at: dict[int, bool] = {}
+        changes_at: dict[int, tuple[tuple[str, Any], ...]] = {}
+        pending: list[tuple[str, Any]] = []
         valid_until: int | None = None
         for m in rec.messages:
             d = m.data
@@ -389,8 +394,12 @@ def load(path: str | Path, model_path: str | Path | None = None, *, check: bool 
                     starts[int(d["trial"])] = d
                 elif kind == "trial_end":
                     ends[int(d["trial"])] = d
-                elif kind == "note" and d.get("setting") == "learning":
-                    learning = bool(d.get("value"))
+                elif kind == "k_change":
+                    pending += [("k_mode", d["mode"]), ("k", float(d["slider"]))]
+                elif kind == "note" and d.get("setting") in ("learning", "exploration", "when_released"):
+                    pending.append((d["setting"], d["value"]))
+                    if d["setting"] == "learning":
+                        learning = bool(d["value"])
                 elif kind == "note" and d.get("setting") == "learner" and valid_until is None:
                     valid_until = len(order)
                 continue
@@ -400,6 +409,8 @@ def load(path: str | Path, model_path: str | Path | None = None, *, check: bool 
                 entry = steps_by[i] = {}
                 order.append(i)
                 learning_at[i] = learning
+                changes_at[i] = tuple(pending)  # emitted just before the step's messages
+                pending = []
             entry[m.channel] = d
         steps: list[RecordedStep] = []
         for i in order:
@@ -416,6 +427,7 @@ def load(path: str | Path, model_path: str | Path | None = None, *, check: bool 
                 a_explore=_vec(st.get("aE")), k=_num(st.get("k", math.nan)), r=_num(st.get("r", math.nan)),
                 delta=_num(st.get("delta", math.nan)),
                 qpos=None if state is None else _vec(state["qpos"]), learning=learning_at[i],
+                changes=changes_at[i],
             ))
         for i in range(1, len(steps)):
             if steps[i].step <= steps[i - 1].step:

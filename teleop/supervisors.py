@@ -560,20 +560,31 @@ class MouseSupervisor:
 # -- replayed ------------------------------------------------------------------------------
 
 class ReplayedSupervisor:
-    """A recorded session's supervisor actions, fed to a fresh session step by step.
+    """A recorded session's supervisor, fed to a fresh session step by step.
 
     Trial i of the new session gets the aS of the i-th recorded trial that was
     recorded from its start (a trial the recording joined mid-way is skipped),
     step by step within the trial: the recorded action, or None where the
     supervisor was inactive. Past the end of a recorded trial (the new actor
     is slower) and after the last recorded trial it returns None, so the actor
-    drives alone. With the recording's seed, slot and parameters, a session
-    driven by this supervisor repeats the recorded one bit for bit; a person's
-    browser session becomes a headless regression test.
+    drives alone.
+
+    Bound to a session (:meth:`Session.set_supervisor` calls :meth:`bind`), it
+    also replays what the person did besides steering: the runtime settings in
+    force (k slider or schedule, learning, exploration, autonomy when released)
+    and their changes at the recorded steps, the target slot of each next
+    trial, and a trial ended by hand ("reset"). With the recording's seed and a
+    recording that started with a fresh learner, the new session repeats the
+    recorded one bit for bit: a person's browser session becomes a headless
+    regression test.
 
     Args:
         trials: Per trial, the recorded aS of every step, (3,) arrays or None.
         slots: The recorded target slot of each trial.
+        changes: Per trial, per step, the settings changed just before it
+            (``(name, value)`` pairs, see :attr:`teleop.replay.RecordedStep.changes`).
+        initial_settings: Settings in force when the first replayed trial started.
+        resets: Per trial, whether it was ended by hand ("reset").
         metadata: The recording's metadata, to warn about a session that differs.
         source: Where the actions came from, for messages.
     """
@@ -583,36 +594,51 @@ class ReplayedSupervisor:
         trials: list[list[np.ndarray | None]],
         slots: list[str | None] | None = None,
         *,
+        changes: list[list[tuple]] | None = None,
+        initial_settings: dict | None = None,
+        resets: list[bool] | None = None,
         metadata: dict | None = None,
         source: str = "recording",
     ) -> None:
         self.trials = trials
         self.slots = slots if slots is not None else [None] * len(trials)
+        self.changes = changes if changes is not None else [[()] * len(t) for t in trials]
+        self.initial_settings = dict(initial_settings or {})
+        self.resets = resets if resets is not None else [False] * len(trials)
         self.metadata = metadata or {}
         self.source = source
+        self._session = None
         self._trial = -1
         self._step = 0
 
     @classmethod
     def from_file(cls, path: str | Path) -> ReplayedSupervisor:
-        """Reads the supervisor actions of a recording.
+        """Reads the supervisor actions and settings of a recording.
 
         Raises:
             RecordingError: The file is not a usable recording (one line).
         """
         from teleop.replay import load
 
-        rs = load(path, check=False)  # the session checks nothing here; any model may replay actions
+        rs = load(path, check=False)  # supervisor actions fit any model; the session checks its own
+        settings = dict(rs.metadata.get("settings") or {})
+        if "k_slider" in settings:
+            settings["k"] = settings.pop("k_slider")
         by_trial: dict[int, list[np.ndarray | None]] = {}
+        changes: dict[int, list[tuple]] = {}
         slots: dict[int, str | None] = {}
         for st in rs.steps:
             if st.trial not in rs.trial_starts:
-                continue  # joined mid-trial: its first steps are unknown
+                settings.update(st.changes)  # joined mid-trial: skipped, its settings carry on
+                continue
             by_trial.setdefault(st.trial, []).append(st.a_super)
+            changes.setdefault(st.trial, []).append(st.changes)
             slots.setdefault(st.trial, st.slot)
         order = sorted(by_trial)
-        return cls([by_trial[t] for t in order], [slots[t] for t in order], metadata=rs.metadata,
-                   source=str(path))
+        resets = [rs.trial_ends.get(t, {}).get("outcome") == "reset" for t in order]
+        return cls([by_trial[t] for t in order], [slots[t] for t in order],
+                   changes=[changes[t] for t in order], initial_settings=settings, resets=resets,
+                   metadata=rs.metadata, source=str(path))
 
     @property
     def trial_index(self) -> int:
@@ -620,28 +646,61 @@ class ReplayedSupervisor:
         return self._trial
 
     def bind(self, session) -> None:
-        """Warn when the session differs from the recorded one (its replay will then diverge)."""
+        """Apply the recorded settings to ``session``; warn where it differs from the recorded one."""
+        self._session = session
+        self._apply(self.initial_settings.items())
         recorded = (self.metadata.get("parameters") or {}).get("session") or {}
-        for key in ("seed", "slot", "k"):
-            if key in recorded and recorded[key] != getattr(session.config, key, None):
-                _log.warning("replayed supervisor from %s: recorded %s = %r, this session has %r",
-                             self.source, key, recorded[key], getattr(session.config, key, None))
+        if "seed" in recorded and recorded["seed"] != session.config.seed:
+            _log.warning("replayed supervisor from %s: recorded seed %r, this session has %r "
+                         "(other peg positions and exploration)", self.source, recorded["seed"],
+                         session.config.seed)
+        if self.slots and self.slots[0] not in (None, session.task.slot):
+            _log.warning("replayed supervisor from %s: first trial recorded for slot %r, this session "
+                         "starts with %r (pass --slot %s)", self.source, self.slots[0], session.task.slot,
+                         self.slots[0])
+
+    def _apply(self, changes) -> None:
+        s = self._session
+        if s is None:
+            return
+        for name, value in changes:
+            if name == "k_mode":
+                s.set_k_mode(value)
+            elif name == "k":
+                s.set_k(value)
+            elif name == "learning":
+                s.set_learning(value)
+            elif name == "exploration":
+                s.set_exploration(value)
+            elif name == "when_released":
+                s.set_when_released(value)
 
     def reset(self, slot: str | None = None) -> None:
-        """The next trial: move on to the next recorded one."""
+        """The next trial: move on to the next recorded one (and queue the slot of the one after)."""
         self._trial += 1
         self._step = 0
         if self._trial < len(self.slots) and slot is not None and self.slots[self._trial] not in (None, slot):
             _log.warning("replayed supervisor: trial %d was recorded for slot %r, now %r",
                          self._trial + 1, self.slots[self._trial], slot)
+        nxt = self._trial + 1
+        if self._session is not None and nxt < len(self.slots) and self.slots[nxt] is not None:
+            self._session.set_slot(self.slots[nxt])
 
     def act(self, observation: Observation) -> np.ndarray | None:
-        """The recorded aS of this step in this trial (a copy), or None."""
+        """The recorded aS of this step in this trial (a copy), or None.
+
+        Called inside the control step before k, exploration and learning are
+        read, so settings changed at this recorded step take effect in it.
+        """
         if not 0 <= self._trial < len(self.trials):
             return None
         actions = self.trials[self._trial]
         i = self._step
         self._step += 1
-        if i >= len(actions) or actions[i] is None:
+        if i >= len(actions):
             return None
-        return actions[i].copy()
+        self._apply(self.changes[self._trial][i])
+        if i == len(actions) - 1 and self.resets[self._trial] and self._session is not None:
+            self._session.reset_trial()  # ended by hand after this step, as recorded
+        a = actions[i]
+        return None if a is None else a.copy()

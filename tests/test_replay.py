@@ -208,6 +208,50 @@ def test_replayed_supervisor_reproduces_the_recorded_trials(tmp_path: Path) -> N
     assert other[0] != original[0]
 
 
+def test_a_browser_session_becomes_a_headless_regression_test(tmp_path: Path) -> None:
+    """The web app's session (a MouseSupervisor inbox fed drag targets, settings changed
+    from the panel, a trial reset by hand), recorded from its start as ``teleop serve
+    --record DIR`` does, then run headless as ``teleop run --supervisor replay:FILE``:
+    the same trials, bit for bit."""
+    from teleop.supervisors import MouseSupervisor, waypoint_action
+
+    now = [0.0]
+    s = Session(SessionConfig(slot="lower", seed=8))
+    mouse = MouseSupervisor(max_speed=s.sim.config.max_speed, workspace=s.sim.config.workspace,
+                            clock=lambda: now[0])
+    s.set_supervisor(mouse)
+    path = s.start_recording(tmp_path / "browser.mcap")
+    rng = np.random.default_rng(1)
+    while len(s.results) < 3:
+        obs = s.task.observe()
+        _, a = waypoint_action(obs, s.task.geometry, s.sim.config)
+        if rng.random() < 0.9:  # the person drags where the scripted supervisor would go
+            mouse.set_target(obs.gripper_xz + a[:2] / 4.0, client_id=1)
+            if mouse.grip != (a[2] >= 0.5):
+                mouse.set_grip(a[2] >= 0.5)
+        else:
+            mouse.end_drag(1)  # lets go for a moment: the actor drives
+        i = s.steps
+        if i == 40:
+            s.set_k_mode("slider")
+            s.set_k(0.3)
+        if i == 90:
+            s.set_learning(False)
+        if i == 120:
+            s.set_learning(True)
+            s.set_slot("middle")
+        if len(s.results) == 1 and s.status().steps == i and 60 < s._trial_steps < 62:
+            s.reset_trial()  # the reset button, mid-trial
+        s.step()
+        now[0] += s.sim.config.control_dt
+    s.stop_recording()
+    original = s.results
+    assert [r.outcome for r in original][1] == "reset" and {r.slot for r in original} >= {"lower", "middle"}
+    _, again = run(RunConfig(session=SessionConfig(slot="lower", seed=8), supervisor=f"replay:{path}",
+                             trials=3), progress=False)
+    assert again == original
+
+
 def test_replayed_supervisor_returns_none_past_the_recording() -> None:
     a = np.array([0.1, 0.0, 1.0])
     sup = ReplayedSupervisor([[a, None]], ["upper"])
