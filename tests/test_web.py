@@ -367,3 +367,34 @@ def test_teleop_serve_rejects_bad_flags_in_one_line() -> None:
         assert r.returncode == 2, r.stderr
         assert words in r.stderr and "Traceback" not in r.stderr
         assert len(r.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.browser
+def test_grip_button_and_hotkey_toggle_the_gripper_command(make_app, open_viewer) -> None:
+    app = make_app()
+    v = _operator(app, open_viewer)
+    assert not app.mouse.grip
+    v.page.get_by_role("button", name="Close gripper").click()
+    wait_until(lambda: app.mouse.grip, timeout=10)
+    wait_until(lambda: v.page.get_by_role("button", name="Open gripper").count() == 1, timeout=10)
+    v.page.mouse.click(*v.canvas_origin())  # keyboard focus on the page, not in a text box
+    v.page.keyboard.press("g")
+    wait_until(lambda: not app.mouse.grip, timeout=10)
+
+
+def test_learner_save_and_load_through_the_panel_code_path(make_app, tmp_path) -> None:
+    app = make_app()  # no browser needed: the same handler the buttons call
+    path = tmp_path / "learner.npz"
+    with app.session.lock:
+        app.session.learner.actor_weights[0] += 0.01
+        saved = app.session.learner.actor_weights.copy()
+    app.on_learner_file(0, "save", str(path))
+    assert path.is_file()
+    with app.session.lock:
+        app.session.learner.actor_weights[0] -= 0.05
+    app.on_learner_file(0, "load", str(path))
+    with app.session.lock:
+        np.testing.assert_array_equal(app.session.learner.actor_weights, saved)
+    app.on_learner_file(0, "load", str(tmp_path / "missing.npz"))  # a notification, not a crash
+    app.on_learner_file(0, "save", "   ")
+    assert app.loop.stats().error is None
