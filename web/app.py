@@ -72,6 +72,9 @@ class WebConfig:
     keepalive_hz: float = 5.0
     """While a drag is held still the held target is re-sent this often [Hz], so the
     mouse inbox's staleness timer only releases browsers that really went away."""
+    hold_limit: float = 30.0
+    """A drag held without any pointer motion for this long is no longer kept alive,
+    so a lost "end" (a tab that lost the pointer) cannot steer forever [s]."""
     bar_half_length: float = 0.018
     """Half the length of one predictor bar, perpendicular to the path [m]."""
     gizmo_scale: float = 0.12
@@ -91,6 +94,8 @@ class WebConfig:
     def __post_init__(self) -> None:
         if not (0 <= self.port <= 65535):
             raise ConfigError(f"port must be in 0..65535, got {self.port}")
+        if not (math.isfinite(self.hold_limit) and self.hold_limit > 0):
+            raise ConfigError(f"hold_limit must be a positive number of seconds, got {self.hold_limit!r}")
         for name in ("render_hz", "bars_hz", "status_hz", "keepalive_hz"):
             value = getattr(self, name)
             if not (math.isfinite(value) and 0.1 <= value <= 240):
@@ -240,6 +245,7 @@ class _Panel:
     dragging: bool = False
     last_target: np.ndarray | None = None
     last_keepalive: float = 0.0
+    last_motion: float = 0.0
 
 
 class TeleopApp:
@@ -632,7 +638,7 @@ class TeleopApp:
                 self.mouse.begin_drag(client_id)
             if xz is not None and panel.dragging:
                 panel.last_target = xz
-                panel.last_keepalive = time.monotonic()
+                panel.last_keepalive = panel.last_motion = time.monotonic()
                 self.mouse.set_target(xz, client_id=client_id)
 
     def _checked_xz(self, position: Any) -> np.ndarray | None:
@@ -856,7 +862,11 @@ class TeleopApp:
                     # The person holds the button still: nothing arrives from the
                     # browser, yet the drag is live. Re-send the held target so the
                     # inbox's staleness only catches browsers that are gone.
-                    if panel.last_target is not None and now - panel.last_keepalive > 1.0 / self.config.keepalive_hz:
+                    if (
+                        panel.last_target is not None
+                        and now - panel.last_keepalive > 1.0 / self.config.keepalive_hz
+                        and now - panel.last_motion < self.config.hold_limit
+                    ):
                         panel.last_keepalive = now
                         self.mouse.set_target(panel.last_target, client_id=cid)
                     continue
