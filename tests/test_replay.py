@@ -3,6 +3,7 @@ supervisor, training from recordings, inspect, and browser playback (web/playbac
 
 from __future__ import annotations
 
+import math
 import shutil
 import subprocess
 import sys
@@ -385,3 +386,10 @@ def test_playback_in_a_real_browser(tmp_path: Path, open_viewer) -> None:
         assert app.index == stopped
     finally:
         app.stop()
+
+
+def test_bench_replay_reports_both_ratios(tmp_path: Path) -> None:
+    r = replay.bench_replay(trials=1, repeats=1, directory=tmp_path)
+    assert r["max_deviation"] == 0.0 and r["steps"] > 100
+    for key in ("recording_ratio", "cpu_ratio", "verify_speed_1", "verify_speed_all", "verify_speed_cpu"):
+        assert math.isfinite(r[key]) and r[key] > 0, key
