@@ -26,7 +26,6 @@ import math
 import os
 import subprocess
 import sys
-import threading
 import time
 from dataclasses import dataclass
 from typing import Any, Callable
