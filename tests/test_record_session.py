@@ -219,3 +219,35 @@ def test_sigkill_mid_session_keeps_every_trial_before_the_last_flush(tmp_path: P
     # What survived re-simulates exactly.
     result = replay.verify(path)
     assert result.truncated and result.max_deviation == 0.0 and result.compared >= 3 * 100
+
+
+def test_a_recording_made_through_the_browser_replays_exactly(tmp_path: Path, make_app, open_viewer) -> None:
+    """The real web app (real-time control thread, chromium dragging the gizmo): recording
+    toggled on while it runs, as the UI's record toggle will, then re-simulated."""
+    from conftest import wait_until
+
+    app = make_app()
+    v = open_viewer(app.server)
+    wait_until(lambda: app.operator_id == v.client_id and "/teleop/gizmo" in v.node_names(), timeout=15)
+    session = app.session
+    path = session.start_recording(tmp_path)  # mid-session, mid-trial
+    with session.lock:
+        start = np.asarray(session.sim.gripper_xz(), dtype=float).copy()
+    panel = app._panels[app.operator_id]
+    grab = np.asarray(panel.gizmo.position, dtype=float) + app.config.gizmo_scale * (1.7 / 7.0) * np.array([1, 0, 1])
+    v.drag_start(grab)
+    v.drag_path([grab + np.array([0.008 * i, 0.0, -0.006 * i]) for i in range(1, 12)])
+    wait_until(lambda: app.mouse.active, timeout=5)
+    time.sleep(0.5)
+    v.drag_end()
+    wait_until(lambda: not app.mouse.active, timeout=5)
+    time.sleep(0.3)
+    session.stop_recording()
+    rec = read_recording(path)
+    active = [m.data["supervisor_active"] for m in rec.steps]
+    assert any(active) and not all(active) and len(active) > 20
+    with session.lock:
+        moved = np.linalg.norm(np.asarray(session.sim.gripper_xz()) - start)
+    assert moved > 0.01
+    result = replay.verify(path, jobs=1)
+    assert result.compared == len(active) and result.max_deviation == 0.0
