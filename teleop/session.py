@@ -74,15 +74,16 @@ class SessionConfig:
     """Eligibility-trace decay λ (section 3)."""
     gamma: float = 1.0
     """Discount factor γ; the task is episodic with reward −1 per step."""
-    sigma: tuple[float, float, float] = (0.03, 0.03, 0.05)
-    """Exploration std of (vx [m/s], vz [m/s], grip [-])."""
+    sigma: tuple[float, float, float] = (0.005, 0.005, 0.02)
+    """Exploration std of (vx [m/s], vz [m/s], grip [-]); small, because the slots leave
+    only 3 mm of clearance and an actor at k = 1 must still insert the peg."""
     td_scale: float = 0.05
     """Footnote 3: scale on δ in the actor update (δ is in control steps here)."""
     rule: Literal["eq1", "eq2"] = "eq1"
     """Actor update: Eq. 1 (this paper) or Eq. 2 (Benbrahim & Franklin)."""
     critic_init: float = 0.0
     """Initial V(s) everywhere [reward units]."""
-    tile_width_xz: float = 0.04
+    tile_width_xz: float = 0.03
     """CMAC tile width along x and z for actor and critic [m]."""
     n_tilings: int = 25
     """Tilings per CMAC (section 3)."""
