@@ -238,6 +238,10 @@ def cli_main(args: argparse.Namespace) -> int:
     if which == "peg":
         _print_peg(bench_peg())
         return 0
+    if which == "web":
+        from web.bench_web import bench_web
+
+        return bench_web()
     if which == "replay":
         from teleop.replay import bench_replay
 
