@@ -237,7 +237,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The full ``teleop`` parser."""
-    parser = _Parser(prog="teleop", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="teleop", description="A MuJoCo teleoperation simulator with a supervised actor-critic learner.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     _add_ship(sub)
     _add_run(sub)
