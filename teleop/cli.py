@@ -121,7 +121,9 @@ def _add_serve(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--slot", choices=["upper", "middle", "lower"], default="upper", help="initial target slot")
     p.add_argument("--load-learner", metavar="F", default=None, help="start from a saved learner (.npz)")
     p.add_argument("--seed", type=int, default=0, help="master seed")
-    # --record DIR arrives with the recording work: add it here and pass it to web.app.serve.
+    p.add_argument("--record", metavar="DIR", default=None,
+                   help="record the session from the start into DIR (created if missing; one "
+                        "session-YYYYmmdd-HHMMSS.mcap, closed on Ctrl-C); also the UI record toggle's directory")
     p.set_defaults(func=_cmd_serve)
 
 

@@ -398,3 +398,119 @@ def test_learner_save_and_load_through_the_panel_code_path(make_app, tmp_path) -
     app.on_learner_file(0, "load", str(tmp_path / "missing.npz"))  # a notification, not a crash
     app.on_learner_file(0, "save", "   ")
     assert app.loop.stats().error is None
+
+
+# -- recording from the browser ------------------------------------------------------
+
+
+def _record_box(v: Viewer):
+    return v.page.get_by_role("checkbox", name="Record")
+
+
+@pytest.mark.browser
+def test_record_toggle_in_the_browser_writes_a_file_that_replays_exactly(make_app, open_viewer, tmp_path) -> None:
+    from teleop import replay
+    from teleop.recording import read_recording
+
+    app = make_app()
+    op = open_viewer(app.server)
+    wait_until(lambda: app.operator_id == op.client_id, timeout=10)
+    watcher = open_viewer(app.server)
+    # A watcher sees the record controls, disabled; a hand-made toggle is ignored.
+    wait_until(lambda: _record_box(watcher).is_disabled(), timeout=10)
+    rec_uuid = app._panels[watcher.client_id].handles["record"]._impl.uuid
+    watcher.send({"type": "GuiUpdateMessage", "uuid": rec_uuid, "updates": {"value": True}})
+    time.sleep(0.3)
+    assert app.session.recording is None
+    # The operator types a directory (not there yet) and turns recording on.
+    target = tmp_path / "recs"
+    box = op.page.get_by_text("Directory", exact=True).locator("xpath=ancestor::*[.//input][1]").locator("input").first
+    box.fill(str(target))
+    wait_until(lambda: app.record_dir == str(target), timeout=10)
+    assert not _record_box(op).is_disabled()
+    _record_box(op).click()
+    path = wait_until(lambda: app.session.recording, timeout=10)
+    assert path.parent == target and path.name.startswith("session-")
+    wait_until(lambda: path.name in op.page.inner_text("body"), timeout=10)  # the file is shown
+    wait_until(lambda: _record_box(watcher).is_checked(), timeout=10)
+    steps = app.loop.steps
+    wait_until(lambda: app.loop.steps > steps + 5, timeout=10)
+    # Hand-over while recording: an operator_change event, and the new operator stops it.
+    app.on_handover(op.client_id, f"browser {watcher.client_id}")
+    wait_until(lambda: not _record_box(watcher).is_disabled(), timeout=10)
+    assert _record_box(op).is_disabled()
+    _record_box(watcher).click()
+    wait_until(lambda: app.session.recording is None, timeout=10)
+    wait_until(lambda: "Recording saved" in watcher.page.inner_text("body"), timeout=10)  # the notification
+    assert not _record_box(op).is_checked()
+    assert [p for p in target.iterdir()] == [path]
+    rec = read_recording(path)
+    assert not rec.truncated
+    kinds = [m.data["kind"] for m in rec.events]
+    assert "note" in kinds
+    changes = [m.data for m in rec.events if m.data["kind"] == "operator_change"]
+    assert [(c["client_id"], c["previous"]) for c in changes] == [(watcher.client_id, op.client_id)]
+    result = replay.verify(path, jobs=1)
+    assert result.compared == len(rec.steps) > 5 and result.max_deviation == 0.0
+    assert app.loop.stats().error is None
+
+
+def test_record_toggle_errors_become_notifications(make_app, tmp_path) -> None:
+    app = make_app()  # no browser: the handler the toggle calls
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    for bad in (str(blocker / "sub"), "   "):
+        app.on_record(0, True, bad)
+        assert app.session.recording is None
+    app.on_record(0, True, str(tmp_path))
+    path = app.session.recording
+    assert path is not None and path.parent == tmp_path
+    app.on_record(0, True, str(tmp_path))  # already on: nothing changes
+    assert app.session.recording == path
+    app.on_record(0, False, "")
+    assert app.session.recording is None and path.is_file()
+    assert app.loop.stats().error is None
+
+
+def test_teleop_serve_record_writes_a_closed_file_and_rejects_a_bad_dir(tmp_path) -> None:
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from teleop.recording import read_recording
+
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    for bad in (blocker, blocker / "sub"):
+        r = subprocess.run([sys.executable, "-m", "teleop.cli", "serve", "--port", "0", "--record", str(bad)],
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2, r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1 and "teleop: error: --record" in r.stderr
+        assert "Traceback" not in r.stderr and "open http" not in r.stdout  # no server started
+    target = tmp_path / "new" / "recs"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "teleop.cli", "serve", "--port", "0", "--record", str(target)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    try:
+        assert proc.stdout is not None
+        lines = []
+        for line in proc.stdout:
+            lines.append(line)
+            if "teleop: open http" in line:
+                break
+        time.sleep(1.0)  # some control steps
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    files = list(target.iterdir())
+    assert len(files) == 1 and files[0].name.startswith("session-") and files[0].suffix == ".mcap"
+    assert any(f"recording to {files[0]}" in line for line in lines)
+    assert f"recording saved to {files[0]}" in out
+    rec = read_recording(files[0])
+    assert not rec.truncated and len(rec.steps) > 0  # footer written on SIGTERM

@@ -8,7 +8,9 @@ Threads and who touches what:
   it to the browsers through mjviser (``ViserMujocoScene``), draws the
   predictor's bars, keeps the gizmo on the gripper and refreshes the panels;
 - viser's callbacks (GUI and gizmo) only write the mouse inbox
-  (``MouseSupervisor``) and the session's settings (``Session.set_*``).
+  (``MouseSupervisor``) and the session's settings (``Session.set_*``); the
+  record toggle only calls ``Session.start_recording``/``stop_recording``, whose
+  writer thread keeps file I/O off the control thread.
 
 The first browser to connect is the operator; later ones watch: their controls
 are per-client GUI elements created disabled, they get no gizmo, and every
@@ -32,10 +34,12 @@ import numpy as np
 import viser
 from mjviser import ViserMujocoScene
 
-from teleop.errors import ConfigError, TeleopError
+from teleop.errors import ConfigError, RecordingError, TeleopError
 from web.runner import LoopStats, RealTimeLoop, request_priority
 
-__all__ = ["SLOTS", "TeleopApp", "WebConfig", "bar_segments", "cli_main", "make_session", "serve"]
+__all__ = [
+    "DEFAULT_RECORD_DIR", "SLOTS", "TeleopApp", "WebConfig", "bar_segments", "cli_main", "make_session", "serve",
+]
 
 _log = logging.getLogger(__name__)
 
@@ -48,6 +52,8 @@ _FRONT = 0.07
 """Overlays (bars, target marker) sit this far in front of the arm's plane, towards
 the camera, so the gripper's fingers (3 cm either side of the plane) never hide them [m]."""
 _SLOT_COLOURS = {"upper": (230, 80, 60), "middle": (240, 170, 30), "lower": (60, 160, 230)}
+DEFAULT_RECORD_DIR = "recordings"
+"""Directory the record toggle writes to unless ``--record DIR`` chose another."""
 
 
 @dataclass(frozen=True)
@@ -124,6 +130,11 @@ class _SessionLike(Protocol):
     def set_when_released(self, m: Literal["actor", "hold"]) -> None: ...
     def save_learner(self, path: Any) -> None: ...
     def load_learner(self, path: Any) -> None: ...
+    @property
+    def recording(self) -> Path | None: ...
+    def start_recording(self, path: Any) -> Path: ...
+    def stop_recording(self) -> Path | None: ...
+    def record_event(self, kind: str, **fields: Any) -> None: ...
 
 
 def bar_segments(points_xz: np.ndarray, half_length: float, plane_y: float) -> np.ndarray:
@@ -255,12 +266,24 @@ class TeleopApp:
         session: A ``teleop.session.Session`` (or anything with its interface).
         mouse: The ``MouseSupervisor`` the session was built with.
         config: Serving and drawing settings.
+        record_dir: Initial directory of the record toggle (``--record DIR``);
+            :data:`DEFAULT_RECORD_DIR` when None.
     """
 
-    def __init__(self, session: _SessionLike, mouse: Any, config: WebConfig = WebConfig()) -> None:
+    def __init__(
+        self,
+        session: _SessionLike,
+        mouse: Any,
+        config: WebConfig = WebConfig(),
+        *,
+        record_dir: str | Path | None = None,
+    ) -> None:
         self.session = session
         self.mouse = mouse
         self.config = config
+        self.record_dir = str(record_dir) if record_dir is not None else DEFAULT_RECORD_DIR
+        self._rec_lock = threading.Lock()  # one start/stop at a time (callbacks run in a pool)
+        self._shown_recording: Path | None = None
         sim_config = session.sim.config
         self.workspace = tuple(float(v) for v in sim_config.workspace)
         self.loop = RealTimeLoop(session.step, float(sim_config.control_dt))
@@ -479,6 +502,8 @@ class TeleopApp:
                 self._operator = None
                 if self._panels:
                     self._set_operator_locked(min(self._panels))
+                else:
+                    self.session.record_event("operator_change", client_id=None, previous=cid)
             self._apply_roles_locked()
         _log.info("browser %d disconnected (operator: %s)", cid, self._operator)
 
@@ -516,11 +541,18 @@ class TeleopApp:
         with gui.add_folder("Operator", order=50, expand_by_default=False):
             hd["handover_to"] = gui.add_dropdown("Hand over to", ("-",), initial_value="-")
             hd["handover"] = gui.add_button("Hand over")
+        with gui.add_folder("Recording", order=60):
+            recording = self.session.recording
+            hd["record"] = gui.add_checkbox("Record", initial_value=recording is not None,
+                                            hint="Record the session to an .mcap file (replay it with teleop replay)")
+            hd["record_dir"] = gui.add_text("Directory", initial_value=self.record_dir,
+                                            hint="Each recording is a new session-YYYYmmdd-HHMMSS.mcap in here")
+            hd["record_file"] = gui.add_markdown(self._recording_text(recording))
         hd["cmd_grip"] = gui.add_command("Toggle grip", hotkey="G", description="Open/close the gripper")
         hd["cmd_reset"] = gui.add_command("Reset trial", hotkey="R")
         p.inputs = [hd[n] for n in ("grip", "released", "k_mode", "k", "slot", "reset", "learning",
                                     "exploration", "path", "save", "load", "handover_to", "handover",
-                                    "cmd_grip", "cmd_reset")]
+                                    "record", "record_dir", "cmd_grip", "cmd_reset")]
         cid = client.client_id
 
         def op(fn: Callable[[Any], None]) -> Callable[[Any], Any]:
@@ -561,6 +593,18 @@ class TeleopApp:
         hd["save"].on_click(file_op("save"))
         hd["load"].on_click(file_op("load"))
         hd["handover"].on_click(op(lambda e: self.on_handover(cid, str(hd["handover_to"].value))))
+
+        def record_cb(event: Any) -> None:  # plain def: opening/closing a file runs in viser's pool
+            if event.client_id is None:
+                return  # our own server-side sync
+            if event.client_id != self.operator_id:
+                _log.info("ignored a record toggle from watching browser %s", event.client_id)
+                self._sync_recording()
+                return
+            self.on_record(cid, bool(event.target.value), str(hd["record_dir"].value))
+
+        hd["record"].on_update(record_cb)
+        hd["record_dir"].on_update(op(lambda e: self._set_record_dir(str(e.target.value))))
         return p
 
     @staticmethod
@@ -574,6 +618,9 @@ class TeleopApp:
             self.mouse.end_drag(old)
         self._operator = cid
         self._apply_roles_locked()
+        if old != cid:
+            # Who steered is part of the record (a no-op when not recording).
+            self.session.record_event("operator_change", client_id=cid, previous=old)
 
     def _apply_roles_locked(self) -> None:
         """Enable the operator's inputs and gizmo; disable everybody else's."""
@@ -749,6 +796,66 @@ class TeleopApp:
         if client is not None:
             client.client.add_notification(title, body, auto_close_seconds=5.0, color=colour)
 
+    def on_record(self, client_id: int, on: bool, directory: str) -> None:
+        """The record toggle: start recording into ``directory``, or stop.
+
+        Only the two Session methods run here (the recorder's writer thread does
+        the writing); the directory is created if missing. A user error or a
+        failed write becomes a notification; every panel then shows the real state.
+
+        Args:
+            client_id: The operator's browser.
+            on: The toggle's new state.
+            directory: Folder for the new ``session-YYYYmmdd-HHMMSS.mcap``.
+        """
+        panel = self._panels.get(client_id)
+        note: tuple[str, str, str] | None = None
+        with self._rec_lock:
+            try:
+                if on and self.session.recording is None:
+                    d = Path(directory.strip()).expanduser()
+                    if not directory.strip():
+                        raise ConfigError("give a directory for the recording, e.g. recordings")
+                    try:
+                        d.mkdir(parents=True, exist_ok=True)
+                    except OSError as exc:
+                        raise RecordingError(
+                            f"cannot create the recording directory {str(d)!r}: {exc.strerror or exc}"
+                        ) from exc
+                    with self._lock:
+                        self.record_dir = directory.strip()
+                    path = self.session.start_recording(d)
+                    note = ("Recording", str(path), "blue")
+                elif not on and self.session.recording is not None:
+                    path = self.session.stop_recording()
+                    note = ("Recording saved", str(path), "green")
+            except (TeleopError, OSError) as exc:
+                _log.warning("record toggle (%s) failed: %s", "on" if on else "off", exc)
+                note = ("Could not start recording" if on else "Recording failed", str(exc), "red")
+        self._sync_recording()
+        if note is not None and panel is not None:
+            panel.client.add_notification(note[0], note[1], auto_close_seconds=6.0, color=note[2])
+
+    def _set_record_dir(self, directory: str) -> None:
+        """The operator edited the directory (used at the next start)."""
+        with self._lock:
+            self.record_dir = directory
+
+    @staticmethod
+    def _recording_text(path: Path | None) -> str:
+        return f"Recording to `{path}`" if path is not None else "*Not recording.*"
+
+    def _sync_recording(self) -> None:
+        """Show the session's recording state (toggle, file, directory) in every panel."""
+        recording = self.session.recording
+        with self._lock:
+            self._shown_recording = recording
+            for panel in self._panels.values():
+                hd = panel.handles
+                hd["record"].value = recording is not None
+                hd["record_file"].content = self._recording_text(recording)
+                hd["record_dir"].value = self.record_dir
+
     def on_handover(self, client_id: int, label: str) -> None:
         """The operator hands control to ``"browser <id>"``."""
         try:
@@ -846,6 +953,8 @@ class TeleopApp:
         self._update_gizmos(gripper)
         if do_status:
             self._update_status(active)
+            if self.session.recording != self._shown_recording:  # e.g. stopped by a failed write
+                self._sync_recording()
         self.render_times.append(time.perf_counter() - t0)
         if len(self.render_times) > 2000:
             del self.render_times[:1000]
@@ -934,6 +1043,7 @@ def serve(
     load_learner: str | Path | None = None,
     seed: int = 0,
     web_config: WebConfig | None = None,
+    record: str | Path | None = None,
     until: Callable[[], bool] | None = None,
     out: Callable[[str], None] = print,
 ) -> int:
@@ -946,15 +1056,20 @@ def serve(
         load_learner: Optional ``.npz`` learner to start from.
         seed: Master seed of the session.
         web_config: Drawing settings (host and port are taken from the arguments).
+        record: Directory to record the session into from the start (created if
+            missing; one ``session-YYYYmmdd-HHMMSS.mcap``); also the record
+            toggle's directory. None: not recording until the toggle is turned on.
         until: Polled twice a second; True stops the server (tests, benchmarks).
         out: Where the URL and status lines go.
 
     Returns:
-        Exit status 0. Nothing is saved on the way out, so an interrupt leaves
-        no half-written file behind.
+        Exit status 0. Apart from closing a running recording (so the file gets
+        its footer) nothing is saved on the way out, so an interrupt leaves no
+        half-written file behind.
 
     Raises:
         ConfigError: Bad slot, port or learner file.
+        RecordingError: ``record`` cannot be created or written.
     """
     from dataclasses import replace
 
@@ -962,13 +1077,32 @@ def serve(
         raise ConfigError(f"--load-learner: no such file {str(load_learner)!r}")
     cfg = replace(web_config or WebConfig(), host=host, port=port)  # validates the port
     session, mouse = make_session(slot, seed=seed, load_learner=load_learner)
-    if host not in _LOOPBACK:
-        out(f"warning: serving on {host!r}: anyone who can reach this machine can steer the arm")
-    app = TeleopApp(session, mouse, cfg)
-    _stop_on_signals()
-    app.start()
-    out(f"teleop: open {app.url} in a browser (Ctrl-C stops)")
+    if record is not None:
+        # Before the server starts: a bad directory is one error line, no server.
+        rec_dir = Path(record).expanduser()
+        if rec_dir.exists() and not rec_dir.is_dir():
+            raise RecordingError(f"--record: {str(record)!r} is a file; give a directory")
+        try:
+            rec_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise RecordingError(f"--record: cannot create the directory {str(record)!r} "
+                                 f"({exc.strerror or exc})") from exc
+        try:
+            path = session.start_recording(rec_dir)
+        except TeleopError as exc:
+            raise RecordingError(f"--record: cannot record into {str(record)!r}: {exc}") from exc
+        out(f"teleop: recording to {path}")
     try:
+        if host not in _LOOPBACK:
+            out(f"warning: serving on {host!r}: anyone who can reach this machine can steer the arm")
+        app = TeleopApp(session, mouse, cfg, record_dir=record)
+    except BaseException:
+        session.stop_recording()
+        raise
+    previous = _stop_on_signals()
+    try:
+        app.start()
+        out(f"teleop: open {app.url} in a browser (Ctrl-C stops)")
         while until is None or not until():
             time.sleep(0.5)
             err = app.stats().error
@@ -978,31 +1112,67 @@ def serve(
     except KeyboardInterrupt:
         pass
     finally:
-        st = app.stats()
-        app.stop()
-        out(
-            f"teleop: stopped after {st.steps} control steps, {st.overruns} overruns "
-            f"({100 * st.overrun_fraction:.2f} %)"
-        )
+        _ignore_signals()  # a second Ctrl-C must not cut the recording's footer off
+        try:
+            st = app.stats()
+            app.stop()  # the control loop ends first: the file ends after a whole step
+            try:
+                saved = session.stop_recording()
+                if saved is not None:
+                    out(f"teleop: recording saved to {saved}")
+            except TeleopError as exc:
+                out(f"teleop: the recording failed: {exc}")
+            out(
+                f"teleop: stopped after {st.steps} control steps, {st.overruns} overruns "
+                f"({100 * st.overrun_fraction:.2f} %)"
+            )
+        finally:
+            _restore_signals(previous)
     return 0
 
 
-def _stop_on_signals() -> None:
+_SIGNALS = ("SIGINT", "SIGTERM")
+
+
+def _stop_on_signals() -> dict[int, Any]:
     """Ctrl-C and SIGTERM both end :func:`serve` through its ``KeyboardInterrupt`` path.
 
     SIGINT is re-armed explicitly because a process started in the background
     of a non-interactive shell inherits it ignored.
+
+    Returns:
+        The handlers replaced, for :func:`_restore_signals` (empty off the main thread).
     """
     import signal
 
     if threading.current_thread() is not threading.main_thread():
-        return
+        return {}
 
     def _interrupt(signum: int, frame: Any) -> None:
         raise KeyboardInterrupt
 
-    signal.signal(signal.SIGINT, _interrupt)
-    signal.signal(signal.SIGTERM, _interrupt)
+    previous: dict[int, Any] = {}
+    for name in _SIGNALS:
+        num = getattr(signal, name)
+        previous[num] = signal.signal(num, _interrupt)
+    return previous
+
+
+def _ignore_signals() -> None:
+    """Ignore Ctrl-C and SIGTERM while :func:`serve` shuts down (main thread only)."""
+    import signal
+
+    if threading.current_thread() is threading.main_thread():
+        for name in _SIGNALS:
+            signal.signal(getattr(signal, name), signal.SIG_IGN)
+
+
+def _restore_signals(previous: dict[int, Any]) -> None:
+    """Put back the handlers :func:`_stop_on_signals` replaced."""
+    import signal
+
+    for num, handler in previous.items():
+        signal.signal(num, handler if handler is not None else signal.SIG_DFL)
 
 
 def cli_main(args: Any) -> int:
@@ -1013,4 +1183,5 @@ def cli_main(args: Any) -> int:
         slot=args.slot,
         load_learner=args.load_learner,
         seed=args.seed,
+        record=getattr(args, "record", None),
     )
