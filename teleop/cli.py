@@ -83,6 +83,33 @@ def k_value(text: str) -> float | str:
     return value
 
 
+def finite_float(text: str) -> float:
+    """argparse type: a finite number."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if value != value or value in (float("inf"), float("-inf")):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text}")
+    return value
+
+
+def nonneg_float(text: str) -> float:
+    """argparse type: a finite number >= 0."""
+    value = finite_float(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text}")
+    return value
+
+
+def unit_float(text: str) -> float:
+    """argparse type: a number in [0, 1]."""
+    value = finite_float(text)
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text}")
+    return value
+
+
 def existing_file(text: str) -> Path:
     """argparse type: a path to an existing file."""
     path = Path(text)
@@ -104,6 +131,9 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--save-learner", type=Path, default=None, metavar="F", help="save the learner at the end")
     p.add_argument("--record", type=Path, default=None, metavar="FILE", help="record the session to an .mcap file")
     p.add_argument("--model", type=existing_file, default=None, metavar="XML", help="an MJCF scene other than the built-in one")
+    p.add_argument("--lam", type=unit_float, default=None, help="eligibility-trace decay λ (default 0.7, section 3)")
+    p.add_argument("--td-scale", type=nonneg_float, default=None, help="footnote 3: scale on δ in the actor update (default 0.05)")
+    p.add_argument("--critic-init", type=finite_float, default=None, help="initial V(s) (default -150)")
     p.add_argument("--out", type=out_dir, default=Path("out/run"), help="output directory")
     p.set_defaults(func=_cmd_run)
 

@@ -203,7 +203,10 @@ def plot_learning(results: list[TrialResult], supervisor_time: dict[str, float],
 def cli_run(args) -> int:
     """``teleop run``: parse-level values in, results.json and learning.png out."""
     k: float | str = args.k
-    session_config = SessionConfig(slot=args.slot, k=k, seed=args.seed)
+    learner_overrides = {
+        name: getattr(args, name) for name in ("lam", "td_scale", "critic_init") if getattr(args, name, None) is not None
+    }
+    session_config = SessionConfig(slot=args.slot, k=k, seed=args.seed, **learner_overrides)
     cfg = RunConfig(
         session=session_config,
         supervisor=args.supervisor,

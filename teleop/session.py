@@ -81,8 +81,10 @@ class SessionConfig:
     """Footnote 3: scale on δ in the actor update (δ is in control steps here)."""
     rule: Literal["eq1", "eq2"] = "eq1"
     """Actor update: Eq. 1 (this paper) or Eq. 2 (Benbrahim & Franklin)."""
-    critic_init: float = 0.0
-    """Initial V(s) everywhere [reward units]."""
+    critic_init: float = -150.0
+    """Initial V(s) everywhere [reward units]: about minus the scripted supervisor's time in
+    control steps, as the ship's critic starts at -1000 near its supervisor's -1111. An
+    optimistic 0 makes unvisited states look better than the demonstrated path."""
     tile_width_xz: float = 0.03
     """CMAC tile width along x and z for actor and critic [m]."""
     n_tilings: int = 25
