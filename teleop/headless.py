@@ -247,9 +247,10 @@ def cli_run(args) -> int:
     title = f"teleop run: {payload['supervisor']} supervisor, slot {cfg.session.slot}, seed {cfg.session.seed}"
     plot_learning(results, times, out / "learning.png", title)
     s = payload["summary"]
+    mean_time = "n/a" if s["mean_success_time_s"] is None else f"{s['mean_success_time_s']:.2f} s"
     print(
         f"{s['trials']} trials: {s['successes']} succeeded ({100 * s['success_rate']:.0f}%), "
-        f"mean time to insert {s['mean_success_time_s'] or float('nan'):.2f} s, "
+        f"mean time to insert {mean_time}, "
         f"supervisor share {100 * s['mean_supervisor_share']:.0f}%  -> {out / 'results.json'}"
     )
     return 0
