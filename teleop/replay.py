@@ -678,8 +678,9 @@ def _transitions(rs: RecordedSession) -> Iterable[tuple[RecordedStep, np.ndarray
         end = rs.trial_ends.get(st.trial)
         if end is None or end.get("s_next") is None:
             continue  # cut off before the trial's end: the transition is unknown
-        # A reset by hand ends the trial without a terminal update (Session.step).
-        yield st, _vec(end["s_next"]), end.get("outcome") != "reset", first
+        # As in Session.step: a reset by hand ends the trial without a terminal update,
+        # and a timeout bootstraps (time is not part of the learner's state).
+        yield st, _vec(end["s_next"]), end.get("outcome") not in ("reset", "timeout"), first
 
 
 @dataclass(frozen=True)

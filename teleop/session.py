@@ -47,6 +47,8 @@ __all__ = [
 ]
 
 K_MODES = ("slider", "auto")
+FAILURES = ("dropped", "wrong_slot", "unstable")
+"""Outcomes charged the rest of the time cap (see Session.step)."""
 WHEN_RELEASED = ("actor", "hold")
 
 
@@ -248,6 +250,7 @@ class Session:
         )
         self.supervisor = supervisor
         self.recorder = recorder
+        self._max_steps = round(self.task.config.max_time / self.sim.config.control_dt)
         self.lock = threading.RLock()
 
         self._k_mode = "auto" if config.k == "auto" else "slider"
@@ -353,11 +356,19 @@ class Session:
             self.gain.observe(s)
         t = obs.time
         next_obs, r, outcome = self.task.step(a)
+        terminal = outcome is not None
+        if outcome in FAILURES:
+            # As in the ship task: a failure is charged the rest of the time cap, so
+            # every failed trial returns -(cap) and failing early is never cheaper
+            # than going on (otherwise V(terminal) = 0 makes a quick drop look good).
+            r -= max(self._max_steps - self._trial_steps - 1, 0)
+        elif outcome == "timeout":
+            # Time is not part of the learner's state: the state at the cap is not
+            # terminal for the critic, it bootstraps from V(s').
+            terminal = False
         delta = 0.0
         if self._learning:
-            delta = self.learner.update(
-                s, a_actor, a_explore, a_super, k_used, r, next_obs.s, outcome is not None
-            )
+            delta = self.learner.update(s, a_actor, a_explore, a_super, k_used, r, next_obs.s, terminal)
 
         self.steps += 1
         self._trial_steps += 1

@@ -139,3 +139,35 @@ def test_save_and_load_learner_drives_the_same(tmp_path):
     other.load_learner(path)
     s = np.array([0.3, 0.3, 1.0])
     assert np.array_equal(other.learner.act(s), session.learner.act(s))
+
+
+def test_a_failure_is_charged_the_rest_of_the_cap_and_a_timeout_bootstraps(monkeypatch):
+    session = scripted_session(slot="upper", k=0.0, seed=0)
+    calls = []
+    real_update = session.learner.update
+
+    def spy(s, aA, aE, aS, k, r, s_next, terminal):
+        calls.append((r, terminal))
+        return real_update(s, aA, aE, aS, k, r, s_next, terminal)
+
+    monkeypatch.setattr(session.learner, "update", spy)
+    real_step = session.task.step
+    outcome = {"value": None}
+
+    def step(a):
+        obs, r, _ = real_step(a)
+        return obs, r, outcome["value"]
+
+    monkeypatch.setattr(session.task, "step", step)
+    for _ in range(9):
+        session.step()
+    outcome["value"] = "dropped"
+    record = session.step()  # the 10th step of the trial drops the peg
+    cap = round(session.task.config.max_time / session.sim.config.control_dt)
+    assert record.outcome == "dropped"
+    assert calls[-1] == (-1.0 - (cap - 10), True)
+    assert session.results[-1].return_ == -cap
+    outcome["value"] = "timeout"
+    session.step()
+    assert calls[-1] == (-1.0, False)
+    assert [c[1] for c in calls[:9]] == [False] * 9
