@@ -8,7 +8,6 @@ software WebGL keeps up.
 
 from __future__ import annotations
 
-import shutil
 import time
 from dataclasses import dataclass
 from typing import Any, Callable, Iterator, Sequence
@@ -16,18 +15,10 @@ from typing import Any, Callable, Iterator, Sequence
 import numpy as np
 import pytest
 
-__all__ = ["CHROMIUM_ARGS", "Viewer", "wait_until"]
+from web.browser import launch
 
-CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
+__all__ = ["Viewer", "wait_until"]
+
 VIEWPORT = {"width": 640, "height": 480}
 READY_TIMEOUT_MS = 30_000
 
@@ -123,7 +114,7 @@ def browser() -> Iterator[Any]:
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as pw:
-        b = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+        b = launch(pw)
         try:
             yield b
         finally:

@@ -39,6 +39,7 @@ from web.runner import LoopStats, RealTimeLoop, request_priority
 
 __all__ = [
     "DEFAULT_RECORD_DIR", "SLOTS", "TeleopApp", "WebConfig", "bar_segments", "cli_main", "make_session", "serve",
+    "frame_camera",
 ]
 
 _log = logging.getLogger(__name__)
@@ -135,6 +136,26 @@ class _SessionLike(Protocol):
     def start_recording(self, path: Any) -> Path: ...
     def stop_recording(self) -> Path | None: ...
     def record_event(self, kind: str, **fields: Any) -> None: ...
+
+
+def frame_camera(server: viser.ViserServer, plane_y: float, *, distance: float = 1.0) -> None:
+    """Sets the initial camera: the arm's base, the board's face and the floor in view.
+
+    It looks mostly along +y at the arm's plane, from a little above and from the
+    arm's side, so the x-z gizmo is seen nearly face-on (drags map cleanly to the
+    plane) and the board's slotted face is still visible.
+
+    Args:
+        server: The viser server.
+        plane_y: y of the arm's plane of motion [m].
+        distance: Scale of the camera's offset from the look-at point (1 = the live UI's).
+    """
+    centre = np.array([0.34, plane_y, 0.34])
+    ic = server.initial_camera
+    ic.fov = np.deg2rad(40.0)
+    ic.look_at = centre
+    ic.position = centre + distance * np.array([-0.38, -1.45, 0.34])
+    ic.up = (0.0, 0.0, 1.0)
 
 
 def bar_segments(points_xz: np.ndarray, half_length: float, plane_y: float) -> np.ndarray:
@@ -405,17 +426,7 @@ class TeleopApp:
         return out
 
     def _set_initial_camera(self) -> None:
-        x0, x1, z0, z1 = self.workspace
-        # Frame the arm's base (x = 0), the board's face and the floor.
-        centre = np.array([0.34, self.plane_y, 0.34])
-        # Looking mostly along +y at the arm's plane, from a little above and from
-        # the arm's side, so the x-z gizmo is seen nearly face-on (drags map cleanly
-        # to the plane) and the board's slotted face is still in view.
-        ic = self.server.initial_camera
-        ic.fov = np.deg2rad(40.0)
-        ic.look_at = centre
-        ic.position = centre + np.array([-0.38, -1.45, 0.34])
-        ic.up = (0.0, 0.0, 1.0)
+        frame_camera(self.server, self.plane_y)
 
     def _build_scene_overlays(self) -> None:
         sc = self.server.scene

@@ -32,17 +32,10 @@ from typing import Any, Callable
 
 import numpy as np
 
+from web.browser import launch
+
 __all__ = ["LatencyResult", "LoadResult", "bench_web", "measure_latency", "measure_load"]
 
-_CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 _READY_JS = (
     "() => document.body && !document.body.innerText.includes('Connecting...')"
     " && window.__viserMutable && window.__viserMutable.nodeRefFromName"
@@ -89,8 +82,6 @@ def _factory(spec: str) -> Callable[..., Any]:
     return getattr(importlib.import_module(mod), fn)
 
 
-def _launch(pw: Any) -> Any:
-    return pw.chromium.launch(executable_path="/usr/bin/chromium", headless=True, args=_CHROMIUM_ARGS)
 
 
 def _open(browser: Any, port: int, viewport: tuple[int, int] = (640, 480)) -> Any:
@@ -165,7 +156,7 @@ def measure_latency(
     app.start()
     try:
         with sync_playwright() as pw:
-            browser = _launch(pw)
+            browser = launch(pw)
             before = set(app.server.get_clients())
             page = _open(browser, app.port)
             cid = _wait(lambda: set(app.server.get_clients()) - before, 10, "the page's client")
@@ -347,7 +338,7 @@ def measure_load(
         time.sleep(baseline_seconds)
         b = mark()
         with sync_playwright() as pw:
-            browser = _launch(pw)
+            browser = launch(pw)
             op = _open(browser, port)
             time.sleep(1.0)
             others = [_open(browser, port) for _ in range(watchers)]

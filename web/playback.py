@@ -31,7 +31,7 @@ from teleop.errors import ConfigError
 from teleop.replay import RecordedSession, load, recorded_bars
 from teleop.sim import load_model
 from teleop.paths import scene_path
-from web.app import bar_segments
+from web.app import bar_segments, frame_camera
 
 __all__ = ["PlaybackApp", "SPEEDS", "cli_main", "serve"]
 
@@ -126,12 +126,7 @@ class PlaybackApp:
         return float(self.data.site_xpos[i][1]) if i >= 0 else 0.0
 
     def _set_camera(self) -> None:
-        centre = np.array([0.34, self._plane_y, 0.30])
-        ic = self.server.initial_camera
-        ic.fov = np.deg2rad(40.0)
-        ic.look_at = centre
-        ic.position = centre + np.array([-0.33, -1.25, 0.33])
-        ic.up = (0.0, 0.0, 1.0)
+        frame_camera(self.server, self._plane_y, distance=0.87)
 
     # -- GUI ---------------------------------------------------------------------------
     def _build_gui(self) -> None:

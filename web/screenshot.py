@@ -32,7 +32,8 @@ def take_screenshot(path: str | Path, *, width: int = 1280, height: int = 800, e
     from playwright.sync_api import sync_playwright
 
     from web.app import TeleopApp, WebConfig
-    from web.bench_web import _CHROMIUM_ARGS, _READY_JS, _factory, _press_gizmo
+    from web.bench_web import _READY_JS, _factory, _press_gizmo
+    from web.browser import launch
 
     session, mouse = _factory(factory)()
     if load_learner:
@@ -48,7 +49,7 @@ def take_screenshot(path: str | Path, *, width: int = 1280, height: int = 800, e
     out.parent.mkdir(parents=True, exist_ok=True)
     try:
         with sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path="/usr/bin/chromium", headless=True, args=_CHROMIUM_ARGS)
+            browser = launch(pw)
             page = browser.new_page(viewport={"width": width, "height": height})
             page.goto(f"http://127.0.0.1:{app.port}/")
             page.wait_for_function(_READY_JS, timeout=60_000)
