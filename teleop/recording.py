@@ -322,7 +322,7 @@ def _enc_hook(obj: Any) -> Any:
         return obj.item()
     if isinstance(obj, np.ndarray):
         return obj.tolist()
-    raise NotImplementedError(f"cannot encode {type(obj).__name__} as JSON")
+    raise TypeError(f"cannot encode {type(obj).__name__} as JSON")
 
 
 def _software_versions() -> dict[str, str]:
@@ -634,7 +634,7 @@ class Recorder:
     def _write(self, topic: str, t: float, pub_ns: int, _mono: float, data: dict[str, Any]) -> None:
         try:
             payload = self._encoder.encode(data)
-        except (TypeError, NotImplementedError, OverflowError) as exc:
+        except (TypeError, OverflowError) as exc:
             self._add(topic="/events", t=t, pub_ns=pub_ns, payload=self._encoder.encode(
                 {"t": t, "kind": "note", "text": f"message on {topic} dropped: cannot encode: {exc}"}))
             return
