@@ -124,7 +124,9 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--slot", default="upper", choices=["upper", "middle", "lower", "random"],
                    help="target slot (hidden from the actor)")
     p.add_argument("--trials", type=positive_int, default=10, help="trials to run")
-    p.add_argument("--k", type=k_value, default="auto", help="gain: auto (visitation histogram) or a value in [0, 1]")
+    p.add_argument("--k", type=k_value, default=None,
+                   help="gain while the supervisor acts: auto (visitation histogram) or a value in [0, 1]; "
+                        "default auto, but 0 with --supervisor intermittent (it takes over when it steps in)")
     p.add_argument("--seed", type=int, default=0, help="master seed")
     p.add_argument("--eval", action="store_true", help="actor alone: no supervisor, exploration or learning")
     p.add_argument("--load-learner", type=existing_file, default=None, metavar="F", help="start from a saved learner")

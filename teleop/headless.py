@@ -203,6 +203,10 @@ def plot_learning(results: list[TrialResult], supervisor_time: dict[str, float],
 def cli_run(args) -> int:
     """``teleop run``: parse-level values in, results.json and learning.png out."""
     k: float | str = args.k
+    if k is None:
+        # An intervention is a takeover (section 2: the supervisor "can set k = 0 whenever
+        # it loses confidence"); a blend at the histogram's k would not correct anything.
+        k = 0.0 if args.supervisor == "intermittent" else "auto"
     learner_overrides = {
         name: getattr(args, name) for name in ("lam", "td_scale", "critic_init") if getattr(args, name, None) is not None
     }
