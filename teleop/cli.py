@@ -136,6 +136,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--lam", type=unit_float, default=None, help="eligibility-trace decay λ (default 0.7, section 3)")
     p.add_argument("--td-scale", type=nonneg_float, default=None, help="footnote 3: scale on δ in the actor update (default 0.05)")
     p.add_argument("--critic-init", type=finite_float, default=None, help="initial V(s) (default -150)")
+    p.add_argument("--failure-cut", type=unit_float, default=None,
+                   help="beyond the paper: a failed trial cuts its states' autonomy by this fraction (default 0)")
     p.add_argument("--out", type=out_dir, default=Path("out/run"), help="output directory")
     p.set_defaults(func=_cmd_run)
 

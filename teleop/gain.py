@@ -134,6 +134,7 @@ class VisitationGain:
         increment: float = 0.0008,
         decay: float = 0.999,
         k_max: float = 1.0,
+        failure_cut: float = 0.0,
     ) -> None:
         """Creates an empty histogram (k = 0 everywhere: full supervision).
 
@@ -142,6 +143,10 @@ class VisitationGain:
             increment: Per-trial increment of a visited tile, ``>= 0``.
             decay: Per-trial decay factor in (0, 1].
             k_max: Cap on k, in [0, 1].
+            failure_cut: Beyond the paper: after a failed trial (``end_trial(success=False)``)
+                the tiles it visited lose this fraction of their weight instead of gaining
+                the increment, so autonomy is taken back where the actor fails. 0 (the
+                default) is the paper's rule.
 
         Raises:
             ConfigError: On a negative increment, decay outside (0, 1] or
@@ -157,6 +162,7 @@ class VisitationGain:
         self.increment = float(increment)
         self.decay = float(decay)
         self.k_max = _check_unit("k_max", k_max)
+        self.failure_cut = _check_unit("failure_cut", failure_cut)
         self.n_trials = 0
         self._weights = np.zeros(tiles.n_features)
         self._visited = np.zeros(tiles.n_features, dtype=bool)
@@ -185,11 +191,19 @@ class VisitationGain:
         """Marks the tiles active at s as visited in this trial."""
         self._visited[self.tiles.active(s)] = True
 
-    def end_trial(self) -> None:
-        """Decays every weight, then adds the increment to this trial's visited tiles."""
+    def end_trial(self, success: bool = True) -> None:
+        """Decays every weight, then adds the increment to this trial's visited tiles.
+
+        Args:
+            success: Whether the trial reached its goal; with ``failure_cut`` > 0 a
+                failed trial cuts its visited tiles' weights instead.
+        """
         # Decay first, so a tile visited in every trial converges to increment / (1 - decay).
         self._weights *= self.decay
-        self._weights[self._visited] += self.increment
+        if success or self.failure_cut == 0.0:
+            self._weights[self._visited] += self.increment
+        else:
+            self._weights[self._visited] *= 1.0 - self.failure_cut
         self._visited[:] = False
         self.n_trials += 1
 

@@ -210,6 +210,8 @@ def cli_run(args) -> int:
     learner_overrides = {
         name: getattr(args, name) for name in ("lam", "td_scale", "critic_init") if getattr(args, name, None) is not None
     }
+    if getattr(args, "failure_cut", None) is not None:
+        learner_overrides["histogram_failure_cut"] = args.failure_cut
     session_config = SessionConfig(slot=args.slot, k=k, seed=args.seed, **learner_overrides)
     cfg = RunConfig(
         session=session_config,

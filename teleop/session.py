@@ -95,6 +95,9 @@ class SessionConfig:
     """Visitation histogram: added once per trial to every tile visited in it."""
     histogram_decay: float = 0.999
     """Visitation histogram: per-trial decay of every tile (section 3.1)."""
+    histogram_failure_cut: float = 0.0
+    """Beyond the paper: a failed or timed-out trial cuts the histogram weights of the tiles
+    it visited by this fraction (autonomy is taken back where the actor fails); 0 = paper."""
 
     def __post_init__(self) -> None:
         if self.slot not in (*SLOTS, "random"):
@@ -247,6 +250,7 @@ class Session:
             self.learner.critic_tiles,
             increment=config.histogram_increment,
             decay=config.histogram_decay,
+            failure_cut=config.histogram_failure_cut,
         )
         self.supervisor = supervisor
         self.recorder = recorder
@@ -312,7 +316,10 @@ class Session:
         if outcome == "success":
             self.learning_curve.append((self.trial, result.time_s))
         if self._learning:
-            self.gain.end_trial()
+            if self.config.histogram_failure_cut > 0:
+                self.gain.end_trial(success=outcome not in (*FAILURES, "timeout"))
+            else:
+                self.gain.end_trial()
         if self.recorder is not None:
             self._record_trial_end(result)
         return result

@@ -177,3 +177,23 @@ def test_trial_schedule_switches_at_exactly_n() -> None:
 def test_trial_schedule_validation(args: tuple, match: str) -> None:
     with pytest.raises(ConfigError, match=match):
         TrialSchedule(*args)
+
+
+def test_failure_cut_takes_autonomy_back_where_trials_fail() -> None:
+    tiles = _ship_tiles()
+    paper = VisitationGain(tiles)
+    cut = VisitationGain(tiles, failure_cut=0.5)
+    s = np.array([3.0, -1.0])
+    for gain in (paper, cut):
+        for _ in range(20):
+            gain.observe(s)
+            gain.end_trial()
+    k0 = paper.k(s)
+    assert cut.k(s) == k0 > 0.3  # identical while trials succeed
+    for gain in (paper, cut):
+        gain.observe(s)
+        gain.end_trial(success=False)
+    assert paper.k(s) == pytest.approx(0.999 * k0 + 0.02)  # the paper counts a failed visit
+    assert cut.k(s) == pytest.approx(0.5 * 0.999 * k0)
+    with pytest.raises(ConfigError):
+        VisitationGain(tiles, failure_cut=1.5)
