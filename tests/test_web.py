@@ -174,12 +174,22 @@ def test_drag_steers_the_gripper_and_release_ends_supervision(make_app, open_vie
     app.on_when_released(op, "hold still")
     start = _gripper(app)
     goal = start + np.array([0.10, -0.08])
-    grab = _grab_point(app)
     assert not app.mouse.active
-    v.drag_start(grab)
     offsets = np.linspace(0, 1, 15)[1:, None] * np.array([goal[0] - start[0], 0.0, goal[1] - start[1]])
-    v.drag_path([grab + d for d in offsets])
-    wait_until(lambda: app.mouse.active, timeout=5)
+    for attempt in range(2):
+        # Software WebGL can lag the server by a frame or two under load: let the page
+        # draw the gizmo where the server put it, then press on its handle.
+        time.sleep(1.0)
+        grab = _grab_point(app)
+        v.drag_start(grab)
+        v.drag_path([grab + d for d in offsets])
+        try:
+            wait_until(lambda: app.mouse.active, timeout=8)
+            break
+        except AssertionError:
+            v.drag_end()
+            if attempt == 1:
+                raise
     target = app.mouse.target
     assert target is not None
     np.testing.assert_allclose(target, goal, atol=0.01)  # the gizmo maps to the x-z plane
