@@ -198,4 +198,9 @@ class RealTimeLoop:
                 deadline = t1  # re-anchor: never burst to catch up
             else:
                 self._stop.wait(deadline - t1)
+                overslept = clock() - deadline
+                if overslept > 0.5 * self.period:
+                    # The OS kept this thread asleep well past its deadline: re-anchor
+                    # here too, or the next steps would run back to back.
+                    deadline += overslept
             deadline += self.period
