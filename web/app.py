@@ -35,6 +35,7 @@ import viser
 from mjviser import ViserMujocoScene
 
 from teleop.errors import ConfigError, RecordingError, TeleopError
+from teleop.tasks.peg import SLOTS
 from web.runner import LoopStats, RealTimeLoop, request_priority
 
 __all__ = [
@@ -44,8 +45,6 @@ __all__ = [
 
 _log = logging.getLogger(__name__)
 
-SLOTS: tuple[str, ...] = ("upper", "middle", "lower")
-"""The board's slots, top to bottom."""
 
 _K_MODES = {"slider": "slider", "learned (visitation)": "auto"}
 _RELEASED = {"actor drives": "actor", "hold still": "hold"}
