@@ -357,7 +357,11 @@ def test_playback_in_a_real_browser(tmp_path: Path, open_viewer) -> None:
             p = page.evaluate(_PEG_JS, "/bodies/peg/group0")
             return None if p is None else np.array(p)
 
-        wait_until(lambda: shown() is not None and np.allclose(shown(), expected(0), atol=1e-5), timeout=20)
+        def shows(step: int) -> bool:
+            pose = shown()  # read once: the page may be between frames
+            return pose is not None and bool(np.allclose(pose, expected(step), atol=1e-5))
+
+        wait_until(lambda: shows(0), timeout=20)
         # Scrub with the timeline slider: End, then back into trial 1 with the peg in its slot.
         slider = page.get_by_role("slider").first
         slider.focus()
@@ -370,7 +374,7 @@ def test_playback_in_a_real_browser(tmp_path: Path, open_viewer) -> None:
         target = app.n - 1 - back
         wait_until(lambda: app.index == target, timeout=20)
         assert expected(target)[0] > expected(0)[0] + 0.05  # carried to the board: a distinct state
-        wait_until(lambda: np.allclose(shown(), expected(target), atol=1e-5), timeout=20)
+        wait_until(lambda: shows(target), timeout=20)
         wait_until(lambda: f"Step {target + 1} / {app.n}" in page.inner_text("body"), timeout=20)
         assert f"k = {app.rs.steps[target].k:.3f}" in page.inner_text("body")
         text = page.inner_text("body")
