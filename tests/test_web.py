@@ -296,8 +296,11 @@ def test_bad_input_from_a_browser_is_clamped_or_ignored(make_app, open_viewer) -
         )
     wait_until(lambda: app.rejected_inputs >= 3, timeout=5)  # NaN and the infinities
     # The far-away target is clamped to the workspace's corner.
-    wait_until(lambda: app.mouse.target is not None and np.allclose(app.mouse.target, [x1, z0]), timeout=5)
-    assert np.all(np.isfinite(app.mouse.target))
+    def clamped() -> bool:
+        target = app.mouse.target  # read once: a new trial clears it
+        return target is not None and bool(np.allclose(target, [x1, z0])) and bool(np.all(np.isfinite(target)))
+
+    wait_until(clamped, timeout=5)
     # k from the slider's wire message: NaN, out of range, not a number.
     k_uuid = app._panels[v.client_id].handles["k"]._impl.uuid
     app.on_k_mode(v.client_id, "slider")
