@@ -275,6 +275,7 @@ class Session:
         self._last_grip = 0.0
         self._last_supervisor_active = False
         self._zero3 = np.zeros(3)
+        self._obs = None
         self._begin_trial(self.task.slot)
 
     # -- trials ----------------------------------------------------------------
@@ -286,7 +287,7 @@ class Session:
 
     def _begin_trial(self, slot: str) -> None:
         self.trial += 1
-        self.task.reset(slot=slot)
+        self._obs = self.task.reset(slot=slot)
         self.learner.begin_trial()
         if self.supervisor is not None:
             self.supervisor.reset(slot)
@@ -341,7 +342,8 @@ class Session:
             return self._step_locked()
 
     def _step_locked(self) -> StepRecord:
-        obs = self.task.observe()
+        # The last step's (or reset's) observation is this state's: no second observe.
+        obs = self._obs if self._obs is not None else self.task.observe()
         s = obs.s
         a_actor = self.learner.act(s)
         a_super = self.supervisor.act(obs) if self.supervisor is not None else None
@@ -363,6 +365,7 @@ class Session:
             self.gain.observe(s)
         t = obs.time
         next_obs, r, outcome = self.task.step(a)
+        self._obs = next_obs
         terminal = outcome is not None
         if outcome in FAILURES:
             # As in the ship task: a failure is charged the rest of the time cap, so
@@ -454,6 +457,7 @@ class Session:
                 # reproducible (replay runs the same mj_forward); between trials they
                 # are fresh already and this is skipped, so the session is unchanged.
                 mujoco.mj_forward(self.sim.model, self.sim.data)
+                self._obs = None  # derived kinematics changed: observe afresh
             self.recorder = open_session_recording(self, p)
             self._rec_settings = self._recorded_settings()
             self._rec_learner = self.learner
