@@ -25,6 +25,7 @@ import logging
 import math
 import threading
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Literal, Protocol
@@ -36,7 +37,7 @@ from mjviser import ViserMujocoScene
 
 from teleop.errors import ConfigError, RecordingError, TeleopError
 from teleop.tasks.peg import SLOTS
-from web.runner import LoopStats, RealTimeLoop, request_priority
+from web.runner import LoopStats, RealTimeLoop, realtime_threads, request_priority, request_realtime
 
 __all__ = [
     "DEFAULT_RECORD_DIR", "SLOTS", "TeleopApp", "WebConfig", "bar_segments", "cli_main", "make_session", "serve",
@@ -69,8 +70,8 @@ class WebConfig:
     shadows: bool = True
     """Let the default lights cast shadows (costly in software WebGL)."""
     render_hz: float = 30.0
-    """Least scene updates per second sent to the browsers [Hz]; a frame also goes
-    out right after every control step."""
+    """Least overlay updates per second (target marker, gizmo) [Hz]; the arm is
+    drawn right after every control step, and only then."""
     bars_hz: float = 15.0
     """Predictor-bar updates per second [Hz]."""
     status_hz: float = 4.0
@@ -96,6 +97,13 @@ class WebConfig:
     of control periods overran without it, under 1 % with it (``teleop bench web``).
     The thread sleeps most of each period, and Linux caps real-time threads at
     95 % of a core, so a runaway step cannot freeze the machine."""
+    server_priority: int = 5
+    """SCHED_RR priority (1..99, below ``realtime_priority``) for the server's other
+    threads (viser's event loop and pool, the render thread), 0 for none. They share
+    the GIL with the control thread: one preempted by a browser while holding it
+    stalls the control step (see ``web.runner.realtime_threads``). Measured with
+    four browsers on two cores: GIL waits of the control thread of up to 370 ms
+    without it, under 30 ms with it. Together they use about a tenth of a core."""
 
     def __post_init__(self) -> None:
         if not (0 <= self.port <= 65535):
@@ -108,6 +116,13 @@ class WebConfig:
                 raise ConfigError(f"{name} must be in [0.1, 240] Hz, got {value!r}")
         if not 0 <= self.realtime_priority <= 99:
             raise ConfigError(f"realtime_priority must be in 0..99, got {self.realtime_priority}")
+        if not 0 <= self.server_priority <= 99:
+            raise ConfigError(f"server_priority must be in 0..99, got {self.server_priority}")
+        if self.server_priority and self.realtime_priority and self.server_priority >= self.realtime_priority:
+            raise ConfigError(
+                f"server_priority ({self.server_priority}) must be below realtime_priority "
+                f"({self.realtime_priority}), so the control step goes first"
+            )
 
 
 class _SessionLike(Protocol):
@@ -317,7 +332,7 @@ class TeleopApp:
         self.rejected_inputs = 0
         """Bad values from browsers that were ignored (NaN, inf, wrong type)."""
         self.render_times: list[float] = []
-        """Durations of the last scene updates [s] (bounded), for the benchmark."""
+        """Durations of the last frames that drew the arm [s] (bounded), for the benchmark."""
 
         model = session.sim.model
         self._grip_site = _find_named(model, mujoco.mjtObj.mjOBJ_SITE, ("grip",))
@@ -330,7 +345,12 @@ class TeleopApp:
 
         # Before any server thread exists, so that all of them inherit it.
         self.priority_raised = request_priority(config.nice) if config.nice is not None else False
-        self.server = viser.ViserServer(host=config.host, port=config.port, verbose=config.verbose)
+        # viser's event loop thread starts here and inherits the real-time class
+        # (as do the pool threads it starts later); this thread is put back after.
+        with realtime_threads(config.server_priority) if config.server_priority else nullcontext(False) as rt:
+            self.server = viser.ViserServer(host=config.host, port=config.port, verbose=config.verbose)
+        self.server_realtime = bool(rt)
+        """True if viser's threads run in the real-time class (``WebConfig.server_priority``)."""
         self.server.gui.configure_theme(control_width="medium", show_share_button=False, brand_color=(40, 90, 170))
         self.server.gui.main_panel.dock_right()
         self.server.gui.set_panel_label("teleop")
@@ -908,16 +928,22 @@ class TeleopApp:
             return np.asarray(self.session.sim.gripper_xz(), dtype=float).copy()
 
     def _render_loop(self) -> None:
-        """Draw right after every control step, and at least ``render_hz`` times a second.
+        """Draw the arm right after every control step; overlays at least ``render_hz``.
 
-        The state only changes inside a step, so drawing on the step's event
-        sends each new pose at once instead of up to one render period later;
-        the timer keeps the page fresh when no step comes (a stopped loop).
+        The arm's state only changes inside a step, so drawing on the step's
+        event sends each new pose at once instead of up to one render period
+        later, and a wake-up without a new step redraws only what a person's
+        input can change between steps (the target marker, the gizmo) and the
+        panels when they are due: drawing the unchanged arm again costs CPU
+        (and the GIL the control thread needs) for nothing.
         """
+        if self.config.server_priority:
+            request_realtime(self.config.server_priority)  # it shares the GIL with the control step
         period = 1.0 / self.config.render_hz
         bars_period = 1.0 / self.config.bars_hz
         status_period = 1.0 / self.config.status_hz
         last_bars = last_status = -np.inf
+        last_step = -1
         stepped = self.loop.stepped
         while not self._stop.is_set():
             stepped.wait(period)
@@ -925,36 +951,41 @@ class TeleopApp:
             if self._stop.is_set():
                 break
             now = time.perf_counter()
+            step = self.loop.steps
+            do_scene = step != last_step
             do_bars = now - last_bars >= bars_period * 0.9
             do_status = now - last_status >= status_period * 0.9
             try:
-                self._render_frame(do_bars, do_status)
+                self._render_frame(do_bars, do_status, do_scene=do_scene)
             except Exception:  # keep drawing; a broken frame must not freeze the page
                 _log.exception("render frame failed")
+            last_step = step
             if do_bars:
                 last_bars = now
             if do_status:
                 last_status = now
 
-    def _render_frame(self, do_bars: bool, do_status: bool) -> None:
+    def _render_frame(self, do_bars: bool, do_status: bool, *, do_scene: bool = True) -> None:
         t0 = time.perf_counter()
         s = self.session
         with s.lock:  # copy only; drawing happens outside the lock
-            data = s.sim.data
-            xpos = data.xpos.copy()
-            xmat = data.xmat.copy()
-            mocap_pos = data.mocap_pos.copy()
-            mocap_quat = data.mocap_quat.copy()
+            if do_scene:
+                data = s.sim.data
+                xpos = data.xpos.copy()
+                xmat = data.xmat.copy()
+                mocap_pos = data.mocap_pos.copy()
+                mocap_quat = data.mocap_quat.copy()
             gripper = np.asarray(s.sim.gripper_xz(), dtype=float).copy()
             step = self.loop.steps
             bars = np.asarray(s.predict(), dtype=float) if do_bars else None
         active = bool(self.mouse.active)
         target = self.mouse.target
         with self.server.atomic():
-            self.scene.update_from_arrays(
-                xpos[None], xmat.reshape(1, -1, 3, 3), mocap_pos[None], mocap_quat[None]
-            )
-            self.clock_probe.position = (float(step), 0.0, 0.0)
+            if do_scene:
+                self.scene.update_from_arrays(
+                    xpos[None], xmat.reshape(1, -1, 3, 3), mocap_pos[None], mocap_quat[None]
+                )
+                self.clock_probe.position = (float(step), 0.0, 0.0)
             if bars is not None:
                 self.bars.points = bar_segments(bars, self.config.bar_half_length, self.plane_y - _FRONT)
             if active and target is not None:
@@ -965,9 +996,10 @@ class TeleopApp:
             self._update_status(active)
             if self.session.recording != self._shown_recording:  # e.g. stopped by a failed write
                 self._sync_recording()
-        self.render_times.append(time.perf_counter() - t0)
-        if len(self.render_times) > 2000:
-            del self.render_times[:1000]
+        if do_scene:
+            self.render_times.append(time.perf_counter() - t0)
+            if len(self.render_times) > 2000:
+                del self.render_times[:1000]
 
     def _update_gizmos(self, gripper: np.ndarray) -> None:
         now = time.monotonic()
@@ -1021,7 +1053,8 @@ class TeleopApp:
             + (f" · slider {k_slider:.2f}" if mode == "slider" else ""),
             f"Supervisor: {sup}" + (f" · share {100 * share:.0f} %" if share is not None else ""),
             "Last outcomes: " + (", ".join(str(o) for o in list(outcomes)[-5:]) or "—"),
-            f"Overruns: {loop.overruns} of {loop.steps} steps ({100 * loop.overrun_fraction:.1f} %)",
+            f"Real time: {100 * loop.overrun_fraction:.1f} % of control periods late or missed"
+            f" ({loop.overruns} late of {loop.steps} steps)",
         ]
         if loop.error:
             lines.append(f"**Control loop stopped:** {loop.error}")
@@ -1133,8 +1166,8 @@ def serve(
             except TeleopError as exc:
                 out(f"teleop: the recording failed: {exc}")
             out(
-                f"teleop: stopped after {st.steps} control steps, {st.overruns} overruns "
-                f"({100 * st.overrun_fraction:.2f} %)"
+                f"teleop: stopped after {st.steps} control steps; {st.overruns} finished late, "
+                f"{100 * st.overrun_fraction:.2f} % of control periods were late or missed"
             )
         finally:
             _restore_signals(previous)

@@ -2,25 +2,33 @@
 
 The browser app runs the session's control step (``Session.step``, Figure 2) in
 this loop's own thread, so GUI callbacks never step the simulation and a slow
-browser never slows the arm. A step that finishes after its period's deadline
-is an *overrun*; the loop then re-anchors its schedule to now instead of
-bursting to catch up (a person steering the arm wants the present, not a
-fast-forward of the past).
+browser never slows the arm.
+
+Step ``i`` is *due* at the start of its period and must finish by the period's
+end, its *deadline*. A step that finishes later is an *overrun*; a period in
+which no step even starts (the thread was kept from running for longer than a
+period) counts as missed too, so :attr:`LoopStats.overrun_fraction` is the share
+of control periods of wall-clock time that lacked an on-time step. After a late
+step, or a wake-up more than half a period late, the loop re-anchors its
+schedule to now instead of bursting to catch up (a person steering the arm
+wants the present, not a fast-forward of the past).
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import os
 import threading
 import time
 from collections import deque
+from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Iterator
 
 from teleop.errors import ConfigError
 
-__all__ = ["LoopStats", "RealTimeLoop", "request_priority"]
+__all__ = ["LoopStats", "RealTimeLoop", "StepTiming", "realtime_threads", "request_priority", "request_realtime"]
 
 _log = logging.getLogger(__name__)
 
@@ -55,6 +63,123 @@ def request_priority(nice: int) -> bool:
         return False
 
 
+def request_realtime(priority: int) -> bool:
+    """Run the calling thread in the round-robin real-time class at ``priority``.
+
+    A real-time thread runs whenever it is ready, ahead of every ordinary
+    program (browsers included); Linux keeps 5 % of each CPU for ordinary
+    programs (``sched_rt_runtime_us``), so a runaway thread cannot freeze the
+    machine. Needs privileges (CAP_SYS_NICE); without them nothing changes and
+    the refusal is logged.
+
+    Args:
+        priority: 1 (lowest) .. 99.
+
+    Returns:
+        True if the calling thread now runs at ``priority``.
+    """
+    if not 1 <= priority <= 99:
+        raise ConfigError(f"real-time priority must be in 1..99, got {priority}")
+    try:  # pid 0: the calling thread only
+        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(priority))
+        return True
+    except (OSError, AttributeError) as exc:
+        _log.info("no real-time scheduling at priority %d for thread %r (%s)",
+                  priority, threading.current_thread().name, exc)
+        return False
+
+
+@contextmanager
+def realtime_threads(priority: int) -> Iterator[bool]:
+    """Threads started inside this block run at real-time ``priority``; the caller is put back after.
+
+    Linux threads inherit their creator's scheduling class, so a server whose
+    threads are started in here (viser's event loop, and the pool threads that
+    loop starts later) all run real-time, while the calling thread returns to
+    what it was (a test runner or a browser launched from it must not inherit).
+
+    Why the server's threads at all, and not just the control thread: every
+    thread of the process shares one GIL. An ordinary thread that holds the GIL
+    and is then preempted by a busy program (a software-rendering browser) keeps
+    the real-time control thread waiting for the GIL until the OS runs it again:
+    measured, waits of 100-400 ms with four browsers on two cores (``teleop
+    bench web``), a priority inversion that the control thread's own priority
+    cannot fix. Give them a priority below the control thread's.
+
+    Yields:
+        True if the calling thread (and so the threads it starts) runs real-time.
+    """
+    try:
+        old_policy = os.sched_getscheduler(0)
+        old_param = os.sched_getparam(0)
+    except (OSError, AttributeError):
+        yield False
+        return
+    ok = request_realtime(priority)
+    try:
+        yield ok
+    finally:
+        if ok:
+            try:
+                os.sched_setscheduler(0, old_policy, old_param)
+            except OSError as exc:  # cannot happen as root; say so if it does
+                _log.warning("could not put the calling thread back to its scheduling class (%s)", exc)
+
+
+class _RunQueueClock:
+    """The calling thread's time spent runnable but not running, from Linux's schedstat [s].
+
+    It tells the OS's share of a late wake-up (the thread was ready, another
+    one had the CPU) from the share spent blocked on a lock such as the GIL
+    (not runnable, so not counted here). NaN where the file does not exist.
+    """
+
+    def __init__(self) -> None:
+        self._fd: int | None = None
+        try:
+            self._fd = os.open(f"/proc/self/task/{threading.get_native_id()}/schedstat", os.O_RDONLY)
+        except (OSError, AttributeError):
+            self._fd = None
+
+    def __call__(self) -> float:
+        if self._fd is None:
+            return math.nan
+        try:
+            return int(os.pread(self._fd, 128, 0).split()[1]) * 1e-9
+        except (OSError, ValueError, IndexError):
+            return math.nan
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
+@dataclass(frozen=True)
+class StepTiming:
+    """Where the time of one control step went (kept only with ``trace=True``).
+
+    All times are on the loop's clock [s]. ``start - due`` is the wake-up's
+    lateness: ``queued`` of it the OS kept the thread waiting for a CPU; the rest
+    it was blocked, in practice on the GIL held by another thread (or the timer
+    fired late). Inside the step, ``end - start - cpu - queued_in_step`` is again
+    time blocked (the GIL, or ``session.lock``).
+    """
+
+    due: float
+    """When the step was planned to start [s]."""
+    start: float
+    """When it started [s]."""
+    end: float
+    """When it finished [s]."""
+    cpu: float
+    """The control thread's CPU time inside the step [s]."""
+    queued: float
+    """Time runnable but not running between the sleep and ``start`` [s] (NaN: unknown)."""
+    queued_in_step: float
+    """Time runnable but not running inside the step [s] (NaN: unknown)."""
+
+
 @dataclass(frozen=True)
 class LoopStats:
     """What the loop has done so far."""
@@ -65,19 +190,31 @@ class LoopStats:
     """Steps that finished after their period's deadline."""
     elapsed: float
     """Wall-clock time since the loop started [s]."""
+    period: float
+    """Control period [s]."""
     mean_step_time: float
     """Mean time spent inside one control step [s]."""
     max_step_time: float
     """Longest single control step [s]."""
     max_lateness: float
-    """Worst finish time past a period's deadline [s] (0 when never late)."""
+    """Worst finish time past a step's deadline [s] (0 when never late)."""
     error: str | None
     """The exception that stopped the loop, if any (one line)."""
 
     @property
+    def periods(self) -> float:
+        """Control periods of wall-clock time since the start."""
+        return self.elapsed / self.period
+
+    @property
+    def missed_periods(self) -> float:
+        """Periods that lacked an on-time step: overruns plus periods with no step at all."""
+        return max(0.0, self.periods - (self.steps - self.overruns)) if self.steps else 0.0
+
+    @property
     def overrun_fraction(self) -> float:
-        """Overruns per control step, in [0, 1]."""
-        return self.overruns / self.steps if self.steps else 0.0
+        """Share of control periods without an on-time step, in [0, 1]."""
+        return min(1.0, self.missed_periods / self.periods) if self.steps and self.periods > 0 else 0.0
 
 
 class RealTimeLoop:
@@ -89,6 +226,13 @@ class RealTimeLoop:
         clock: Monotonic clock [s]; injectable for tests.
         history: How many (step index, wall time) pairs to keep for latency
             measurements.
+        early: The loop's sleep ends this long before a step is due and the thread
+            spins, holding the GIL, for the rest [s]. Waking from a sleep means
+            taking the GIL back, which waits while another thread holds it (up to
+            ``sys.getswitchinterval()`` and more); waking early takes that wait
+            before the step is due instead of after. Costs up to ``early`` of CPU
+            per period. 0 sleeps the whole way.
+        trace: Keep a :class:`StepTiming` per step in :attr:`timings`.
     """
 
     def __init__(
@@ -98,11 +242,16 @@ class RealTimeLoop:
         *,
         clock: Callable[[], float] = time.perf_counter,
         history: int = 20000,
+        early: float = 0.0,
+        trace: bool = False,
     ) -> None:
         if not (period > 0 and period < 10):
             raise ConfigError(f"control period must be in (0, 10) s, got {period!r}")
+        if not (0.0 <= early < period):
+            raise ConfigError(f"early must be in [0, period={period}) s, got {early!r}")
         self._step = step
         self.period = float(period)
+        self.early = float(early)
         self._clock = clock
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -116,10 +265,10 @@ class RealTimeLoop:
         self._error: str | None = None
         self.realtime_priority = 0
         """If > 0, the loop thread asks for SCHED_RR at this priority (needs privileges)."""
-        self.paused = False
-        """While True the loop keeps time but does not step (nothing is counted)."""
         self.step_times: deque[tuple[int, float]] = deque(maxlen=history)
         """(step index, ``time.time()`` when that step finished) for latency probes."""
+        self.timings: deque[StepTiming] | None = deque(maxlen=history) if trace else None
+        """Per-step timings when built with ``trace=True``, else None."""
         self.stepped = threading.Event()
         """Set after every step, so a renderer can send the new state at once."""
 
@@ -156,27 +305,43 @@ class RealTimeLoop:
                 steps=n,
                 overruns=self._overruns,
                 elapsed=elapsed,
+                period=self.period,
                 mean_step_time=self._busy / n if n else 0.0,
                 max_step_time=self._max_busy,
                 max_lateness=self._max_late,
                 error=self._error,
             )
 
+    def _sleep_until(self, due: float) -> None:
+        """Sleep until ``due`` on the loop clock (or until stopped)."""
+        clock = self._clock
+        wait = due - self.early - clock()
+        if wait > 0:
+            self._stop.wait(wait)
+        # The last stretch busy: this thread keeps the GIL (other threads get it
+        # back only after sys.getswitchinterval()), so the step starts at ``due``.
+        while clock() < due:
+            pass
+
     def _run(self) -> None:
         if self.realtime_priority:
-            try:  # round-robin real-time class for this thread only (pid 0 = the caller)
-                os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(self.realtime_priority))
-            except (OSError, AttributeError) as exc:
-                _log.info("no real-time scheduling for the control thread (%s)", exc)
+            request_realtime(self.realtime_priority)
+        queued = _RunQueueClock() if self.timings is not None else None
+        try:
+            self._loop(queued)
+        finally:
+            if queued is not None:
+                queued.close()
+
+    def _loop(self, queued: _RunQueueClock | None) -> None:
         clock = self._clock
-        self._t_start = clock()
-        deadline = self._t_start + self.period
+        period = self.period
+        self._t_start = due = clock()
+        q0 = queued() if queued is not None else math.nan
         while not self._stop.is_set():
-            if self.paused:
-                self._stop.wait(self.period)
-                deadline = clock() + self.period
-                continue
             t0 = clock()
+            q1 = queued() if queued is not None else math.nan
+            c0 = time.thread_time() if queued is not None else 0.0
             try:
                 self._step()
             except Exception as exc:  # a bug in the step: stop, keep the message for the UI
@@ -185,22 +350,25 @@ class RealTimeLoop:
                     self._error = f"{type(exc).__name__}: {exc}"
                 return
             t1 = clock()
+            deadline = due + period  # fixed when the step was planned: no re-anchoring moves it
             with self._lock:
                 self._steps += 1
                 self._busy += t1 - t0
                 self._max_busy = max(self._max_busy, t1 - t0)
                 if t1 > deadline:
                     self._overruns += 1
-                    self._max_late = max(self._max_late, t1 - deadline)
+                self._max_late = max(self._max_late, t1 - deadline)
+            if self.timings is not None and queued is not None:
+                q2 = queued()
+                self.timings.append(StepTiming(due, t0, t1, time.thread_time() - c0, q1 - q0, q2 - q1))
             self.step_times.append((self._steps, time.time()))
             self.stepped.set()
-            if t1 > deadline:
-                deadline = t1  # re-anchor: never burst to catch up
-            else:
-                self._stop.wait(deadline - t1)
-                overslept = clock() - deadline
-                if overslept > 0.5 * self.period:
-                    # The OS kept this thread asleep well past its deadline: re-anchor
-                    # here too, or the next steps would run back to back.
-                    deadline += overslept
-            deadline += self.period
+            # The next step: at the deadline; right away after a late step (one step,
+            # never a burst); and a period after this one started if the OS woke
+            # this thread more than half a period late, or the next two would run
+            # back to back.
+            woke_late = t0 - (deadline - period) > 0.5 * period
+            due = max(deadline, t1, t0 + period if woke_late else deadline)
+            if queued is not None:
+                q0 = queued()
+            self._sleep_until(due)
