@@ -26,15 +26,27 @@ import math
 import os
 import subprocess
 import sys
+import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
-from web.browser import launch
+from web.browser import OFFLINE_ARGS, launch
 
-__all__ = ["LatencyResult", "LoadResult", "bench_web", "measure_latency", "measure_load"]
+__all__ = ["BROWSER_NICE", "LATENCY_VIEWPORT", "LOAD_VIEWPORT", "LatencyResult", "LoadResult", "LoadRun",
+           "bench_web", "measure_latency", "measure_load"]
+
+_OFFLINE_FLAGS = OFFLINE_ARGS
+BROWSER_NICE = 10
+"""Nice value of the browsers in the real-time measurement: in real use they run on
+other machines, here they share the server's two cores."""
+LATENCY_VIEWPORT = (640, 480)
+"""Browser viewport of the latency measurement [px]."""
+LOAD_VIEWPORT = (640, 480)
+"""Browser viewport of the real-time measurement [px]."""
 
 _READY_JS = (
     "() => document.body && !document.body.innerText.includes('Connecting...')"
@@ -55,22 +67,6 @@ class LatencyResult:
     message_to_inbox: np.ndarray
     """A gizmo message sent by page script -> target in the inbox (no pointer, no
     gizmo: the websocket and server part of mouse -> inbox)."""
-
-
-@dataclass(frozen=True)
-class LoadResult:
-    """Server-side numbers of one phase of the real-time measurement."""
-
-    seconds: float
-    """Wall time of the phase [s]."""
-    steps: int
-    """Control steps in the phase."""
-    overruns: int
-    """Control steps that missed their deadline in the phase."""
-    cpu: float
-    """Server process CPU time / wall time (1.0 = one core busy)."""
-    mean_step_time: float
-    """Mean time inside one control step over the phase [s]."""
 
 
 def _pct(x: np.ndarray, q: float) -> float:
@@ -255,35 +251,183 @@ def _clock_offset(page: Any) -> float:
     return best[1]
 
 
-def _child(factory: str, nice: int | None = -10) -> None:
-    """Server side of :func:`measure_load`: prints the port, then one JSON line per ``mark``."""
-    from web.app import TeleopApp, WebConfig
+def _child(spec: str) -> None:
+    """Server side of :func:`measure_load`: prints the port, then one JSON line per ``mark``.
 
-    session, mouse = _factory(factory)()
-    app = TeleopApp(session, mouse, WebConfig(port=0, env_map=False, shadows=False, nice=nice))
-    app.start()
-    print(json.dumps({"port": app.port}), flush=True)
+    ``spec`` is JSON: ``factory`` (``module:function``), ``config`` (``WebConfig``
+    fields), ``early`` (``RealTimeLoop.early`` [s]) and ``empty``: true runs only
+    an empty step in the same kind of real-time loop, no app (the machine's floor).
+    """
+    from collections import deque
+
+    from web.app import TeleopApp, WebConfig
+    from web.runner import RealTimeLoop
+
+    opts = json.loads(spec)
+    cfg = WebConfig(**{"port": 0, "env_map": False, "shadows": False, **opts.get("config", {})})
+    app = None
+    if opts.get("empty"):
+        loop = RealTimeLoop(lambda: None, 0.05)
+        loop.realtime_priority = cfg.realtime_priority
+    else:
+        session, mouse = _factory(opts["factory"])()
+        app = TeleopApp(session, mouse, cfg)
+        loop = app.loop
+    loop.early = float(opts.get("early", 0.0))
+    loop.timings = deque(maxlen=100_000)  # set before start: the loop thread keeps them
+    if app is not None:
+        app.start()
+        port = app.port
+    else:
+        loop.start()
+        port = 0
+    print(json.dumps({"port": port}), flush=True)
     for line in sys.stdin:
         if line.strip() == "mark":
-            st = app.stats()
+            st = loop.stats()
             t = os.times()
-            print(
-                json.dumps(
-                    {
-                        "wall": time.monotonic(),
-                        "cpu": t.user + t.system,
-                        "steps": st.steps,
-                        "overruns": st.overruns,
-                        "busy": st.mean_step_time * st.steps,
-                        "error": st.error,
-                        "max_lateness": st.max_lateness,
-                    }
-                ),
-                flush=True,
-            )
+            timings = list(loop.timings)
+            loop.timings.clear()
+            print(json.dumps({"wall": time.monotonic(), "cpu": t.user + t.system, "steps": st.steps,
+                              "overruns": st.overruns, "periods": st.periods,
+                              "busy": st.mean_step_time * st.steps, "error": st.error,
+                              "timings": _breakdown(timings, loop.period)}), flush=True)
         elif line.strip() == "stop":
             break
-    app.stop()
+    if app is not None:
+        app.stop()
+    else:
+        loop.stop()
+
+
+def _breakdown(timings: list[Any], period: float) -> dict[str, float]:
+    """Where lateness came from, over some :class:`web.runner.StepTiming` records [s]."""
+    if not timings:
+        return {}
+    a = np.array([[t.due, t.start, t.end, t.cpu, t.queued, t.queued_in_step] for t in timings])
+    wake = a[:, 1] - a[:, 0]
+    late = a[:, 2] > a[:, 0] + period
+    queued = np.nan_to_num(a[:, 4])
+    out = {"wake_p50": float(np.percentile(wake, 50)), "wake_p99": float(np.percentile(wake, 99)),
+           "wake_max": float(wake.max()), "late": int(late.sum())}
+    if late.any():
+        step = a[:, 2] - a[:, 1]
+        queued_in = np.nan_to_num(a[:, 5])
+        out.update(late_queued=float(queued[late].mean()), late_blocked=float((wake - queued)[late].mean()),
+                   late_step=float(step[late].mean()), late_step_cpu=float(a[late, 3].mean()),
+                   late_step_queued=float(queued_in[late].mean()))
+    return out
+
+
+@dataclass(frozen=True)
+class LoadResult:
+    """Server-side numbers of one phase of the real-time measurement."""
+
+    seconds: float
+    """Wall time of the phase [s]."""
+    steps: int
+    """Control steps in the phase."""
+    overruns: int
+    """Control steps that finished after their deadline in the phase."""
+    periods: float
+    """Control periods of wall time in the phase."""
+    cpu: float
+    """Server process CPU time / wall time (1.0 = one core busy)."""
+    mean_step_time: float
+    """Mean time inside one control step over the phase [s]."""
+    timings: dict[str, float]
+    """Lateness breakdown [s]: wake-up lateness ``wake_p50/p99/max``; over late
+    steps, the mean time the OS kept the thread waiting for a CPU (``late_queued``),
+    blocked before the step, on the GIL or a late timer (``late_blocked``), and
+    inside the step (``late_step``)."""
+
+    @property
+    def missed(self) -> float:
+        """Control periods without an on-time step (late steps and periods with none)."""
+        return max(0.0, self.periods - (self.steps - self.overruns))
+
+    @property
+    def overrun_fraction(self) -> float:
+        """Share of control periods without an on-time step."""
+        return self.missed / self.periods if self.periods > 0 else 0.0
+
+
+@dataclass(frozen=True)
+class LoadRun:
+    """The phases of one :func:`measure_load` run."""
+
+    baseline: LoadResult
+    """The app with no browser."""
+    loaded: LoadResult
+    """The app with a dragging operator and the watchers."""
+    floor: LoadResult
+    """An empty step in the same kind of real-time loop, in its own process, during the loaded phase."""
+
+
+class _Child:
+    """One server process of :func:`measure_load`, driven over stdin/stdout."""
+
+    def __init__(self, spec: dict[str, Any]) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", f"from web.bench_web import _child; _child({json.dumps(spec)!r})"],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1,
+        )
+        self.port = int(self._read()["port"])
+
+    def _read(self) -> dict[str, Any]:
+        assert self.proc.stdout is not None
+        while True:
+            line = self.proc.stdout.readline()
+            if not line:
+                raise RuntimeError("bench web: a server process ended early")
+            if line.strip().startswith("{"):
+                return json.loads(line)
+
+    def mark(self) -> dict[str, Any]:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write("mark\n")
+        self.proc.stdin.flush()
+        return self._read()
+
+    def close(self) -> None:
+        try:
+            assert self.proc.stdin is not None
+            self.proc.stdin.write("stop\n")
+            self.proc.stdin.flush()
+            self.proc.wait(10)
+        except Exception:
+            self.proc.kill()
+
+
+def _phase(x: dict[str, Any], y: dict[str, Any]) -> LoadResult:
+    steps = y["steps"] - x["steps"]
+    return LoadResult(
+        seconds=y["wall"] - x["wall"],
+        steps=steps,
+        overruns=y["overruns"] - x["overruns"],
+        periods=y["periods"] - x["periods"],
+        cpu=(y["cpu"] - x["cpu"]) / (y["wall"] - x["wall"]),
+        mean_step_time=(y["busy"] - x["busy"]) / steps if steps else float("nan"),
+        timings=y["timings"],
+    )
+
+
+@contextmanager
+def _nice(n: int | None) -> Iterator[None]:
+    """Run the calling thread, and the processes it starts, at nice ``n`` (None: unchanged)."""
+    if n is None:
+        yield
+        return
+    tid = threading.get_native_id()
+    old = os.getpriority(os.PRIO_PROCESS, tid)
+    os.setpriority(os.PRIO_PROCESS, tid, n)
+    try:
+        yield
+    finally:
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, old)
+        except OSError:  # lowering it back needs privileges
+            pass
 
 
 def measure_load(
@@ -292,86 +436,57 @@ def measure_load(
     watchers: int = 3,
     baseline_seconds: float = 10.0,
     factory: str = "web.app:make_session",
-    server_nice: int | None = -10,
-) -> tuple[LoadResult, LoadResult, float]:
+    config: dict[str, Any] | None = None,
+    early: float = 0.0,
+    browser_nice: int | None = BROWSER_NICE,
+    viewport: tuple[int, int] = LOAD_VIEWPORT,
+) -> LoadRun:
     """Real-time behaviour with no browser, then one dragging operator plus ``watchers``.
+
+    The server runs in a child process (its CPU time is its own); so does an
+    empty step in the same kind of real-time loop, which measures what the
+    machine alone costs (late timers, other programs) during the same seconds.
 
     Args:
         seconds: Length of the loaded phase [s].
         watchers: Browsers that watch besides the operator.
         baseline_seconds: Length of the phase without browsers [s].
         factory: ``module:function`` returning ``(session, mouse)``.
-        server_nice: The server's ``WebConfig.nice`` (None: leave the priority alone).
-
-    Returns:
-        ``(baseline, loaded, max_lateness)``: the two phases and the worst
-        lateness of a control step seen over the whole run [s].
+        config: ``WebConfig`` fields for the server (port, environment map and
+            shadows are set here).
+        early: ``RealTimeLoop.early`` of the server's control loop [s].
+        browser_nice: Nice value of the browsers (None: as this process). In real
+            use they run on other machines; here they share its CPUs with the server.
+        viewport: Browser viewport (width, height) [px].
     """
     from playwright.sync_api import sync_playwright
 
-    proc = subprocess.Popen(
-        [sys.executable, "-c", f"from web.bench_web import _child; _child({factory!r}, {server_nice!r})"],
-        stdin=subprocess.PIPE,
-        stdout=subprocess.PIPE,
-        text=True,
-        bufsize=1,
-    )
-    assert proc.stdin is not None and proc.stdout is not None
-
-    def read_json() -> dict[str, Any]:
-        while True:
-            line = proc.stdout.readline()  # type: ignore[union-attr]
-            if not line:
-                raise RuntimeError("bench web: the server process ended early")
-            line = line.strip()
-            if line.startswith("{"):
-                return json.loads(line)
-
-    def mark() -> dict[str, Any]:
-        proc.stdin.write("mark\n")  # type: ignore[union-attr]
-        proc.stdin.flush()  # type: ignore[union-attr]
-        return read_json()
-
+    server = _Child({"factory": factory, "config": config or {}, "early": early})
+    floor = _Child({"empty": True, "config": config or {}})
     try:
-        port = int(read_json()["port"])
-        a = mark()
+        a = server.mark()
         time.sleep(baseline_seconds)
-        b = mark()
-        with sync_playwright() as pw:
+        b = server.mark()
+        with _nice(browser_nice), sync_playwright() as pw:
             browser = launch(pw)
-            op = _open(browser, port)
+            op = _open(browser, server.port, viewport)
             time.sleep(1.0)
-            others = [_open(browser, port) for _ in range(watchers)]
+            others = [_open(browser, server.port, viewport) for _ in range(watchers)]
             time.sleep(1.0)
             uv = _press_gizmo(op)
-            c0 = mark()
+            c0, f0 = server.mark(), floor.mark()
             t_end = time.monotonic() + seconds
             while time.monotonic() < t_end:  # the operator keeps dragging the whole phase
                 _circle_step(op, uv)
-            c = mark()
+            c, f = server.mark(), floor.mark()
             op.mouse.up()
             for p in [op, *others]:
                 p.context.close()
             browser.close()
     finally:
-        try:
-            proc.stdin.write("stop\n")
-            proc.stdin.flush()
-            proc.wait(10)
-        except Exception:
-            proc.kill()
-
-    def phase(x: dict[str, Any], y: dict[str, Any]) -> LoadResult:
-        steps = y["steps"] - x["steps"]
-        return LoadResult(
-            seconds=y["wall"] - x["wall"],
-            steps=steps,
-            overruns=y["overruns"] - x["overruns"],
-            cpu=(y["cpu"] - x["cpu"]) / (y["wall"] - x["wall"]),
-            mean_step_time=(y["busy"] - x["busy"]) / steps if steps else float("nan"),
-        )
-
-    return phase(a, b), phase(c0, c), float(c["max_lateness"])
+        server.close()
+        floor.close()
+    return LoadRun(baseline=_phase(a, b), loaded=_phase(c0, c), floor=_phase(f0, f))
 
 
 def _press_gizmo(page: Any, gizmo_scale: float = 0.12) -> list[float]:
@@ -407,45 +522,52 @@ def _circle_step(page: Any, uv: list[float]) -> None:
 
 def bench_web(n_moves: int = 120, seconds: float = 60.0, factory: str = "web.app:make_session") -> int:
     """Run both measurements and print them; returns the exit status (0)."""
+    from web.app import WebConfig
+
     print("teleop bench web: latency (real chromium, loopback, one operator) ...", flush=True)
+    print(f"  configuration: {_describe_browser(LATENCY_VIEWPORT, nice=None)}", flush=True)
     lat = measure_latency(n_moves, factory=factory)
     ms = lambda x, q: 1000 * _pct(x, q)  # noqa: E731
-    print(f"  mouse move -> inbox target     n={len(lat.mouse_to_inbox):4d}  p50 {ms(lat.mouse_to_inbox, 50):6.1f} ms  p95 {ms(lat.mouse_to_inbox, 95):6.1f} ms")
-    print(f"  mouse move -> control step     n={len(lat.mouse_to_step):4d}  p50 {ms(lat.mouse_to_step, 50):6.1f} ms  p95 {ms(lat.mouse_to_step, 95):6.1f} ms")
-    print(f"  page message -> inbox target   n={len(lat.message_to_inbox):4d}  p50 {ms(lat.message_to_inbox, 50):6.1f} ms  p95 {ms(lat.message_to_inbox, 95):6.1f} ms")
-    print(f"  control step -> page scene     n={len(lat.step_to_scene):4d}  p50 {ms(lat.step_to_scene, 50):6.1f} ms  p95 {ms(lat.step_to_scene, 95):6.1f} ms")
+    for label, x in (("mouse move -> inbox target", lat.mouse_to_inbox),
+                     ("mouse move -> control step", lat.mouse_to_step),
+                     ("page message -> inbox target", lat.message_to_inbox),
+                     ("control step -> page scene", lat.step_to_scene)):
+        print(f"  {label:30s} n={len(x):4d}  p50 {ms(x, 50):6.1f} ms  p95 {ms(x, 95):6.1f} ms")
     e2e = _pct(lat.mouse_to_step, 95) + _pct(lat.step_to_scene, 95)
     print(f"  end to end (p95 + p95, move -> step -> pose on the page): {1000 * e2e:.1f} ms")
-    print("teleop bench web: the machine's floor: an empty step in the same real-time loop, 10 s ...", flush=True)
-    empty = _empty_loop(10.0)
+    cfg = WebConfig()
     print(f"teleop bench web: real time, {seconds:.0f} s with one dragging operator and 3 watchers ...", flush=True)
-    base, load, worst = measure_load(seconds, factory=factory)
-    for name, r in (("empty step ", empty), ("no browser ", base), ("4 browsers ", load)):
+    print(f"  configuration: server control thread SCHED_RR {cfg.realtime_priority}, its other threads "
+          f"SCHED_RR {cfg.server_priority}, nice {cfg.nice} (when privileged); "
+          f"browsers: {_describe_browser(LOAD_VIEWPORT, nice=BROWSER_NICE)}", flush=True)
+    run = measure_load(seconds, factory=factory)
+    for name, r in (("no browser ", run.baseline), ("4 browsers ", run.loaded), ("empty step ", run.floor)):
         print(
-            f"  {name} {r.steps:5d} steps in {r.seconds:5.1f} s, overruns {r.overruns} "
-            f"({100 * r.overruns / max(r.steps, 1):.2f} %), server CPU {100 * r.cpu:5.1f} % of a core, "
-            f"mean step {1000 * r.mean_step_time:.2f} ms"
+            f"  {name} {r.steps:5d} steps in {r.seconds:5.1f} s: {r.overruns} late, "
+            f"{r.missed:.0f} of {r.periods:.0f} periods late or missed ({100 * r.overrun_fraction:.2f} %), "
+            f"CPU {100 * r.cpu:5.1f} % of a core, mean step {1000 * r.mean_step_time:.2f} ms"
         )
-    print(f"  worst lateness of a control step: {1000 * worst:.1f} ms")
-    ratio = load.mean_step_time / base.mean_step_time if base.mean_step_time > 0 else float("nan")
+    t = run.loaded.timings
+    if t:
+        print(f"  control thread's wake-up after the due time (4 browsers): p50 {1000 * t['wake_p50']:.2f} ms, "
+              f"p99 {1000 * t['wake_p99']:.1f} ms, max {1000 * t['wake_max']:.1f} ms")
+    if t.get("late"):
+        print(f"  the {t['late']} late steps, mean: before the step {1000 * t['late_queued']:.1f} ms ready but "
+              f"waiting for a CPU and {1000 * t['late_blocked']:.1f} ms blocked (GIL, or the OS timer fired late); "
+              f"in the step {1000 * t['late_step']:.1f} ms, of it {1000 * t['late_step_cpu']:.1f} ms on a CPU "
+              f"and {1000 * t['late_step_queued']:.1f} ms waiting for one")
+    ratio = run.loaded.mean_step_time / run.baseline.mean_step_time if run.baseline.mean_step_time > 0 else float("nan")
     print(f"  ratio: mean control-step time with 4 browsers / without = {ratio:.2f}")
-    f_load = load.overruns / max(load.steps, 1)
-    f_empty = empty.overruns / max(empty.steps, 1)
-    print(f"  ratio: overrun fraction with 4 browsers / empty-step floor = "
-          f"{f_load / f_empty if f_empty > 0 else float('inf'):.2f} ({100 * f_load:.2f} % vs {100 * f_empty:.2f} %)")
+    f_load, f_floor = run.loaded.overrun_fraction, run.floor.overrun_fraction
+    print(f"  ratio: periods late or missed with 4 browsers / empty-step floor at the same time = "
+          f"{f_load / f_floor if f_floor > 0 else float('inf'):.2f} ({100 * f_load:.2f} % vs {100 * f_floor:.2f} %)")
     return 0
 
 
-def _empty_loop(seconds: float) -> LoadResult:
-    """The same real-time loop stepping nothing: what the machine alone costs in overruns."""
-    from web.runner import RealTimeLoop
+def _describe_browser(viewport: tuple[int, int], *, nice: int | None) -> str:
+    from web.browser import CHROMIUM_ARGS
 
-    loop = RealTimeLoop(lambda: None, 0.05)
-    loop.realtime_priority = 10  # as the app's control thread (WebConfig.realtime_priority)
-    t0, c0 = time.monotonic(), sum(os.times()[:2])
-    loop.start()
-    time.sleep(seconds)
-    loop.stop()
-    st = loop.stats()
-    wall = time.monotonic() - t0
-    return LoadResult(wall, st.steps, st.overruns, (sum(os.times()[:2]) - c0) / wall, st.mean_step_time)
+    flags = " ".join(a for a in CHROMIUM_ARGS if a not in _OFFLINE_FLAGS)
+    return (f"headless Debian chromium, software WebGL, {viewport[0]}x{viewport[1]} viewport, "
+            f"environment map and shadows off, flags: {flags or '-'}"
+            + (f", nice {nice:+d} (in real use the browsers run on other machines)" if nice is not None else ""))

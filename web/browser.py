@@ -9,17 +9,20 @@ from __future__ import annotations
 
 import shutil
 
-__all__ = ["CHROMIUM_ARGS", "chromium_path", "launch"]
+__all__ = ["CHROMIUM_ARGS", "OFFLINE_ARGS", "RENDER_ARGS", "chromium_path", "launch"]
 
-CHROMIUM_ARGS: tuple[str, ...] = (
+OFFLINE_ARGS: tuple[str, ...] = (
     "--no-sandbox",
-    "--disable-gpu",
     "--disable-quic",
     "--no-first-run",
     "--disable-background-networking",
     "--disable-component-update",
     "--disable-sync",
 )
+"""Flags that keep Chromium from reaching out to the network."""
+RENDER_ARGS: tuple[str, ...] = ("--disable-gpu",)
+"""Flags for drawing without a GPU."""
+CHROMIUM_ARGS: tuple[str, ...] = OFFLINE_ARGS + RENDER_ARGS
 """Command-line flags for a headless, offline, GPU-less Chromium."""
 
 
