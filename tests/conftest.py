@@ -84,8 +84,10 @@ class Viewer:
         return project(self.client.camera, world) + np.array([ox, oy])
 
     def node_names(self) -> list[str]:
-        """Scene nodes the page has built (``window.__viserMutable.nodeRefFromName``)."""
-        return self.page.evaluate("() => Object.keys(window.__viserMutable.nodeRefFromName || {})")
+        """Scene nodes the page holds (``window.__viserMutable.nodeRefFromName``; a removed node's entry is null)."""
+        return self.page.evaluate(
+            "() => Object.entries(window.__viserMutable.nodeRefFromName || {}).filter(([k, v]) => v).map(([k]) => k)"
+        )
 
     def drag_start(self, grab: np.ndarray) -> None:
         """Press the mouse at world point ``grab`` [m]."""

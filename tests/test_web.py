@@ -249,11 +249,50 @@ def test_a_watching_browser_cannot_command(make_app, open_viewer) -> None:
     assert not app.mouse.active
     assert (app._settings.k, app._settings.k_mode, app._settings.slot) == settings0
     assert app.session.status().k == pytest.approx(k0, abs=0.2)  # only the learned schedule may move it
-    # Hand-over: the operator passes control; the watcher's controls come alive.
-    app.on_handover(op.client_id, f"browser {watcher.client_id}")
-    wait_until(lambda: app.operator_id == watcher.client_id, timeout=5)
-    wait_until(lambda: "/teleop/gizmo" in watcher.node_names(), timeout=10)
+    assert not app.mouse.grip
+
+
+def _dropdown(v: Viewer, label: str):
+    """The input of the dropdown labelled ``label`` (its label's nearest container with an input)."""
+    return v.page.get_by_text(label, exact=True).locator("xpath=ancestor::*[.//input][1]").locator("input").first
+
+
+@pytest.mark.browser
+def test_the_operator_hands_over_control_in_the_page(make_app, open_viewer) -> None:
+    app = make_app()
+    op = _operator(app, open_viewer)
+    watcher = open_viewer(app.server)
+    wait_until(lambda: "Watching" in watcher.page.inner_text("body"), timeout=10)
+    assert f"browser {watcher.client_id}" in watcher.page.inner_text("body")  # it can tell its number
+    # As a person does it: open the Operator folder, pick the watcher, press the button.
+    op.page.get_by_text("Operator", exact=True).click()
+    _dropdown(op, "Hand over to").click()
+    op.page.get_by_role("option", name=f"browser {watcher.client_id}").click()
+    op.page.get_by_role("button", name="Hand over").click()
+    wait_until(lambda: app.operator_id == watcher.client_id, timeout=10)
+    # Each page shows its new role; the gizmo moved from one to the other.
+    wait_until(lambda: "You are the operator" in watcher.page.inner_text("body"), timeout=10)
     wait_until(lambda: "Watching" in op.page.inner_text("body"), timeout=10)
+    wait_until(lambda: "/teleop/gizmo" in watcher.node_names(), timeout=10)
+    wait_until(lambda: "/teleop/gizmo" not in op.node_names(), timeout=10)
+    # The former watcher commands from its page ...
+    assert not app.mouse.grip
+    watcher.page.get_by_role("button", name="Close gripper").click()
+    wait_until(lambda: app.mouse.grip, timeout=10)
+    # ... and the former operator cannot: its controls are disabled, and messages
+    # sent by hand (the k slider, a drag on the gizmo) are ignored.
+    wait_until(lambda: op.page.get_by_role("button", name="Open gripper").is_disabled(), timeout=10)
+    wait_until(lambda: op.page.locator("[role=slider]").first.get_attribute("aria-disabled") == "true", timeout=10)
+    k_uuid = app._panels[op.client_id].handles["k"]._impl.uuid
+    settings0 = (app._settings.k, app._settings.k_mode)
+    op.send({"type": "GuiUpdateMessage", "uuid": k_uuid, "updates": {"value": 0.93}})
+    op.send({"type": "TransformControlsDragStartMessage", "name": "/teleop/gizmo", "owner": str(op.client_id)})
+    op.send({"type": "TransformControlsUpdateMessage", "name": "/teleop/gizmo", "owner": str(op.client_id),
+             "wxyz": [1, 0, 0, 0], "position": [0.5, 0.0, 0.5]})
+    time.sleep(0.5)
+    assert not app.mouse.active
+    assert (app._settings.k, app._settings.k_mode) == settings0
+    assert app.mouse.grip
 
 
 @pytest.mark.browser

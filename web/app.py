@@ -569,8 +569,10 @@ class TeleopApp:
             hd["save"] = gui.add_button("Save learner")
             hd["load"] = gui.add_button("Load learner")
         with gui.add_folder("Operator", order=50, expand_by_default=False):
-            hd["handover_to"] = gui.add_dropdown("Hand over to", ("-",), initial_value="-")
-            hd["handover"] = gui.add_button("Hand over")
+            hd["handover_to"] = gui.add_dropdown("Hand over to", ("-",), initial_value="-",
+                                                 hint="Each browser's panel tells its number")
+            hd["handover"] = gui.add_button("Hand over", hint="The chosen browser becomes the operator; you watch")
+            hd["handover_hint"] = gui.add_markdown("")
         with gui.add_folder("Recording", order=60):
             recording = self.session.recording
             hd["record"] = gui.add_checkbox("Record", initial_value=recording is not None,
@@ -581,7 +583,7 @@ class TeleopApp:
         hd["cmd_grip"] = gui.add_command("Toggle grip", hotkey="G", description="Open/close the gripper")
         hd["cmd_reset"] = gui.add_command("Reset trial", hotkey="R")
         p.inputs = [hd[n] for n in ("grip", "released", "k_mode", "k", "slot", "reset", "learning",
-                                    "exploration", "path", "save", "load", "handover_to", "handover",
+                                    "exploration", "path", "save", "load",
                                     "record", "record_dir", "cmd_grip", "cmd_reset")]
         cid = client.client_id
 
@@ -657,17 +659,25 @@ class TeleopApp:
         ids = sorted(self._panels)
         for cid, panel in self._panels.items():
             is_op = cid == self._operator
+            hd = panel.handles
+            others = tuple(f"browser {i}" for i in ids if i != cid)
             for h in panel.inputs:
                 h.disabled = not is_op
-            others = tuple(f"browser {i}" for i in ids if i != cid) or ("-",)
-            panel.handles["handover_to"].options = others
+            if hd["handover_to"].options != (others or ("-",)):
+                hd["handover_to"].options = others or ("-",)
+            # Nobody to hand over to: say so rather than offer a button that does nothing.
+            hd["handover_to"].disabled = hd["handover"].disabled = not (is_op and others)
+            hd["handover_hint"].content = (
+                "" if others else "*No other browser is watching.*"
+            )
             if is_op:
-                panel.handles["role"].content = "**You are the operator.** Drag the gizmo to steer the gripper."
+                hd["role"].content = (f"**You are the operator** (browser {cid}). "
+                                      "Drag the gizmo to steer the gripper.")
                 if panel.gizmo is None:
                     panel.gizmo = self._add_gizmo(panel)
             else:
                 who = "nobody" if self._operator is None else f"browser {self._operator}"
-                panel.handles["role"].content = f"*Watching* — the operator is {who}."
+                hd["role"].content = f"*Watching* (you are browser {cid}) — the operator is {who}."
                 if panel.gizmo is not None:
                     panel.dragging = False
                     panel.gizmo.remove()
