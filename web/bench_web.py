@@ -67,6 +67,9 @@ class LatencyResult:
     message_to_inbox: np.ndarray
     """A gizmo message sent by page script -> target in the inbox (no pointer, no
     gizmo: the websocket and server part of mouse -> inbox)."""
+    end_to_end: np.ndarray
+    """Mouse move in the page -> first animation frame whose scene holds the first
+    control step that read the new target (per move, not a sum of percentiles)."""
 
 
 def _pct(x: np.ndarray, q: float) -> float:
@@ -125,7 +128,12 @@ def _grab_and_client(app: Any, page_client: Any) -> tuple[np.ndarray, Any]:
 
 
 def measure_latency(
-    n_moves: int = 120, *, factory: str = "web.app:make_session", step_seconds: float = 12.0
+    n_moves: int = 120,
+    *,
+    factory: str = "web.app:make_session",
+    step_seconds: float = 12.0,
+    viewport: tuple[int, int] = LATENCY_VIEWPORT,
+    browser_args: tuple[str, ...] | None = None,
 ) -> LatencyResult:
     """Latency samples from a real chromium against an in-process app (see the module doc).
 
@@ -133,6 +141,8 @@ def measure_latency(
         n_moves: Mouse moves to time (>= 100 for the report).
         factory: ``module:function`` returning ``(session, mouse)``.
         step_seconds: How long to watch control steps arrive in the page [s].
+        viewport: Browser viewport (width, height) [px].
+        browser_args: Chromium flags (``web.browser.CHROMIUM_ARGS`` when None).
     """
     from playwright.sync_api import sync_playwright
 
@@ -152,9 +162,9 @@ def measure_latency(
     app.start()
     try:
         with sync_playwright() as pw:
-            browser = launch(pw)
+            browser = launch(pw, browser_args)
             before = set(app.server.get_clients())
-            page = _open(browser, app.port)
+            page = _open(browser, app.port, viewport)
             cid = _wait(lambda: set(app.server.get_clients()) - before, 10, "the page's client")
             client = app.server.get_clients()[max(cid)]
             _wait(lambda: app.operator_id == client.client_id, 10, "operator role")
@@ -178,37 +188,57 @@ def measure_latency(
             )
             time.sleep(step_seconds)
             probe_log = page.evaluate("() => window.__probeLog")
-            step_times = dict(app.loop.step_times)
+            step_end = {n: t1 for n, _, t1 in app.loop.step_times}
             step_lat = []
             for x, t_ms in probe_log[1:]:
                 n = int(round(x))
-                if n in step_times:
-                    step_lat.append(t_ms / 1000.0 - offset - step_times[n])
+                if n in step_end:
+                    step_lat.append(t_ms / 1000.0 - offset - step_end[n])
 
-            # -- mouse -> inbox -> step: a held drag, one small move every 120 ms.
+            # -- mouse -> inbox -> step -> page: a held drag, one small move every 120 ms.
             grab, _ = _grab_and_client(app, client)
             origin = _canvas_origin(page)
             u, v = _project(client.camera, grab) + origin
             page.mouse.move(u, v)
             page.mouse.down()
             _wait(lambda: app._panels[client.client_id].dragging, 5, "drag start")
-            mouse_lat, mouse_step = [], []
-            for i in range(n_moves):
+            time.sleep(0.3)
+            mouse_lat, mouse_step, moves = [], [], []
+            for i in range(1, n_moves + 1):
                 angle = 2 * math.pi * i / 24
                 q = grab + 0.04 * np.array([math.cos(angle) - 1, 0.0, math.sin(angle)])
                 uu, vv = _project(client.camera, q) + origin
+                held = inbox[-1][1:] if inbox else None
                 n0 = len(inbox)
                 t0 = time.time()
                 page.mouse.move(uu, vv)
-                got = _wait(lambda: len(inbox) > n0 and inbox[n0:], 2.0, "the new target in the inbox")
-                t_in = got[0][0]
+
+                def arrived() -> Any:
+                    # The first new target: the app re-sends a held target to keep the
+                    # drag alive, and those repeats must not count as this move's arrival.
+                    for t, x, z in inbox[n0:]:
+                        if held is None or abs(x - held[0]) + abs(z - held[1]) > 1e-9:
+                            return t
+                    return None
+
+                t_in = _wait(arrived, 2.0, "the new target in the inbox")
                 mouse_lat.append(t_in - t0)
-                _wait(lambda: app.loop.step_times[-1][1] > t_in, 2.0, "the next control step")
-                t_step = next(t for _, t in app.loop.step_times if t > t_in)
+                # The first step that read the inbox after the target arrived.
+                _wait(lambda: any(t_s > t_in for _, t_s, _ in list(app.loop.step_times)[-5:]), 2.0, "the next control step")
+                n, t_step = next((n, t1) for n, t_s, t1 in list(app.loop.step_times)[-10:] if t_s > t_in)
                 mouse_step.append(t_step - t0)
+                moves.append((t0, n))
                 time.sleep(0.12 - (time.time() - t0) % 0.12)
             page.mouse.up()
             _wait(lambda: not app._panels[client.client_id].dragging, 5, "drag end")
+            time.sleep(0.5)
+            # End to end, per move: the first animation frame that holds that step (or a later one).
+            probe = np.array(page.evaluate("() => window.__probeLog"), dtype=float).reshape(-1, 2)
+            e2e = []
+            for t0, n in moves:
+                seen = probe[probe[:, 0] >= n - 0.5]
+                if len(seen):
+                    e2e.append(seen[0, 1] / 1000.0 - offset - t0)
 
             # -- page message -> inbox: the same path without pointer and gizmo.
             x0, _, z0 = (float(v) for v in np.asarray(app._panels[client.client_id].gizmo.position))
@@ -236,7 +266,8 @@ def measure_latency(
             browser.close()
     finally:
         app.stop()
-    return LatencyResult(np.array(mouse_lat), np.array(mouse_step), np.array(step_lat), np.array(msg_lat))
+    return LatencyResult(np.array(mouse_lat), np.array(mouse_step), np.array(step_lat), np.array(msg_lat),
+                         np.array(e2e))
 
 
 def _clock_offset(page: Any) -> float:
@@ -533,8 +564,11 @@ def bench_web(n_moves: int = 120, seconds: float = 60.0, factory: str = "web.app
                      ("page message -> inbox target", lat.message_to_inbox),
                      ("control step -> page scene", lat.step_to_scene)):
         print(f"  {label:30s} n={len(x):4d}  p50 {ms(x, 50):6.1f} ms  p95 {ms(x, 95):6.1f} ms")
+    x = lat.end_to_end
+    print(f"  {'end to end, per move':30s} n={len(x):4d}  p50 {ms(x, 50):6.1f} ms  p95 {ms(x, 95):6.1f} ms"
+          "  (move -> inbox -> step -> pose on the page)")
     e2e = _pct(lat.mouse_to_step, 95) + _pct(lat.step_to_scene, 95)
-    print(f"  end to end (p95 + p95, move -> step -> pose on the page): {1000 * e2e:.1f} ms")
+    print(f"  sum of the legs' p95 (an upper bound): {1000 * e2e:.1f} ms")
     cfg = WebConfig()
     print(f"teleop bench web: real time, {seconds:.0f} s with one dragging operator and 3 watchers ...", flush=True)
     print(f"  configuration: server control thread SCHED_RR {cfg.realtime_priority}, its other threads "

@@ -224,7 +224,7 @@ class RealTimeLoop:
         step: The control step; called with no arguments from the loop thread.
         period: Control period [s], e.g. ``SimConfig.control_dt``.
         clock: Monotonic clock [s]; injectable for tests.
-        history: How many (step index, wall time) pairs to keep for latency
+        history: How many steps' wall times (and timings) to keep for latency
             measurements.
         early: The loop's sleep ends this long before a step is due and the thread
             spins, holding the GIL, for the rest [s]. Waking from a sleep means
@@ -265,8 +265,8 @@ class RealTimeLoop:
         self._error: str | None = None
         self.realtime_priority = 0
         """If > 0, the loop thread asks for SCHED_RR at this priority (needs privileges)."""
-        self.step_times: deque[tuple[int, float]] = deque(maxlen=history)
-        """(step index, ``time.time()`` when that step finished) for latency probes."""
+        self.step_times: deque[tuple[int, float, float]] = deque(maxlen=history)
+        """(step index, ``time.time()`` when that step started, and when it finished) for latency probes."""
         self.timings: deque[StepTiming] | None = deque(maxlen=history) if trace else None
         """Per-step timings when built with ``trace=True``, else None."""
         self.stepped = threading.Event()
@@ -361,7 +361,8 @@ class RealTimeLoop:
             if self.timings is not None and queued is not None:
                 q2 = queued()
                 self.timings.append(StepTiming(due, t0, t1, time.thread_time() - c0, q1 - q0, q2 - q1))
-            self.step_times.append((self._steps, time.time()))
+            wall = time.time()
+            self.step_times.append((self._steps, wall - (t1 - t0), wall))
             self.stepped.set()
             # The next step: at the deadline; right away after a late step (one step,
             # never a burst); and a period after this one started if the OS woke
