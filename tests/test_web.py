@@ -144,13 +144,17 @@ def test_page_loads_and_scene_nodes_exist(make_app, open_viewer) -> None:
 def test_k_slider_changes_k_in_the_session(make_app, open_viewer) -> None:
     app = make_app()
     v = _operator(app, open_viewer)
+    assert app._settings.k_mode == "auto"
+    slider = v.page.locator("[role=slider]").first
+    wait_until(lambda: slider.get_attribute("aria-disabled") == "true", timeout=10)  # k is learned: no slider
     v.page.get_by_text("k from").locator("xpath=ancestor::*[.//input][1]").locator("input").first.click()
     v.page.get_by_role("option", name="slider").click()
     wait_until(lambda: app._settings.k_mode == "slider", timeout=10)
     session = app.session
     k0 = session.k_slider
     want = round(k0 + 0.05, 2)
-    slider = v.page.get_by_role("slider").first
+    # The slider is live only while k comes from it.
+    wait_until(lambda: slider.get_attribute("aria-disabled") != "true", timeout=10)
     slider.focus()
     for _ in range(5):
         v.page.keyboard.press("ArrowRight")

@@ -557,7 +557,7 @@ class TeleopApp:
                 hint="Slider, or the learned visitation-histogram schedule (section 3.1)",
             )
             hd["k"] = gui.add_slider("k (slider)", min=0.0, max=1.0, step=0.01, initial_value=s.k,
-                                     hint="0: you drive; 1: the actor drives")
+                                     hint="0: you drive; 1: the actor drives (used when k from = slider)")
         with gui.add_folder("Task", order=30):
             hd["slot"] = gui.add_dropdown("Target slot", SLOTS, initial_value=s.slot,
                                           hint="Hidden from the actor")
@@ -582,7 +582,7 @@ class TeleopApp:
             hd["record_file"] = gui.add_markdown(self._recording_text(recording))
         hd["cmd_grip"] = gui.add_command("Toggle grip", hotkey="G", description="Open/close the gripper")
         hd["cmd_reset"] = gui.add_command("Reset trial", hotkey="R")
-        p.inputs = [hd[n] for n in ("grip", "released", "k_mode", "k", "slot", "reset", "learning",
+        p.inputs = [hd[n] for n in ("grip", "released", "k_mode", "slot", "reset", "learning",
                                     "exploration", "path", "save", "load",
                                     "record", "record_dir", "cmd_grip", "cmd_reset")]
         cid = client.client_id
@@ -663,6 +663,8 @@ class TeleopApp:
             others = tuple(f"browser {i}" for i in ids if i != cid)
             for h in panel.inputs:
                 h.disabled = not is_op
+            # The slider only moves k when k comes from it: otherwise it would seem broken.
+            hd["k"].disabled = not (is_op and self._settings.k_mode == "slider")
             if hd["handover_to"].options != (others or ("-",)):
                 hd["handover_to"].options = others or ("-",)
             # Nobody to hand over to: say so rather than offer a button that does nothing.
@@ -926,6 +928,7 @@ class TeleopApp:
                 hd = panel.handles
                 hd["grip"].label = self._grip_label(s.grip)
                 hd["k"].value = s.k
+                hd["k"].disabled = not (panel.client.client_id == self._operator and s.k_mode == "slider")
                 hd["k_mode"].value = _key_for(_K_MODES, s.k_mode)
                 hd["slot"].value = s.slot
                 hd["released"].value = _key_for(_RELEASED, s.when_released)
@@ -1061,7 +1064,7 @@ class TeleopApp:
             f"**Trial {trial}** · {t:.1f} s · target **{slot}**" if t is not None else f"**Trial {trial}**",
             (f"k in force: **{k:.2f}** ({k_why})" if k is not None else f"k in force: ? ({k_why})")
             + (f" · slider {k_slider:.2f}" if mode == "slider" else ""),
-            f"Supervisor: {sup}" + (f" · share {100 * share:.0f} %" if share is not None else ""),
+            f"Supervisor: {sup}" + (f" · supervised {100 * share:.0f} % of this trial" if share is not None else ""),
             "Last outcomes: " + (", ".join(str(o) for o in list(outcomes)[-5:]) or "—"),
             f"Real time: {100 * loop.overrun_fraction:.1f} % of control periods late or missed"
             f" ({loop.overruns} late of {loop.steps} steps)",
