@@ -66,6 +66,33 @@ def test_real_time_loop_counts_overruns_and_does_not_burst() -> None:
     assert np.all(gaps > 0.005)
 
 
+def test_real_time_loop_counts_the_periods_a_long_step_took_from_the_others() -> None:
+    calls = 0
+
+    def blocks_every_fifth() -> None:
+        nonlocal calls
+        calls += 1
+        if calls % 5 == 0:
+            time.sleep(0.05)  # 2.5 periods of 0.02 s: late itself, and no step in the next 1.5
+
+    loop = RealTimeLoop(blocks_every_fifth, 0.02, trace=True)
+    loop.start()
+    wait_until(lambda: loop.steps >= 25, timeout=20)
+    loop.stop()
+    st = loop.stats()
+    assert st.overruns >= 4
+    # Every period without an on-time step counts, not only the late steps.
+    assert st.missed_periods > 1.8 * st.overruns
+    assert st.overrun_fraction == pytest.approx(st.missed_periods / st.periods)
+    assert 0.0 < st.overrun_fraction < 1.0
+    frozen = loop.stats().periods
+    time.sleep(0.05)
+    assert loop.stats().periods == frozen  # a stopped loop's periods stop too
+    timings = list(loop.timings or [])
+    assert len(timings) == st.steps
+    assert all(t.end >= t.start >= t.due - 1e-3 for t in timings)
+
+
 def test_real_time_loop_reports_a_failing_step() -> None:
     def boom() -> None:
         raise RuntimeError("bad step")

@@ -226,12 +226,6 @@ class RealTimeLoop:
         clock: Monotonic clock [s]; injectable for tests.
         history: How many steps' wall times (and timings) to keep for latency
             measurements.
-        early: The loop's sleep ends this long before a step is due and the thread
-            spins, holding the GIL, for the rest [s]. Waking from a sleep means
-            taking the GIL back, which waits while another thread holds it (up to
-            ``sys.getswitchinterval()`` and more); waking early takes that wait
-            before the step is due instead of after. Costs up to ``early`` of CPU
-            per period. 0 sleeps the whole way.
         trace: Keep a :class:`StepTiming` per step in :attr:`timings`.
     """
 
@@ -242,16 +236,12 @@ class RealTimeLoop:
         *,
         clock: Callable[[], float] = time.perf_counter,
         history: int = 20000,
-        early: float = 0.0,
         trace: bool = False,
     ) -> None:
         if not (period > 0 and period < 10):
             raise ConfigError(f"control period must be in (0, 10) s, got {period!r}")
-        if not (0.0 <= early < period):
-            raise ConfigError(f"early must be in [0, period={period}) s, got {early!r}")
         self._step = step
         self.period = float(period)
-        self.early = float(early)
         self._clock = clock
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -262,6 +252,7 @@ class RealTimeLoop:
         self._max_busy = 0.0
         self._max_late = 0.0
         self._t_start: float | None = None
+        self._t_end: float | None = None
         self._error: str | None = None
         self.realtime_priority = 0
         """If > 0, the loop thread asks for SCHED_RR at this priority (needs privileges)."""
@@ -300,7 +291,8 @@ class RealTimeLoop:
         """A snapshot of the counters."""
         with self._lock:
             n = self._steps
-            elapsed = 0.0 if self._t_start is None else self._clock() - self._t_start
+            end = self._clock() if self._t_end is None else self._t_end  # a stopped loop's time stops
+            elapsed = 0.0 if self._t_start is None else end - self._t_start
             return LoopStats(
                 steps=n,
                 overruns=self._overruns,
@@ -313,23 +305,26 @@ class RealTimeLoop:
             )
 
     def _sleep_until(self, due: float) -> None:
-        """Sleep until ``due`` on the loop clock (or until stopped)."""
-        clock = self._clock
-        wait = due - self.early - clock()
+        """Sleep until ``due`` on the loop clock (or until stopped).
+
+        No early wake-up with a busy wait for the last stretch: measured with
+        four browsers, spinning 2 ms per period while holding the GIL starved the
+        server's other threads: three to four times the late periods.
+        """
+        wait = due - self._clock()
         if wait > 0:
             self._stop.wait(wait)
-        # The last stretch busy: this thread keeps the GIL (other threads get it
-        # back only after sys.getswitchinterval()), so the step starts at ``due``.
-        while clock() < due:
-            pass
 
     def _run(self) -> None:
         if self.realtime_priority:
             request_realtime(self.realtime_priority)
         queued = _RunQueueClock() if self.timings is not None else None
+        self._t_end = None
         try:
             self._loop(queued)
         finally:
+            with self._lock:
+                self._t_end = self._clock()
             if queued is not None:
                 queued.close()
 
