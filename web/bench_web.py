@@ -1,21 +1,36 @@
 """``teleop bench web``: latency and real-time behaviour of the browser app, in a real chromium.
 
-Two measurements, both on loopback with the scene drawn without environment
-map and shadows (software WebGL):
+What it measures, and with what: Debian's chromium, headless, WebGL in software
+(SwiftShader; ``web.browser.CHROMIUM_ARGS``), a 640x480 viewport, the scene
+without environment map and shadows, everything on loopback. The output says
+so again. Tried for cheaper frames, and left out because on a shared two-core
+machine they gained nothing beyond the noise: a 480x360 viewport (at 320x240
+the panel leaves too little canvas to drag on), ``--use-angle=swiftshader``
+(fewer frames per second), ``--disable-features=RafAlignedMouseInputEvents``,
+hiding the floor grid; ``--disable-frame-rate-limit --disable-gpu-vsync`` makes
+the GPU process draw flat out on a whole core.
 
 1. **Latency** (server and browser in this process, one operator page):
    *mouse -> inbox*: from ``page.mouse.move`` during a gizmo drag to the new
-   target in the mouse inbox (``MouseSupervisor.set_target``), and on to the
-   end of the first control step that used it; *step -> scene*: from the end
-   of a control step to the animation frame in which the page's scene graph
-   first holds that step's state (an invisible probe node travels in the same
-   atomic message batch as the arm's pose). The page clock is aligned to ours
-   by a round trip.
+   target in the mouse inbox (``MouseSupervisor.set_target``; the app's
+   re-sends of a held target do not count), and on to the end of the first
+   control step that started after it; *step -> scene*: from the end of a
+   control step to the animation frame in which the page's scene graph first
+   holds that step's state (an invisible probe node travels in the same atomic
+   message batch as the arm's pose); *end to end*, per move: from the mouse
+   move to the first frame that holds the step which read the new target. The
+   page clock is aligned to ours by a round trip.
 2. **Real time with four browsers** (the server in a child process, so its CPU
    time is its own): a baseline with no browser, then one operator dragging in
-   circles and three watchers for 60 s; overruns per control period and the
-   server's CPU share of one core for both phases. The printed ratio is the
-   mean control-step time with browsers over the one without.
+   circles and three watchers for 60 s. Counted per control period: a period
+   is *late or missed* when no step finished by its deadline (``web.runner``).
+   The browsers run at nice +10 and may not raise it (in real use they run on
+   other machines; here they share two cores with the server). During the same
+   seconds an empty step in the same kind of real-time loop runs in a process of
+   its own: what the machine alone costs (late timers, other programs), the
+   floor the printed ratio compares against. The server's control thread
+   records where each late step lost its time (waiting for a CPU, blocked on
+   the GIL or a late timer, or in the step itself).
 """
 
 from __future__ import annotations
@@ -26,11 +41,9 @@ import math
 import os
 import subprocess
 import sys
-import threading
 import time
-from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any, Callable, Iterator
+from typing import Any, Callable
 
 import numpy as np
 
@@ -286,7 +299,7 @@ def _child(spec: str) -> None:
     """Server side of :func:`measure_load`: prints the port, then one JSON line per ``mark``.
 
     ``spec`` is JSON: ``factory`` (``module:function``), ``config`` (``WebConfig``
-    fields), ``early`` (``RealTimeLoop.early`` [s]) and ``empty``: true runs only
+    fields) and ``empty``: true runs only
     an empty step in the same kind of real-time loop, no app (the machine's floor).
     """
     from collections import deque
@@ -304,7 +317,6 @@ def _child(spec: str) -> None:
         session, mouse = _factory(opts["factory"])()
         app = TeleopApp(session, mouse, cfg)
         loop = app.loop
-    loop.early = float(opts.get("early", 0.0))
     loop.timings = deque(maxlen=100_000)  # set before start: the loop thread keeps them
     if app is not None:
         app.start()
@@ -443,24 +455,6 @@ def _phase(x: dict[str, Any], y: dict[str, Any]) -> LoadResult:
     )
 
 
-@contextmanager
-def _nice(n: int | None) -> Iterator[None]:
-    """Run the calling thread, and the processes it starts, at nice ``n`` (None: unchanged)."""
-    if n is None:
-        yield
-        return
-    tid = threading.get_native_id()
-    old = os.getpriority(os.PRIO_PROCESS, tid)
-    os.setpriority(os.PRIO_PROCESS, tid, n)
-    try:
-        yield
-    finally:
-        try:
-            os.setpriority(os.PRIO_PROCESS, tid, old)
-        except OSError:  # lowering it back needs privileges
-            pass
-
-
 def measure_load(
     seconds: float = 60.0,
     *,
@@ -468,7 +462,6 @@ def measure_load(
     baseline_seconds: float = 10.0,
     factory: str = "web.app:make_session",
     config: dict[str, Any] | None = None,
-    early: float = 0.0,
     browser_nice: int | None = BROWSER_NICE,
     viewport: tuple[int, int] = LOAD_VIEWPORT,
 ) -> LoadRun:
@@ -485,21 +478,22 @@ def measure_load(
         factory: ``module:function`` returning ``(session, mouse)``.
         config: ``WebConfig`` fields for the server (port, environment map and
             shadows are set here).
-        early: ``RealTimeLoop.early`` of the server's control loop [s].
-        browser_nice: Nice value of the browsers (None: as this process). In real
-            use they run on other machines; here they share its CPUs with the server.
+        browser_nice: Nice value of every browser process, which may not raise its
+            own priority (None: Chromium's choice, -8 for its browser and GPU
+            processes when run as root). In real use the browsers run on other
+            machines; here they share the server's CPUs.
         viewport: Browser viewport (width, height) [px].
     """
     from playwright.sync_api import sync_playwright
 
-    server = _Child({"factory": factory, "config": config or {}, "early": early})
+    server = _Child({"factory": factory, "config": config or {}})
     floor = _Child({"empty": True, "config": config or {}})
     try:
         a = server.mark()
         time.sleep(baseline_seconds)
         b = server.mark()
-        with _nice(browser_nice), sync_playwright() as pw:
-            browser = launch(pw)
+        with sync_playwright() as pw:
+            browser = launch(pw, nice=browser_nice)
             op = _open(browser, server.port, viewport)
             time.sleep(1.0)
             others = [_open(browser, server.port, viewport) for _ in range(watchers)]

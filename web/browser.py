@@ -7,7 +7,11 @@ refuses those connections) and run it without a GPU (WebGL by SwiftShader).
 
 from __future__ import annotations
 
+import atexit
+import os
+import shlex
 import shutil
+import tempfile
 
 __all__ = ["CHROMIUM_ARGS", "OFFLINE_ARGS", "RENDER_ARGS", "chromium_path", "launch"]
 
@@ -31,6 +35,35 @@ def chromium_path() -> str:
     return shutil.which("chromium") or "/usr/bin/chromium"
 
 
-def launch(playwright):
-    """Launch headless Chromium with :data:`CHROMIUM_ARGS` from a started playwright."""
-    return playwright.chromium.launch(executable_path=chromium_path(), headless=True, args=list(CHROMIUM_ARGS))
+def _niced_executable(nice: int) -> str:
+    """A wrapper script that starts Chromium at ``nice`` and keeps it there.
+
+    Chromium, when it may (as root), gives its browser and GPU processes nice
+    -8 and its renderers 0 or +5 whatever it was started at; without the
+    privilege to lower nice values (CAP_SYS_NICE) it stays at ``nice`` or
+    above, which is what ``setpriv`` takes away here.
+    """
+    folder = tempfile.mkdtemp(prefix="teleop-chromium-")
+    atexit.register(shutil.rmtree, folder, True)
+    path = os.path.join(folder, "chromium")
+    drop = ""
+    if os.geteuid() == 0 and shutil.which("setpriv"):
+        drop = "setpriv --inh-caps=-sys_nice --bounding-set=-sys_nice -- "
+    with open(path, "w") as f:
+        f.write(f'#!/bin/sh\nexec {drop}nice -n {int(nice)} {shlex.quote(chromium_path())} "$@"\n')
+    os.chmod(path, 0o755)
+    return path
+
+
+def launch(playwright, args: tuple[str, ...] | None = None, *, nice: int | None = None):
+    """Launch headless Chromium from a started playwright.
+
+    Args:
+        playwright: A started ``sync_playwright()``.
+        args: Command-line flags; :data:`CHROMIUM_ARGS` when None.
+        nice: Run every Chromium process at this nice value added to ours, and
+            keep it from raising its own priority (None: Chromium's own choice).
+    """
+    exe = chromium_path() if nice is None else _niced_executable(nice)
+    return playwright.chromium.launch(executable_path=exe, headless=True,
+                                      args=list(CHROMIUM_ARGS if args is None else args))
