@@ -673,8 +673,11 @@ class TeleopApp:
                 "" if others else "*No other browser is watching.*"
             )
             if is_op:
+                n = len(others)
+                watching = (f" {n} other browser{'s' if n > 1 else ''} watching (hand over in the Operator folder)."
+                            if n else "")
                 hd["role"].content = (f"**You are the operator** (browser {cid}). "
-                                      "Drag the gizmo to steer the gripper.")
+                                      f"Drag the gizmo to steer the gripper.{watching}")
                 if panel.gizmo is None:
                     panel.gizmo = self._add_gizmo(panel)
             else:
