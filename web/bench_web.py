@@ -372,8 +372,8 @@ class LoadResult:
     """Control steps in the phase."""
     overruns: int
     """Control steps that finished after their deadline in the phase."""
-    periods: float
-    """Control periods of wall time in the phase."""
+    periods: int
+    """Control periods of wall time begun in the phase."""
     cpu: float
     """Server process CPU time / wall time (1.0 = one core busy)."""
     mean_step_time: float
@@ -385,9 +385,9 @@ class LoadResult:
     inside the step (``late_step``)."""
 
     @property
-    def missed(self) -> float:
+    def missed(self) -> int:
         """Control periods without an on-time step (late steps and periods with none)."""
-        return max(0.0, self.periods - (self.steps - self.overruns))
+        return max(0, self.periods - (self.steps - self.overruns))
 
     @property
     def overrun_fraction(self) -> float:
@@ -562,7 +562,7 @@ def bench_web(n_moves: int = 120, seconds: float = 60.0, factory: str = "web.app
     print(f"  {'end to end, per move':30s} n={len(x):4d}  p50 {ms(x, 50):6.1f} ms  p95 {ms(x, 95):6.1f} ms"
           "  (move -> inbox -> step -> pose on the page)")
     e2e = _pct(lat.mouse_to_step, 95) + _pct(lat.step_to_scene, 95)
-    print(f"  sum of the legs' p95 (an upper bound): {1000 * e2e:.1f} ms")
+    print(f"  sum of the legs' p95 (move -> step, step -> page): {1000 * e2e:.1f} ms")
     cfg = WebConfig()
     print(f"teleop bench web: real time, {seconds:.0f} s with one dragging operator and 3 watchers ...", flush=True)
     print(f"  configuration: server control thread SCHED_RR {cfg.realtime_priority}, its other threads "

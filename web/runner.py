@@ -202,14 +202,16 @@ class LoopStats:
     """The exception that stopped the loop, if any (one line)."""
 
     @property
-    def periods(self) -> float:
-        """Control periods of wall-clock time since the start."""
-        return self.elapsed / self.period
+    def periods(self) -> int:
+        """Control periods of wall-clock time begun since the start (whole periods,
+        so that they compare with whole steps)."""
+        return math.floor(self.elapsed / self.period) + 1 if self.elapsed > 0 else 0
 
     @property
-    def missed_periods(self) -> float:
-        """Periods that lacked an on-time step: overruns plus periods with no step at all."""
-        return max(0.0, self.periods - (self.steps - self.overruns)) if self.steps else 0.0
+    def missed_periods(self) -> int:
+        """Periods that lacked an on-time step: overruns plus periods with no step at all
+        (the current period's step may still be running: at most one too many)."""
+        return max(0, self.periods - (self.steps - self.overruns)) if self.steps else 0
 
     @property
     def overrun_fraction(self) -> float:
