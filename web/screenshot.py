@@ -49,7 +49,7 @@ def take_screenshot(path: str | Path, *, width: int = 1280, height: int = 800, e
     out.parent.mkdir(parents=True, exist_ok=True)
     try:
         with sync_playwright() as pw:
-            browser = launch(pw)
+            browser = launch(pw, nice=10)  # as if on another machine: the server keeps its CPU
             page = browser.new_page(viewport={"width": width, "height": height})
             page.goto(f"http://127.0.0.1:{app.port}/")
             page.wait_for_function(_READY_JS, timeout=60_000)
