@@ -19,7 +19,9 @@ the GPU process draw flat out on a whole core.
    holds that step's state (an invisible probe node travels in the same atomic
    message batch as the arm's pose); *end to end*, per move: from the mouse
    move to the first frame that holds the step which read the new target. The
-   page clock is aligned to ours by a round trip.
+   page clock is aligned to ours by a round trip. Once Chromium runs, the thread
+   driving it takes the real-time class of the server's threads: it shares their
+   GIL, and a person's browser would not.
 2. **Real time with four browsers** (the server in a child process, so its CPU
    time is its own): a baseline with no browser, then one operator dragging in
    circles and three watchers for 60 s. Counted per control period: a period
@@ -42,12 +44,14 @@ import os
 import subprocess
 import sys
 import time
+from contextlib import ExitStack, nullcontext
 from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
 
 from web.browser import OFFLINE_ARGS, launch
+from web.runner import realtime_threads
 
 __all__ = ["BROWSER_NICE", "LATENCY_VIEWPORT", "LOAD_VIEWPORT", "LatencyResult", "LoadResult", "LoadRun",
            "bench_web", "measure_latency", "measure_load"]
@@ -173,9 +177,14 @@ def measure_latency(
 
     mouse.set_target = spy  # type: ignore[method-assign]
     app.start()
+    server_priority = app.config.server_priority if app.server_realtime else 0
     try:
-        with sync_playwright() as pw:
+        with sync_playwright() as pw, ExitStack() as stack:
             browser = launch(pw, browser_args)
+            # This thread drives playwright and shares the GIL with the server: run it
+            # like the server's own threads, or it stalls them whenever the OS preempts
+            # it holding the GIL. Chromium is already started, so it does not inherit.
+            stack.enter_context(realtime_threads(server_priority) if server_priority else nullcontext())
             before = set(app.server.get_clients())
             page = _open(browser, app.port, viewport)
             cid = _wait(lambda: set(app.server.get_clients()) - before, 10, "the page's client")
