@@ -66,6 +66,33 @@ def test_real_time_loop_counts_overruns_and_does_not_burst() -> None:
     assert np.all(gaps > 0.005)
 
 
+def test_real_time_loop_counts_the_periods_a_long_step_took_from_the_others() -> None:
+    calls = 0
+
+    def blocks_every_fifth() -> None:
+        nonlocal calls
+        calls += 1
+        if calls % 5 == 0:
+            time.sleep(0.05)  # 2.5 periods of 0.02 s: late itself, and no step in the next 1.5
+
+    loop = RealTimeLoop(blocks_every_fifth, 0.02, trace=True)
+    loop.start()
+    wait_until(lambda: loop.steps >= 25, timeout=20)
+    loop.stop()
+    st = loop.stats()
+    assert st.overruns >= 4
+    # Every period without an on-time step counts, not only the late steps.
+    assert st.missed_periods > 1.8 * st.overruns
+    assert st.overrun_fraction == pytest.approx(st.missed_periods / st.periods)
+    assert 0.0 < st.overrun_fraction < 1.0
+    frozen = loop.stats().periods
+    time.sleep(0.05)
+    assert loop.stats().periods == frozen  # a stopped loop's periods stop too
+    timings = list(loop.timings or [])
+    assert len(timings) == st.steps
+    assert all(t.end >= t.start >= t.due - 1e-3 for t in timings)
+
+
 def test_real_time_loop_reports_a_failing_step() -> None:
     def boom() -> None:
         raise RuntimeError("bad step")
@@ -144,13 +171,17 @@ def test_page_loads_and_scene_nodes_exist(make_app, open_viewer) -> None:
 def test_k_slider_changes_k_in_the_session(make_app, open_viewer) -> None:
     app = make_app()
     v = _operator(app, open_viewer)
+    assert app._settings.k_mode == "auto"
+    slider = v.page.locator("[role=slider]").first
+    wait_until(lambda: slider.get_attribute("aria-disabled") == "true", timeout=10)  # k is learned: no slider
     v.page.get_by_text("k from").locator("xpath=ancestor::*[.//input][1]").locator("input").first.click()
     v.page.get_by_role("option", name="slider").click()
     wait_until(lambda: app._settings.k_mode == "slider", timeout=10)
     session = app.session
     k0 = session.k_slider
     want = round(k0 + 0.05, 2)
-    slider = v.page.get_by_role("slider").first
+    # The slider is live only while k comes from it.
+    wait_until(lambda: slider.get_attribute("aria-disabled") != "true", timeout=10)
     slider.focus()
     for _ in range(5):
         v.page.keyboard.press("ArrowRight")
@@ -249,11 +280,50 @@ def test_a_watching_browser_cannot_command(make_app, open_viewer) -> None:
     assert not app.mouse.active
     assert (app._settings.k, app._settings.k_mode, app._settings.slot) == settings0
     assert app.session.status().k == pytest.approx(k0, abs=0.2)  # only the learned schedule may move it
-    # Hand-over: the operator passes control; the watcher's controls come alive.
-    app.on_handover(op.client_id, f"browser {watcher.client_id}")
-    wait_until(lambda: app.operator_id == watcher.client_id, timeout=5)
-    wait_until(lambda: "/teleop/gizmo" in watcher.node_names(), timeout=10)
+    assert not app.mouse.grip
+
+
+def _dropdown(v: Viewer, label: str):
+    """The input of the dropdown labelled ``label`` (its label's nearest container with an input)."""
+    return v.page.get_by_text(label, exact=True).locator("xpath=ancestor::*[.//input][1]").locator("input").first
+
+
+@pytest.mark.browser
+def test_the_operator_hands_over_control_in_the_page(make_app, open_viewer) -> None:
+    app = make_app()
+    op = _operator(app, open_viewer)
+    watcher = open_viewer(app.server)
+    wait_until(lambda: "Watching" in watcher.page.inner_text("body"), timeout=10)
+    assert f"browser {watcher.client_id}" in watcher.page.inner_text("body")  # it can tell its number
+    # As a person does it: open the Operator folder, pick the watcher, press the button.
+    op.page.get_by_text("Operator", exact=True).click()
+    _dropdown(op, "Hand over to").click()
+    op.page.get_by_role("option", name=f"browser {watcher.client_id}").click()
+    op.page.get_by_role("button", name="Hand over").click()
+    wait_until(lambda: app.operator_id == watcher.client_id, timeout=10)
+    # Each page shows its new role; the gizmo moved from one to the other.
+    wait_until(lambda: "You are the operator" in watcher.page.inner_text("body"), timeout=10)
     wait_until(lambda: "Watching" in op.page.inner_text("body"), timeout=10)
+    wait_until(lambda: "/teleop/gizmo" in watcher.node_names(), timeout=10)
+    wait_until(lambda: "/teleop/gizmo" not in op.node_names(), timeout=10)
+    # The former watcher commands from its page ...
+    assert not app.mouse.grip
+    watcher.page.get_by_role("button", name="Close gripper").click()
+    wait_until(lambda: app.mouse.grip, timeout=10)
+    # ... and the former operator cannot: its controls are disabled, and messages
+    # sent by hand (the k slider, a drag on the gizmo) are ignored.
+    wait_until(lambda: op.page.get_by_role("button", name="Open gripper").is_disabled(), timeout=10)
+    wait_until(lambda: op.page.locator("[role=slider]").first.get_attribute("aria-disabled") == "true", timeout=10)
+    k_uuid = app._panels[op.client_id].handles["k"]._impl.uuid
+    settings0 = (app._settings.k, app._settings.k_mode)
+    op.send({"type": "GuiUpdateMessage", "uuid": k_uuid, "updates": {"value": 0.93}})
+    op.send({"type": "TransformControlsDragStartMessage", "name": "/teleop/gizmo", "owner": str(op.client_id)})
+    op.send({"type": "TransformControlsUpdateMessage", "name": "/teleop/gizmo", "owner": str(op.client_id),
+             "wxyz": [1, 0, 0, 0], "position": [0.5, 0.0, 0.5]})
+    time.sleep(0.5)
+    assert not app.mouse.active
+    assert (app._settings.k, app._settings.k_mode) == settings0
+    assert app.mouse.grip
 
 
 @pytest.mark.browser

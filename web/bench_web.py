@@ -1,21 +1,38 @@
 """``teleop bench web``: latency and real-time behaviour of the browser app, in a real chromium.
 
-Two measurements, both on loopback with the scene drawn without environment
-map and shadows (software WebGL):
+What it measures, and with what: Debian's chromium, headless, WebGL in software
+(SwiftShader; ``web.browser.CHROMIUM_ARGS``), a 640x480 viewport, the scene
+without environment map and shadows, everything on loopback. The output says
+so again. Tried for cheaper frames, and left out because on a shared two-core
+machine they gained nothing beyond the noise: a 480x360 viewport (at 320x240
+the panel leaves too little canvas to drag on), ``--use-angle=swiftshader``
+(fewer frames per second), ``--disable-features=RafAlignedMouseInputEvents``,
+hiding the floor grid; ``--disable-frame-rate-limit --disable-gpu-vsync`` makes
+the GPU process draw flat out on a whole core.
 
 1. **Latency** (server and browser in this process, one operator page):
    *mouse -> inbox*: from ``page.mouse.move`` during a gizmo drag to the new
-   target in the mouse inbox (``MouseSupervisor.set_target``), and on to the
-   end of the first control step that used it; *step -> scene*: from the end
-   of a control step to the animation frame in which the page's scene graph
-   first holds that step's state (an invisible probe node travels in the same
-   atomic message batch as the arm's pose). The page clock is aligned to ours
-   by a round trip.
+   target in the mouse inbox (``MouseSupervisor.set_target``; the app's
+   re-sends of a held target do not count), and on to the end of the first
+   control step that started after it; *step -> scene*: from the end of a
+   control step to the animation frame in which the page's scene graph first
+   holds that step's state (an invisible probe node travels in the same atomic
+   message batch as the arm's pose); *end to end*, per move: from the mouse
+   move to the first frame that holds the step which read the new target. The
+   page clock is aligned to ours by a round trip. Once Chromium runs, the thread
+   driving it takes the real-time class of the server's threads: it shares their
+   GIL, and a person's browser would not.
 2. **Real time with four browsers** (the server in a child process, so its CPU
    time is its own): a baseline with no browser, then one operator dragging in
-   circles and three watchers for 60 s; overruns per control period and the
-   server's CPU share of one core for both phases. The printed ratio is the
-   mean control-step time with browsers over the one without.
+   circles and three watchers for 60 s. Counted per control period: a period
+   is *late or missed* when no step finished by its deadline (``web.runner``).
+   The browsers run at nice +10 and may not raise it (in real use they run on
+   other machines; here they share two cores with the server). During the same
+   seconds an empty step in the same kind of real-time loop runs in a process of
+   its own: what the machine alone costs (late timers, other programs), the
+   floor the printed ratio compares against. The server's control thread
+   records where each late step lost its time (waiting for a CPU, blocked on
+   the GIL or a late timer, or in the step itself).
 """
 
 from __future__ import annotations
@@ -27,14 +44,26 @@ import os
 import subprocess
 import sys
 import time
+from contextlib import ExitStack, nullcontext
 from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
 
-from web.browser import launch
+from web.browser import OFFLINE_ARGS, launch
+from web.runner import realtime_threads
 
-__all__ = ["LatencyResult", "LoadResult", "bench_web", "measure_latency", "measure_load"]
+__all__ = ["BROWSER_NICE", "LATENCY_VIEWPORT", "LOAD_VIEWPORT", "LatencyResult", "LoadResult", "LoadRun",
+           "bench_web", "measure_latency", "measure_load"]
+
+_OFFLINE_FLAGS = OFFLINE_ARGS
+BROWSER_NICE = 10
+"""Nice value of the browsers in the real-time measurement: in real use they run on
+other machines, here they share the server's two cores."""
+LATENCY_VIEWPORT = (640, 480)
+"""Browser viewport of the latency measurement [px]."""
+LOAD_VIEWPORT = (640, 480)
+"""Browser viewport of the real-time measurement [px]."""
 
 _READY_JS = (
     "() => document.body && !document.body.innerText.includes('Connecting...')"
@@ -55,22 +84,9 @@ class LatencyResult:
     message_to_inbox: np.ndarray
     """A gizmo message sent by page script -> target in the inbox (no pointer, no
     gizmo: the websocket and server part of mouse -> inbox)."""
-
-
-@dataclass(frozen=True)
-class LoadResult:
-    """Server-side numbers of one phase of the real-time measurement."""
-
-    seconds: float
-    """Wall time of the phase [s]."""
-    steps: int
-    """Control steps in the phase."""
-    overruns: int
-    """Control steps that missed their deadline in the phase."""
-    cpu: float
-    """Server process CPU time / wall time (1.0 = one core busy)."""
-    mean_step_time: float
-    """Mean time inside one control step over the phase [s]."""
+    end_to_end: np.ndarray
+    """Mouse move in the page -> first animation frame whose scene holds the first
+    control step that read the new target (per move, not a sum of percentiles)."""
 
 
 def _pct(x: np.ndarray, q: float) -> float:
@@ -129,7 +145,12 @@ def _grab_and_client(app: Any, page_client: Any) -> tuple[np.ndarray, Any]:
 
 
 def measure_latency(
-    n_moves: int = 120, *, factory: str = "web.app:make_session", step_seconds: float = 12.0
+    n_moves: int = 120,
+    *,
+    factory: str = "web.app:make_session",
+    step_seconds: float = 12.0,
+    viewport: tuple[int, int] = LATENCY_VIEWPORT,
+    browser_args: tuple[str, ...] | None = None,
 ) -> LatencyResult:
     """Latency samples from a real chromium against an in-process app (see the module doc).
 
@@ -137,6 +158,8 @@ def measure_latency(
         n_moves: Mouse moves to time (>= 100 for the report).
         factory: ``module:function`` returning ``(session, mouse)``.
         step_seconds: How long to watch control steps arrive in the page [s].
+        viewport: Browser viewport (width, height) [px].
+        browser_args: Chromium flags (``web.browser.CHROMIUM_ARGS`` when None).
     """
     from playwright.sync_api import sync_playwright
 
@@ -154,11 +177,16 @@ def measure_latency(
 
     mouse.set_target = spy  # type: ignore[method-assign]
     app.start()
+    server_priority = app.config.server_priority if app.server_realtime else 0
     try:
-        with sync_playwright() as pw:
-            browser = launch(pw)
+        with sync_playwright() as pw, ExitStack() as stack:
+            browser = launch(pw, browser_args)
+            # This thread drives playwright and shares the GIL with the server: run it
+            # like the server's own threads, or it stalls them whenever the OS preempts
+            # it holding the GIL. Chromium is already started, so it does not inherit.
+            stack.enter_context(realtime_threads(server_priority) if server_priority else nullcontext())
             before = set(app.server.get_clients())
-            page = _open(browser, app.port)
+            page = _open(browser, app.port, viewport)
             cid = _wait(lambda: set(app.server.get_clients()) - before, 10, "the page's client")
             client = app.server.get_clients()[max(cid)]
             _wait(lambda: app.operator_id == client.client_id, 10, "operator role")
@@ -182,37 +210,57 @@ def measure_latency(
             )
             time.sleep(step_seconds)
             probe_log = page.evaluate("() => window.__probeLog")
-            step_times = dict(app.loop.step_times)
+            step_end = {n: t1 for n, _, t1 in app.loop.step_times}
             step_lat = []
             for x, t_ms in probe_log[1:]:
                 n = int(round(x))
-                if n in step_times:
-                    step_lat.append(t_ms / 1000.0 - offset - step_times[n])
+                if n in step_end:
+                    step_lat.append(t_ms / 1000.0 - offset - step_end[n])
 
-            # -- mouse -> inbox -> step: a held drag, one small move every 120 ms.
+            # -- mouse -> inbox -> step -> page: a held drag, one small move every 120 ms.
             grab, _ = _grab_and_client(app, client)
             origin = _canvas_origin(page)
             u, v = _project(client.camera, grab) + origin
             page.mouse.move(u, v)
             page.mouse.down()
             _wait(lambda: app._panels[client.client_id].dragging, 5, "drag start")
-            mouse_lat, mouse_step = [], []
-            for i in range(n_moves):
+            time.sleep(0.3)
+            mouse_lat, mouse_step, moves = [], [], []
+            for i in range(1, n_moves + 1):
                 angle = 2 * math.pi * i / 24
                 q = grab + 0.04 * np.array([math.cos(angle) - 1, 0.0, math.sin(angle)])
                 uu, vv = _project(client.camera, q) + origin
+                held = inbox[-1][1:] if inbox else None
                 n0 = len(inbox)
                 t0 = time.time()
                 page.mouse.move(uu, vv)
-                got = _wait(lambda: len(inbox) > n0 and inbox[n0:], 2.0, "the new target in the inbox")
-                t_in = got[0][0]
+
+                def arrived() -> Any:
+                    # The first new target: the app re-sends a held target to keep the
+                    # drag alive, and those repeats must not count as this move's arrival.
+                    for t, x, z in inbox[n0:]:
+                        if held is None or abs(x - held[0]) + abs(z - held[1]) > 1e-9:
+                            return t
+                    return None
+
+                t_in = _wait(arrived, 2.0, "the new target in the inbox")
                 mouse_lat.append(t_in - t0)
-                _wait(lambda: app.loop.step_times[-1][1] > t_in, 2.0, "the next control step")
-                t_step = next(t for _, t in app.loop.step_times if t > t_in)
+                # The first step that read the inbox after the target arrived.
+                _wait(lambda: any(t_s > t_in for _, t_s, _ in list(app.loop.step_times)[-5:]), 2.0, "the next control step")
+                n, t_step = next((n, t1) for n, t_s, t1 in list(app.loop.step_times)[-10:] if t_s > t_in)
                 mouse_step.append(t_step - t0)
+                moves.append((t0, n))
                 time.sleep(0.12 - (time.time() - t0) % 0.12)
             page.mouse.up()
             _wait(lambda: not app._panels[client.client_id].dragging, 5, "drag end")
+            time.sleep(0.5)
+            # End to end, per move: the first animation frame that holds that step (or a later one).
+            probe = np.array(page.evaluate("() => window.__probeLog"), dtype=float).reshape(-1, 2)
+            e2e = []
+            for t0, n in moves:
+                seen = probe[probe[:, 0] >= n - 0.5]
+                if len(seen):
+                    e2e.append(seen[0, 1] / 1000.0 - offset - t0)
 
             # -- page message -> inbox: the same path without pointer and gizmo.
             x0, _, z0 = (float(v) for v in np.asarray(app._panels[client.client_id].gizmo.position))
@@ -240,7 +288,8 @@ def measure_latency(
             browser.close()
     finally:
         app.stop()
-    return LatencyResult(np.array(mouse_lat), np.array(mouse_step), np.array(step_lat), np.array(msg_lat))
+    return LatencyResult(np.array(mouse_lat), np.array(mouse_step), np.array(step_lat), np.array(msg_lat),
+                         np.array(e2e))
 
 
 def _clock_offset(page: Any) -> float:
@@ -255,35 +304,164 @@ def _clock_offset(page: Any) -> float:
     return best[1]
 
 
-def _child(factory: str, nice: int | None = -10) -> None:
-    """Server side of :func:`measure_load`: prints the port, then one JSON line per ``mark``."""
-    from web.app import TeleopApp, WebConfig
+def _child(spec: str) -> None:
+    """Server side of :func:`measure_load`: prints the port, then one JSON line per ``mark``.
 
-    session, mouse = _factory(factory)()
-    app = TeleopApp(session, mouse, WebConfig(port=0, env_map=False, shadows=False, nice=nice))
-    app.start()
-    print(json.dumps({"port": app.port}), flush=True)
+    ``spec`` is JSON: ``factory`` (``module:function``), ``config`` (``WebConfig``
+    fields) and ``empty``: true runs only
+    an empty step in the same kind of real-time loop, no app (the machine's floor).
+    """
+    from collections import deque
+
+    from web.app import TeleopApp, WebConfig
+    from web.runner import RealTimeLoop
+
+    opts = json.loads(spec)
+    cfg = WebConfig(**{"port": 0, "env_map": False, "shadows": False, **opts.get("config", {})})
+    app = None
+    if opts.get("empty"):
+        loop = RealTimeLoop(lambda: None, 0.05)
+        loop.realtime_priority = cfg.realtime_priority
+    else:
+        session, mouse = _factory(opts["factory"])()
+        app = TeleopApp(session, mouse, cfg)
+        loop = app.loop
+    loop.timings = deque(maxlen=100_000)  # set before start: the loop thread keeps them
+    if app is not None:
+        app.start()
+        port = app.port
+    else:
+        loop.start()
+        port = 0
+    print(json.dumps({"port": port}), flush=True)
     for line in sys.stdin:
         if line.strip() == "mark":
-            st = app.stats()
+            st = loop.stats()
             t = os.times()
-            print(
-                json.dumps(
-                    {
-                        "wall": time.monotonic(),
-                        "cpu": t.user + t.system,
-                        "steps": st.steps,
-                        "overruns": st.overruns,
-                        "busy": st.mean_step_time * st.steps,
-                        "error": st.error,
-                        "max_lateness": st.max_lateness,
-                    }
-                ),
-                flush=True,
-            )
+            timings = list(loop.timings)
+            loop.timings.clear()
+            print(json.dumps({"wall": time.monotonic(), "cpu": t.user + t.system, "steps": st.steps,
+                              "overruns": st.overruns, "periods": st.periods,
+                              "busy": st.mean_step_time * st.steps, "error": st.error,
+                              "timings": _breakdown(timings, loop.period)}), flush=True)
         elif line.strip() == "stop":
             break
-    app.stop()
+    if app is not None:
+        app.stop()
+    else:
+        loop.stop()
+
+
+def _breakdown(timings: list[Any], period: float) -> dict[str, float]:
+    """Where lateness came from, over some :class:`web.runner.StepTiming` records [s]."""
+    if not timings:
+        return {}
+    a = np.array([[t.due, t.start, t.end, t.cpu, t.queued, t.queued_in_step] for t in timings])
+    wake = a[:, 1] - a[:, 0]
+    late = a[:, 2] > a[:, 0] + period
+    queued = np.nan_to_num(a[:, 4])
+    out = {"wake_p50": float(np.percentile(wake, 50)), "wake_p99": float(np.percentile(wake, 99)),
+           "wake_max": float(wake.max()), "late": int(late.sum())}
+    if late.any():
+        step = a[:, 2] - a[:, 1]
+        queued_in = np.nan_to_num(a[:, 5])
+        out.update(late_queued=float(queued[late].mean()), late_blocked=float((wake - queued)[late].mean()),
+                   late_step=float(step[late].mean()), late_step_cpu=float(a[late, 3].mean()),
+                   late_step_queued=float(queued_in[late].mean()))
+    return out
+
+
+@dataclass(frozen=True)
+class LoadResult:
+    """Server-side numbers of one phase of the real-time measurement."""
+
+    seconds: float
+    """Wall time of the phase [s]."""
+    steps: int
+    """Control steps in the phase."""
+    overruns: int
+    """Control steps that finished after their deadline in the phase."""
+    periods: int
+    """Control periods of wall time begun in the phase."""
+    cpu: float
+    """Server process CPU time / wall time (1.0 = one core busy)."""
+    mean_step_time: float
+    """Mean time inside one control step over the phase [s]."""
+    timings: dict[str, float]
+    """Lateness breakdown [s]: wake-up lateness ``wake_p50/p99/max``; over late
+    steps, the mean time the OS kept the thread waiting for a CPU (``late_queued``),
+    blocked before the step, on the GIL or a late timer (``late_blocked``), and
+    inside the step (``late_step``)."""
+
+    @property
+    def missed(self) -> int:
+        """Control periods without an on-time step (late steps and periods with none)."""
+        return max(0, self.periods - (self.steps - self.overruns))
+
+    @property
+    def overrun_fraction(self) -> float:
+        """Share of control periods without an on-time step."""
+        return self.missed / self.periods if self.periods > 0 else 0.0
+
+
+@dataclass(frozen=True)
+class LoadRun:
+    """The phases of one :func:`measure_load` run."""
+
+    baseline: LoadResult
+    """The app with no browser."""
+    loaded: LoadResult
+    """The app with a dragging operator and the watchers."""
+    floor: LoadResult
+    """An empty step in the same kind of real-time loop, in its own process, during the loaded phase."""
+
+
+class _Child:
+    """One server process of :func:`measure_load`, driven over stdin/stdout."""
+
+    def __init__(self, spec: dict[str, Any]) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", f"from web.bench_web import _child; _child({json.dumps(spec)!r})"],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1,
+        )
+        self.port = int(self._read()["port"])
+
+    def _read(self) -> dict[str, Any]:
+        assert self.proc.stdout is not None
+        while True:
+            line = self.proc.stdout.readline()
+            if not line:
+                raise RuntimeError("bench web: a server process ended early")
+            if line.strip().startswith("{"):
+                return json.loads(line)
+
+    def mark(self) -> dict[str, Any]:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write("mark\n")
+        self.proc.stdin.flush()
+        return self._read()
+
+    def close(self) -> None:
+        try:
+            assert self.proc.stdin is not None
+            self.proc.stdin.write("stop\n")
+            self.proc.stdin.flush()
+            self.proc.wait(10)
+        except Exception:
+            self.proc.kill()
+
+
+def _phase(x: dict[str, Any], y: dict[str, Any]) -> LoadResult:
+    steps = y["steps"] - x["steps"]
+    return LoadResult(
+        seconds=y["wall"] - x["wall"],
+        steps=steps,
+        overruns=y["overruns"] - x["overruns"],
+        periods=y["periods"] - x["periods"],
+        cpu=(y["cpu"] - x["cpu"]) / (y["wall"] - x["wall"]),
+        mean_step_time=(y["busy"] - x["busy"]) / steps if steps else float("nan"),
+        timings=y["timings"],
+    )
 
 
 def measure_load(
@@ -292,86 +470,57 @@ def measure_load(
     watchers: int = 3,
     baseline_seconds: float = 10.0,
     factory: str = "web.app:make_session",
-    server_nice: int | None = -10,
-) -> tuple[LoadResult, LoadResult, float]:
+    config: dict[str, Any] | None = None,
+    browser_nice: int | None = BROWSER_NICE,
+    viewport: tuple[int, int] = LOAD_VIEWPORT,
+) -> LoadRun:
     """Real-time behaviour with no browser, then one dragging operator plus ``watchers``.
+
+    The server runs in a child process (its CPU time is its own); so does an
+    empty step in the same kind of real-time loop, which measures what the
+    machine alone costs (late timers, other programs) during the same seconds.
 
     Args:
         seconds: Length of the loaded phase [s].
         watchers: Browsers that watch besides the operator.
         baseline_seconds: Length of the phase without browsers [s].
         factory: ``module:function`` returning ``(session, mouse)``.
-        server_nice: The server's ``WebConfig.nice`` (None: leave the priority alone).
-
-    Returns:
-        ``(baseline, loaded, max_lateness)``: the two phases and the worst
-        lateness of a control step seen over the whole run [s].
+        config: ``WebConfig`` fields for the server (port, environment map and
+            shadows are set here).
+        browser_nice: Nice value of every browser process, which may not raise its
+            own priority (None: Chromium's choice, -8 for its browser and GPU
+            processes when run as root). In real use the browsers run on other
+            machines; here they share the server's CPUs.
+        viewport: Browser viewport (width, height) [px].
     """
     from playwright.sync_api import sync_playwright
 
-    proc = subprocess.Popen(
-        [sys.executable, "-c", f"from web.bench_web import _child; _child({factory!r}, {server_nice!r})"],
-        stdin=subprocess.PIPE,
-        stdout=subprocess.PIPE,
-        text=True,
-        bufsize=1,
-    )
-    assert proc.stdin is not None and proc.stdout is not None
-
-    def read_json() -> dict[str, Any]:
-        while True:
-            line = proc.stdout.readline()  # type: ignore[union-attr]
-            if not line:
-                raise RuntimeError("bench web: the server process ended early")
-            line = line.strip()
-            if line.startswith("{"):
-                return json.loads(line)
-
-    def mark() -> dict[str, Any]:
-        proc.stdin.write("mark\n")  # type: ignore[union-attr]
-        proc.stdin.flush()  # type: ignore[union-attr]
-        return read_json()
-
+    server = _Child({"factory": factory, "config": config or {}})
+    floor = _Child({"empty": True, "config": config or {}})
     try:
-        port = int(read_json()["port"])
-        a = mark()
+        a = server.mark()
         time.sleep(baseline_seconds)
-        b = mark()
+        b = server.mark()
         with sync_playwright() as pw:
-            browser = launch(pw)
-            op = _open(browser, port)
+            browser = launch(pw, nice=browser_nice)
+            op = _open(browser, server.port, viewport)
             time.sleep(1.0)
-            others = [_open(browser, port) for _ in range(watchers)]
+            others = [_open(browser, server.port, viewport) for _ in range(watchers)]
             time.sleep(1.0)
             uv = _press_gizmo(op)
-            c0 = mark()
+            c0, f0 = server.mark(), floor.mark()
             t_end = time.monotonic() + seconds
             while time.monotonic() < t_end:  # the operator keeps dragging the whole phase
                 _circle_step(op, uv)
-            c = mark()
+            c, f = server.mark(), floor.mark()
             op.mouse.up()
             for p in [op, *others]:
                 p.context.close()
             browser.close()
     finally:
-        try:
-            proc.stdin.write("stop\n")
-            proc.stdin.flush()
-            proc.wait(10)
-        except Exception:
-            proc.kill()
-
-    def phase(x: dict[str, Any], y: dict[str, Any]) -> LoadResult:
-        steps = y["steps"] - x["steps"]
-        return LoadResult(
-            seconds=y["wall"] - x["wall"],
-            steps=steps,
-            overruns=y["overruns"] - x["overruns"],
-            cpu=(y["cpu"] - x["cpu"]) / (y["wall"] - x["wall"]),
-            mean_step_time=(y["busy"] - x["busy"]) / steps if steps else float("nan"),
-        )
-
-    return phase(a, b), phase(c0, c), float(c["max_lateness"])
+        server.close()
+        floor.close()
+    return LoadRun(baseline=_phase(a, b), loaded=_phase(c0, c), floor=_phase(f0, f))
 
 
 def _press_gizmo(page: Any, gizmo_scale: float = 0.12) -> list[float]:
@@ -407,45 +556,55 @@ def _circle_step(page: Any, uv: list[float]) -> None:
 
 def bench_web(n_moves: int = 120, seconds: float = 60.0, factory: str = "web.app:make_session") -> int:
     """Run both measurements and print them; returns the exit status (0)."""
+    from web.app import WebConfig
+
     print("teleop bench web: latency (real chromium, loopback, one operator) ...", flush=True)
+    print(f"  configuration: {_describe_browser(LATENCY_VIEWPORT, nice=None)}", flush=True)
     lat = measure_latency(n_moves, factory=factory)
     ms = lambda x, q: 1000 * _pct(x, q)  # noqa: E731
-    print(f"  mouse move -> inbox target     n={len(lat.mouse_to_inbox):4d}  p50 {ms(lat.mouse_to_inbox, 50):6.1f} ms  p95 {ms(lat.mouse_to_inbox, 95):6.1f} ms")
-    print(f"  mouse move -> control step     n={len(lat.mouse_to_step):4d}  p50 {ms(lat.mouse_to_step, 50):6.1f} ms  p95 {ms(lat.mouse_to_step, 95):6.1f} ms")
-    print(f"  page message -> inbox target   n={len(lat.message_to_inbox):4d}  p50 {ms(lat.message_to_inbox, 50):6.1f} ms  p95 {ms(lat.message_to_inbox, 95):6.1f} ms")
-    print(f"  control step -> page scene     n={len(lat.step_to_scene):4d}  p50 {ms(lat.step_to_scene, 50):6.1f} ms  p95 {ms(lat.step_to_scene, 95):6.1f} ms")
+    for label, x in (("mouse move -> inbox target", lat.mouse_to_inbox),
+                     ("mouse move -> control step", lat.mouse_to_step),
+                     ("page message -> inbox target", lat.message_to_inbox),
+                     ("control step -> page scene", lat.step_to_scene)):
+        print(f"  {label:30s} n={len(x):4d}  p50 {ms(x, 50):6.1f} ms  p95 {ms(x, 95):6.1f} ms")
+    x = lat.end_to_end
+    print(f"  {'end to end, per move':30s} n={len(x):4d}  p50 {ms(x, 50):6.1f} ms  p95 {ms(x, 95):6.1f} ms"
+          "  (move -> inbox -> step -> pose on the page)")
     e2e = _pct(lat.mouse_to_step, 95) + _pct(lat.step_to_scene, 95)
-    print(f"  end to end (p95 + p95, move -> step -> pose on the page): {1000 * e2e:.1f} ms")
-    print("teleop bench web: the machine's floor: an empty step in the same real-time loop, 10 s ...", flush=True)
-    empty = _empty_loop(10.0)
+    print(f"  sum of the legs' p95 (move -> step, step -> page): {1000 * e2e:.1f} ms")
+    cfg = WebConfig()
     print(f"teleop bench web: real time, {seconds:.0f} s with one dragging operator and 3 watchers ...", flush=True)
-    base, load, worst = measure_load(seconds, factory=factory)
-    for name, r in (("empty step ", empty), ("no browser ", base), ("4 browsers ", load)):
+    print(f"  configuration: server control thread SCHED_RR {cfg.realtime_priority}, its other threads "
+          f"SCHED_RR {cfg.server_priority}, nice {cfg.nice} (when privileged); "
+          f"browsers: {_describe_browser(LOAD_VIEWPORT, nice=BROWSER_NICE)}", flush=True)
+    run = measure_load(seconds, factory=factory)
+    for name, r in (("no browser ", run.baseline), ("4 browsers ", run.loaded), ("empty step ", run.floor)):
         print(
-            f"  {name} {r.steps:5d} steps in {r.seconds:5.1f} s, overruns {r.overruns} "
-            f"({100 * r.overruns / max(r.steps, 1):.2f} %), server CPU {100 * r.cpu:5.1f} % of a core, "
-            f"mean step {1000 * r.mean_step_time:.2f} ms"
+            f"  {name} {r.steps:5d} steps in {r.seconds:5.1f} s: {r.overruns} late, "
+            f"{r.missed:.0f} of {r.periods:.0f} periods late or missed ({100 * r.overrun_fraction:.2f} %), "
+            f"CPU {100 * r.cpu:5.1f} % of a core, mean step {1000 * r.mean_step_time:.2f} ms"
         )
-    print(f"  worst lateness of a control step: {1000 * worst:.1f} ms")
-    ratio = load.mean_step_time / base.mean_step_time if base.mean_step_time > 0 else float("nan")
+    t = run.loaded.timings
+    if t:
+        print(f"  control thread's wake-up after the due time (4 browsers): p50 {1000 * t['wake_p50']:.2f} ms, "
+              f"p99 {1000 * t['wake_p99']:.1f} ms, max {1000 * t['wake_max']:.1f} ms")
+    if t.get("late"):
+        print(f"  the {t['late']} late steps, mean: before the step {1000 * t['late_queued']:.1f} ms ready but "
+              f"waiting for a CPU and {1000 * t['late_blocked']:.1f} ms blocked (GIL, or the OS timer fired late); "
+              f"in the step {1000 * t['late_step']:.1f} ms, of it {1000 * t['late_step_cpu']:.1f} ms on a CPU "
+              f"and {1000 * t['late_step_queued']:.1f} ms waiting for one")
+    ratio = run.loaded.mean_step_time / run.baseline.mean_step_time if run.baseline.mean_step_time > 0 else float("nan")
     print(f"  ratio: mean control-step time with 4 browsers / without = {ratio:.2f}")
-    f_load = load.overruns / max(load.steps, 1)
-    f_empty = empty.overruns / max(empty.steps, 1)
-    print(f"  ratio: overrun fraction with 4 browsers / empty-step floor = "
-          f"{f_load / f_empty if f_empty > 0 else float('inf'):.2f} ({100 * f_load:.2f} % vs {100 * f_empty:.2f} %)")
+    f_load, f_floor = run.loaded.overrun_fraction, run.floor.overrun_fraction
+    print(f"  ratio: periods late or missed with 4 browsers / empty-step floor at the same time = "
+          f"{f_load / f_floor if f_floor > 0 else float('inf'):.2f} ({100 * f_load:.2f} % vs {100 * f_floor:.2f} %)")
     return 0
 
 
-def _empty_loop(seconds: float) -> LoadResult:
-    """The same real-time loop stepping nothing: what the machine alone costs in overruns."""
-    from web.runner import RealTimeLoop
+def _describe_browser(viewport: tuple[int, int], *, nice: int | None) -> str:
+    from web.browser import CHROMIUM_ARGS
 
-    loop = RealTimeLoop(lambda: None, 0.05)
-    loop.realtime_priority = 10  # as the app's control thread (WebConfig.realtime_priority)
-    t0, c0 = time.monotonic(), sum(os.times()[:2])
-    loop.start()
-    time.sleep(seconds)
-    loop.stop()
-    st = loop.stats()
-    wall = time.monotonic() - t0
-    return LoadResult(wall, st.steps, st.overruns, (sum(os.times()[:2]) - c0) / wall, st.mean_step_time)
+    flags = " ".join(a for a in CHROMIUM_ARGS if a not in _OFFLINE_FLAGS)
+    return (f"headless Debian chromium, software WebGL, {viewport[0]}x{viewport[1]} viewport, "
+            f"environment map and shadows off, flags: {flags or '-'}"
+            + (f", nice {nice:+d} (in real use the browsers run on other machines)" if nice is not None else ""))
