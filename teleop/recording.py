@@ -71,8 +71,9 @@ from typing import Any, BinaryIO, Literal, Mapping
 
 import msgspec
 import numpy as np
-from mcap.records import (Attachment, Channel, Chunk, DataEnd, Footer, Message, Metadata, Schema,
-                          Statistics)
+from mcap.opcode import Opcode
+from mcap.records import (Attachment, Channel, Chunk, DataEnd, Footer, Message, MessageIndex, Metadata,
+                          Schema, Statistics)
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
@@ -373,6 +374,61 @@ def session_filename(directory: str | Path, start_time: datetime | float | None 
     return candidate
 
 
+class _MessageIndex(MessageIndex):
+    """mcap's message index record, written in two ``struct.pack`` calls instead of two per message."""
+
+    def write(self, stream: Any) -> None:
+        n = len(self.records)
+        stream.write(_INDEX_HEAD.pack(_OP_MESSAGE_INDEX, 6 + 16 * n, self.channel_id, 16 * n))
+        stream.write(struct.pack(f"<{2 * n}Q", *[x for pair in self.records for x in pair]))
+
+
+_INDEX_HEAD = struct.Struct("<BQHI")  # opcode, record length, channel id, length of the (time, offset) array
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time
+_OP_MESSAGE, _OP_MESSAGE_INDEX = int(Opcode.MESSAGE), int(Opcode.MESSAGE_INDEX)
+
+
+class _Writer(Writer):
+    """mcap's ``Writer`` whose ``add_message`` writes the same bytes with far less Python.
+
+    mcap's own ``add_message`` builds a record object and packs it field by field
+    (a few µs a message, most of the writer thread's time); this one packs the
+    record header in one call, appends it and the payload to the chunk in
+    progress and keeps the same statistics and message index, so the file is the
+    same byte for byte (a test checks it against mcap's own method). It reaches
+    into the parent's private state: that is why ``mcap`` is pinned to one version.
+    """
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
+                    sequence: int = 0) -> None:
+        chunk = self._Writer__chunk_builder  # type: ignore[attr-defined]
+        if chunk is None:
+            super().add_message(channel_id, log_time, data, publish_time, sequence)
+            return
+        stats = self._Writer__statistics  # type: ignore[attr-defined]
+        if stats.message_count == 0 or log_time < stats.message_start_time:
+            stats.message_start_time = log_time
+        if log_time > stats.message_end_time:
+            stats.message_end_time = log_time
+        stats.channel_message_counts[channel_id] += 1
+        stats.message_count += 1
+        if chunk.num_messages == 0 or log_time < chunk.message_start_time:
+            chunk.message_start_time = log_time
+        if log_time > chunk.message_end_time:
+            chunk.message_end_time = log_time
+        index = chunk.message_indices.get(channel_id)
+        if index is None:
+            index = chunk.message_indices[channel_id] = _MessageIndex(channel_id=channel_id, records=[])
+        out = chunk.record_writer
+        offset = out.count
+        index.records.append((log_time, offset))
+        chunk.num_messages += 1
+        out.write(_MESSAGE_HEAD.pack(_OP_MESSAGE, 22 + len(data), channel_id, sequence, log_time, publish_time))
+        out.write(data)
+        if offset + _MESSAGE_HEAD.size + len(data) > self._Writer__chunk_size:  # type: ignore[attr-defined]
+            self._Writer__finalize_chunk()  # type: ignore[attr-defined]
+
+
 _CLOSE = object()
 
 
@@ -454,7 +510,7 @@ class Recorder:
         except OSError as exc:
             raise RecordingError(f"cannot create recording {str(self.path)!r}: {exc.strerror or exc}") from None
         try:
-            self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD,
+            self._writer = _Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD,
                                   enable_crcs=True, enable_data_crcs=True)
             self._writer.start(library=f"teleop/{software['teleop_version']}; "
                                        f"mcap-python/{software['mcap_version']}")

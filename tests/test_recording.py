@@ -200,6 +200,29 @@ def test_nonfinite_values_are_marked_and_reported(tmp_path: Path) -> None:
     assert summarize(rec2)["nonfinite"] == 2
 
 
+def test_fast_message_writer_writes_what_mcap_writes() -> None:
+    """The recorder's Writer subclass packs messages itself; the bytes must be mcap's own."""
+    rng = np.random.default_rng(1)
+    files = []
+    for cls in (Writer, recmod._Writer):
+        out = io.BytesIO()
+        w = cls(out, chunk_size=700, compression=recmod.CompressionType.ZSTD, enable_crcs=True,
+                enable_data_crcs=True)
+        w.start(library="test")
+        sid = w.register_schema(name="s", encoding="jsonschema", data=b"{}")
+        ids = [w.register_channel(topic=f"/c{i}", message_encoding="json", schema_id=sid) for i in range(3)]
+        for i in range(400):
+            ch = ids[int(rng.integers(3))]
+            log_time = int(rng.integers(0, 10**12)) if i % 50 == 7 else 10**6 + i * 1000  # some out of order
+            w.add_message(ch, log_time, rng.bytes(int(rng.integers(0, 90))), 10**18 + i, i)
+            if i % 97 == 0:
+                w.flush()
+        w.finish()
+        files.append(out.getvalue())
+        rng = np.random.default_rng(1)
+    assert files[0] == files[1]
+
+
 def test_unencodable_event_field_becomes_a_note(tmp_path: Path) -> None:
     path = tmp_path / "enc.mcap"
     with Recorder(path, metadata={}, attachments={}, initial_state=np.zeros(1)) as rec:
