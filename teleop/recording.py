@@ -430,6 +430,14 @@ class _Writer(Writer):
 
 
 _CLOSE = object()
+_CONTROL_STEP = "control step"  # queue items of Recorder.control_step: three messages in one
+
+
+def _floats(x: Any) -> Any:
+    """A plain copy of a vector (a float64 array is the common case: ``tolist``)."""
+    if type(x) is _ndarray:
+        return x.tolist()
+    return None if x is None else _plain(x)
 
 
 class Recorder:
@@ -586,6 +594,49 @@ class Recorder:
             raise ValueError("event fields may not be named 't' or 'kind'")
         self._enqueue("/events", t, {"t": t, "kind": kind, **{k: _plain(v) for k, v in fields.items()}})
 
+    def control_step(self, t: float, t_after: float, *, step: int, trial: int, reset: bool,
+                     slot: str | None, a: Any, s: Any, a_super: Any, a_actor: Any, a_explore: Any,
+                     k: float, r: float, delta: float, supervisor_active: bool, qpos: Any,
+                     qvel: Any) -> None:
+        """Queue the ``/inputs``, ``/step`` and ``/state`` messages of one control step at once.
+
+        The session's fast path: one queue put per step instead of three validated
+        messages. The arrays are copied here (``tolist``) and the scalars converted
+        to Python numbers, so the field types are right by construction and no
+        field is checked one by one; the writer thread builds the three messages
+        with the same fields, in the same order, as :meth:`inputs`, :meth:`step`
+        and :meth:`state` would, and marks non-finite values in the same way.
+
+        Args:
+            t: Session time at the start of the step [s] (``/inputs`` and ``/step``).
+            t_after: Session time at its end [s] (``/state``: the state after the step).
+            step: Control step index within the session.
+            trial: Trial index within the session.
+            reset: The simulator was reset to the start of a trial before this step.
+            slot: Target slot, or None.
+            a: Composite action sent to the environment, (3,).
+            s: Learner state, (3,).
+            a_super: Supervisor action (3,), or None when not supervising.
+            a_actor: Actor action, (3,).
+            a_explore: Exploration, (3,).
+            k: Gain used.
+            r: Reward.
+            delta: TD error.
+            supervisor_active: The supervisor gave an action this step.
+            qpos: MuJoCo qpos after the step, (nq,).
+            qvel: MuJoCo qvel after the step, (nv,).
+        """
+        if self._closed:
+            return
+        t, t_after = float(t), float(t_after)
+        if not (0.0 <= t <= t_after < 1.8e10):
+            raise ValueError(f"control_step: t and t_after must be session times with 0 <= t <= t_after [s], "
+                             f"got {t!r} and {t_after!r}")
+        self._queue.put((_CONTROL_STEP, t, time.time_ns(), time.monotonic(), (
+            t_after, int(step), int(trial), bool(reset), slot, _floats(a), _floats(s), _floats(a_super),
+            _floats(a_actor), _floats(a_explore), float(k), float(r), float(delta), bool(supervisor_active),
+            _floats(qpos), _floats(qvel))))
+
     def _put(self, topic: str, t: float, msg: Mapping[str, Any]) -> None:
         if self._closed:
             return
@@ -657,7 +708,10 @@ class Recorder:
                 if self._error is not None:
                     continue  # writing stopped; drop what is still queued
                 try:
-                    self._write(*item)
+                    if item[0] is _CONTROL_STEP:
+                        self._write_control_step(*item)
+                    else:
+                        self._write(*item)
                 except Exception as exc:  # noqa: BLE001 - a bug here must not kill the thread silently
                     self._error = f"internal error while writing: {type(exc).__name__}: {exc}"
                 if pending_since is None:
@@ -705,6 +759,17 @@ class Recorder:
             self._add("/events", t, pub_ns, self._encoder.encode(
                 {"t": t, "kind": "nonfinite", "channel": topic, "fields": bad,
                  "sequence": self._sequence[topic] - 1}))
+
+    def _write_control_step(self, _topic: str, t: float, pub_ns: int, _mono: float, v: tuple[Any, ...]) -> None:
+        """The three messages of a :meth:`control_step` item, as the three public calls make them."""
+        (t_after, step, trial, reset, slot, a, s, a_super, a_actor, a_explore, k, r, delta, active,
+         qpos, qvel) = v
+        self._write("/inputs", t, pub_ns, _mono, {"t": t, "step": step, "a": a, "reset": reset,
+                                                  "slot": slot, "trial": trial})
+        self._write("/step", t, pub_ns, _mono, {
+            "t": t, "step": step, "trial": trial, "s": s, "aS": a_super, "aA": a_actor, "aE": a_explore,
+            "k": k, "a": a, "r": r, "delta": delta, "supervisor_active": active})
+        self._write("/state", t_after, pub_ns, _mono, {"t": t_after, "step": step, "qpos": qpos, "qvel": qvel})
 
     def _add(self, topic: str, t: float, pub_ns: int, payload: bytes) -> None:
         seq = self._sequence[topic]

@@ -510,7 +510,7 @@ class Session:
         )
 
     def _record(self, rec: StepRecord) -> None:
-        """Queue the step's /inputs, /step and /state messages (called after the step)."""
+        """Queue the step's /inputs, /step and /state messages, in one item (called after the step)."""
         r = self.recorder
         step = self.steps - 1  # this step's index in the session, from 0
         dt = self.sim.config.control_dt
@@ -527,15 +527,11 @@ class Session:
         if self.learner is not self._rec_learner:
             r.event(t, "note", text="learner replaced", setting="learner")
             self._rec_learner = self.learner
-        r.inputs(t, {"step": step, "a": rec.a, "reset": self._trial_steps == 1, "slot": self.task.slot,
-                     "trial": rec.trial})
-        r.step(t, {
-            "step": step, "trial": rec.trial, "s": rec.s, "aS": rec.a_super, "aA": rec.a_actor,
-            "aE": rec.a_explore, "k": rec.k, "a": rec.a, "r": rec.r, "delta": rec.delta,
-            "supervisor_active": rec.supervisor_active,
-        })
         d = self.sim.data
-        r.state(t + dt, {"step": step, "qpos": d.qpos, "qvel": d.qvel})
+        r.control_step(t, t + dt, step=step, trial=rec.trial, reset=self._trial_steps == 1, slot=self.task.slot,
+                       a=rec.a, s=rec.s, a_super=rec.a_super, a_actor=rec.a_actor, a_explore=rec.a_explore,
+                       k=rec.k, r=rec.r, delta=rec.delta, supervisor_active=rec.supervisor_active,
+                       qpos=d.qpos, qvel=d.qvel)
 
     def set_supervisor(self, supervisor: Supervisor | None) -> None:
         """Replace the supervisor; it is told the current trial's slot (and bound, if it wants)."""

@@ -90,6 +90,51 @@ def test_recording_does_not_change_the_session(tmp_path: Path) -> None:
     assert recorded.recording is None and recorded.stop_recording() is None
 
 
+def test_each_step_is_recorded_as_its_step_record(tmp_path: Path) -> None:
+    """The session's one-put-per-step path writes the fields the three public calls wrote."""
+    s = _scripted_session()
+    path = s.start_recording(tmp_path / "fields.mcap")
+    records, after = [], []
+    for _ in range(30):
+        records.append(s.step())
+        after.append((s.sim.data.qpos.copy(), s.sim.data.qvel.copy()))
+    s.stop_recording()
+    rec = read_recording(path)
+    dt = s.sim.config.control_dt
+    assert len(rec.inputs) == len(rec.steps) == len(rec.states) == 30
+    for i, (r, (qpos, qvel), m_in, m_step, m_state) in enumerate(
+            zip(records, after, rec.inputs, rec.steps, rec.states)):
+        assert m_in.data == {"t": i * dt, "step": i, "a": r.a.tolist(), "reset": i == 0, "slot": "upper",
+                             "trial": 1}
+        assert list(m_step.data) == ["t", "step", "trial", "s", "aS", "aA", "aE", "k", "a", "r", "delta",
+                                     "supervisor_active"]
+        assert m_step.data == {
+            "t": i * dt, "step": i, "trial": 1, "s": r.s.tolist(),
+            "aS": None if r.a_super is None else r.a_super.tolist(), "aA": r.a_actor.tolist(),
+            "aE": r.a_explore.tolist(), "k": r.k, "a": r.a.tolist(), "r": r.r, "delta": r.delta,
+            "supervisor_active": r.supervisor_active}
+        assert m_state.data == {"t": i * dt + dt, "step": i, "qpos": qpos.tolist(), "qvel": qvel.tolist()}
+        assert m_in.log_time_ns == m_step.log_time_ns == round(i * dt * 1e9)
+
+
+def test_a_nonfinite_action_is_an_event_and_a_marked_step(tmp_path: Path) -> None:
+    s = _scripted_session(learning=False)
+    path = s.start_recording(tmp_path / "nan.mcap")
+    s.step()
+    act = s.learner.act
+    s.learner.act = lambda state: np.full(3, np.nan)  # type: ignore[method-assign]
+    s.step()
+    s.learner.act = act  # type: ignore[method-assign]
+    s.step()
+    s.stop_recording()
+    rec = read_recording(path)
+    assert [m.data.get("nonfinite", False) for m in rec.steps] == [False, True, False]
+    assert rec.steps[1].data["aA"] == [None, None, None]
+    bad = [m.data for m in rec.events if m.data["kind"] == "nonfinite"]
+    assert [b["channel"] for b in bad] == ["/inputs", "/step"] and all(b["sequence"] == 1 for b in bad)
+    assert "aA" in bad[1]["fields"]
+
+
 def test_start_recording_into_a_directory_and_errors(tmp_path: Path) -> None:
     s = _scripted_session()
     path = s.start_recording(tmp_path)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import errno
 import io
 import json
+import math
 import os
 import signal
 import subprocess
@@ -198,6 +199,84 @@ def test_nonfinite_values_are_marked_and_reported(tmp_path: Path) -> None:
     assert events[0]["channel"] == "/step" and sorted(events[0]["fields"]) == ["aA", "delta"]
     assert events[1]["channel"] == "/state" and events[1]["fields"] == ["qpos"]
     assert summarize(rec2)["nonfinite"] == 2
+
+
+def _control_step_args(rng: np.random.Generator, i: int) -> dict[str, Any]:
+    """One session-like control step, as numpy arrays and numpy scalars (the session's types)."""
+    return {"step": i, "trial": 1 + i // 4, "reset": i % 4 == 0, "slot": None if i == 5 else "lower",
+            "a": _random_floats(rng, 3), "s": rng.standard_normal(3),
+            "a_super": None if i % 3 else rng.standard_normal(3), "a_actor": rng.standard_normal(3),
+            "a_explore": rng.standard_normal(3), "k": np.float64(i % 3 / 2), "r": -1.0 - i % 2,
+            "delta": float(rng.standard_normal()), "supervisor_active": np.bool_(i % 3 == 0),
+            "qpos": _random_floats(rng, 12), "qvel": rng.standard_normal(11)}
+
+
+def _three_calls(rec: Recorder, t: float, t_after: float, v: dict[str, Any]) -> None:
+    """What the session recorded per step before ``control_step``: three validated messages."""
+    rec.inputs(t, {"step": v["step"], "a": v["a"], "reset": v["reset"], "slot": v["slot"], "trial": v["trial"]})
+    rec.step(t, {"step": v["step"], "trial": v["trial"], "s": v["s"], "aS": v["a_super"], "aA": v["a_actor"],
+                 "aE": v["a_explore"], "k": v["k"], "a": v["a"], "r": v["r"], "delta": v["delta"],
+                 "supervisor_active": v["supervisor_active"]})
+    rec.state(t_after, {"step": v["step"], "qpos": v["qpos"], "qvel": v["qvel"]})
+
+
+def _channel_payloads(path: Path) -> dict[str, list[tuple[int, int, bytes]]]:
+    """(log time, sequence, JSON bytes) per topic, read with the mcap library alone."""
+    out: dict[str, list[tuple[int, int, bytes]]] = {}
+    with open(path, "rb") as f:
+        for _schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
+            out.setdefault(channel.topic, []).append((message.log_time, message.sequence, message.data))
+    return out
+
+
+def test_control_step_writes_what_the_three_calls_write(tmp_path: Path) -> None:
+    rng = np.random.default_rng(3)
+    steps = [_control_step_args(rng, i) for i in range(12)]
+    steps[7]["a"][1] = np.nan  # non-finite values take the same path too
+    steps[9]["qpos"][0] = -np.inf
+    for path, fast in ((tmp_path / "fast.mcap", True), (tmp_path / "three.mcap", False)):
+        with Recorder(path, metadata={}, attachments={}, initial_state=np.zeros(2)) as rec:
+            for v in steps:
+                t = v["step"] * 0.05
+                if fast:
+                    rec.control_step(t, t + 0.05, **v)
+                else:
+                    _three_calls(rec, t, t + 0.05, v)
+    fast, three = _channel_payloads(tmp_path / "fast.mcap"), _channel_payloads(tmp_path / "three.mcap")
+    assert fast == three  # same messages, field order and number formatting included
+    assert len(fast["/inputs"]) == len(fast["/step"]) == len(fast["/state"]) == 12
+    assert len(fast["/events"]) == 3  # nonfinite: /inputs and /step of step 7, /state of step 9
+
+
+def test_control_step_copies_and_marks_nonfinite(tmp_path: Path) -> None:
+    path = tmp_path / "fastnan.mcap"
+    v = _control_step_args(np.random.default_rng(0), 0)
+    v["a"] = np.array([0.1, np.nan, 1.0])
+    v["delta"] = np.float64(np.inf)
+    qpos = v["qpos"]
+    with Recorder(path, metadata={}, attachments={}, initial_state=np.zeros(2)) as rec:
+        rec.control_step(0.0, 0.05, **v)
+        qpos[:] = 9.0  # the session reuses MuJoCo's buffers at once
+    got = read_recording(path)
+    assert got.states[0].data["qpos"] != [9.0] * len(qpos) and "nonfinite" not in got.states[0].data
+    assert got.inputs[0].data["a"] == [0.1, None, 1.0] and got.inputs[0].data["nonfinite"] is True
+    step = got.steps[0].data
+    assert step["nonfinite"] is True and step["delta"] is None and step["a"] == [0.1, None, 1.0]
+    events = [m.data for m in got.events]
+    assert [(e["kind"], e["channel"], sorted(e["fields"]), e["sequence"]) for e in events] == [
+        ("nonfinite", "/inputs", ["a"], 0), ("nonfinite", "/step", ["a", "delta"], 0)]
+    assert [m.t for m in got.messages] == [0.0, 0.0, 0.0, 0.0, 0.05]
+
+
+def test_control_step_rejects_bad_times_and_is_ignored_after_close(tmp_path: Path) -> None:
+    v = _control_step_args(np.random.default_rng(0), 0)
+    rec = Recorder(tmp_path / "t.mcap", metadata={}, attachments={}, initial_state=np.zeros(1))
+    for t, t_after in ((-0.05, 0.0), (0.1, 0.05), (math.nan, 0.05), (0.0, math.inf)):
+        with pytest.raises(ValueError, match="t and t_after"):
+            rec.control_step(t, t_after, **v)
+    rec.close()
+    rec.control_step(0.0, 0.05, **v)
+    assert read_recording(tmp_path / "t.mcap").messages == []
 
 
 def test_fast_message_writer_writes_what_mcap_writes() -> None:
