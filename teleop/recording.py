@@ -67,13 +67,15 @@ from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-from typing import Any, BinaryIO, Literal, Mapping
+from typing import Any, BinaryIO, Collection, Literal, Mapping
 
 import msgspec
 import numpy as np
+import zstandard
 from mcap.opcode import Opcode
 from mcap.records import (Attachment, Channel, Chunk, DataEnd, Footer, Message, MessageIndex, Metadata,
                           Schema, Statistics)
+from mcap.data_stream import ReadDataStream
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
@@ -386,6 +388,7 @@ class _MessageIndex(MessageIndex):
 _INDEX_HEAD = struct.Struct("<BQHI")  # opcode, record length, channel id, length of the (time, offset) array
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time
 _OP_MESSAGE, _OP_MESSAGE_INDEX = int(Opcode.MESSAGE), int(Opcode.MESSAGE_INDEX)
+_OP_SCHEMA, _OP_CHANNEL = int(Opcode.SCHEMA), int(Opcode.CHANNEL)
 
 
 class _Writer(Writer):
@@ -870,11 +873,81 @@ def _reason(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
-def read_recording(path: str | Path) -> Recording:
+class _Records(StreamReader):
+    """mcap's StreamReader, leaving message index records unparsed.
+
+    The messages are read from their chunks, so the index is not needed; parsing
+    it costs as much as the messages themselves. Its bytes are still read (as the
+    parent's padding), so the data-section CRC still covers them, and
+    :data:`_SKIPPED` is yielded in its place, so the caller's offset moves past it.
+    """
+
+    def _read_record(self, opcode: int, length: int) -> Any:
+        if opcode == _OP_MESSAGE_INDEX:
+            return _SKIPPED
+        return super()._read_record(opcode, length)
+
+
+class _Skipped:
+    """Stands for a record :class:`_Records` did not parse."""
+
+
+_SKIPPED = _Skipped()
+
+
+_RECORD_HEAD = struct.Struct("<BQ")  # opcode, record length
+_MESSAGE_FIELDS = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+
+
+def _chunk_records(chunk: Chunk) -> list[Any]:
+    """The records of a chunk, its CRC checked.
+
+    Messages come as ``(channel_id, sequence, log_time, publish_time, data)`` tuples,
+    schema and channel records as mcap's. mcap's ``breakup_chunk`` reads every
+    message field by field through a stream object (a few µs each); this slices
+    the decompressed bytes.
+
+    Raises:
+        ValueError: The CRC does not match, or a record runs past the chunk's end.
+        zstandard.ZstdError: The data does not decompress.
+    """
+    if chunk.compression == "zstd":
+        data = zstandard.decompress(chunk.data, chunk.uncompressed_size)
+    elif chunk.compression == "":
+        data = chunk.data
+    else:  # not written by the Recorder; mcap knows how
+        return [(r.channel_id, r.sequence, r.log_time, r.publish_time, r.data) if isinstance(r, Message) else r
+                for r in breakup_chunk(chunk, validate_crc=True)]
+    if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
+        raise ValueError(f"CRC {zlib.crc32(data)} instead of {chunk.uncompressed_crc}")
+    out: list[Any] = []
+    off, n = 0, len(data)
+    head, fields = _RECORD_HEAD.unpack_from, _MESSAGE_FIELDS.unpack_from
+    while off < n:
+        if n - off < 9:
+            raise ValueError(f"a record header runs past the end of the chunk at {off}")
+        opcode, length = head(data, off)
+        body, off = off + 9, off + 9 + length
+        if off > n:
+            raise ValueError(f"a record runs past the end of the chunk at {body - 9}")
+        if opcode == _OP_MESSAGE:
+            if length < _MESSAGE_FIELDS.size:
+                raise ValueError(f"a message record of {length} bytes at {body - 9}")
+            out.append((*fields(data, body), data[body + _MESSAGE_FIELDS.size:off]))
+        elif opcode == _OP_SCHEMA or opcode == _OP_CHANNEL:
+            stream = ReadDataStream(io.BytesIO(data[body:off]))
+            out.append(Schema.read(stream) if opcode == _OP_SCHEMA else Channel.read(stream))
+    return out
+
+
+def read_recording(path: str | Path, *, topics: Collection[str] | None = None) -> Recording:
     """Read a recording, tolerating a missing footer (a crash).
 
     Args:
         path: A ``.mcap`` file written by :class:`Recorder`.
+        topics: Decode only these channels' messages; the others are checked as
+            always (CRC, sequence numbers) but not decoded, and their lists in
+            ``channels`` stay empty. None decodes every channel.
 
     Returns:
         The recording; ``truncated`` tells whether the file was cut off.
@@ -901,7 +974,7 @@ def read_recording(path: str | Path) -> Recording:
         return RecordingError(f"{name!r} is corrupted at byte {pos} of {len(data)}: {why}")
 
     buf = io.BytesIO(data)
-    reader = StreamReader(buf, emit_chunks=True, validate_crcs=True, record_size_limit=len(data))
+    reader = _Records(buf, emit_chunks=True, validate_crcs=True, record_size_limit=len(data))
     records = reader.records
     md: dict[str, dict[str, str]] = {}
     attachments: dict[str, bytes] = {}
@@ -912,6 +985,8 @@ def read_recording(path: str | Path) -> Recording:
     footer: Footer | None = None
     data_end: DataEnd | None = None
     next_sequence: dict[int, int] = {}
+    n_messages = 0
+    wanted = None if topics is None else frozenset(topics)
     truncated = False
     pos = 8
     decode = msgspec.json.decode
@@ -928,35 +1003,41 @@ def read_recording(path: str | Path) -> Recording:
                                  f"{sorted(SUPPORTED_FORMAT_VERSIONS)}")
         return fmt
 
-    def take(m: Message, at: int) -> None:
+    def take(channel_id: int, sequence: int, log_time: int, publish_time: int, payload: bytes, at: int) -> None:
+        nonlocal n_messages
         if "teleop" not in md:
             raise RecordingError(f"{name!r} is an MCAP file but not a teleop recording "
                                  "(messages before any 'teleop' metadata)")
-        topic = channel_topics.get(m.channel_id)
+        topic = channel_topics.get(channel_id)
         if topic is None:
-            raise corrupt(at, f"message on unknown channel id {m.channel_id}")
+            raise corrupt(at, f"message on unknown channel id {channel_id}")
         # The Recorder numbers each channel's messages 0, 1, 2, ...: a gap means a record
         # was lost in the middle (e.g. a chunk whose opcode was damaged and got skipped).
-        expected = next_sequence.get(m.channel_id, 0)
-        if m.sequence != expected:
-            raise corrupt(at, f"messages missing on {topic} (sequence {expected} expected, found {m.sequence})")
-        next_sequence[m.channel_id] = expected + 1
+        expected = next_sequence.get(channel_id, 0)
+        if sequence != expected:
+            raise corrupt(at, f"messages missing on {topic} (sequence {expected} expected, found {sequence})")
+        next_sequence[channel_id] = expected + 1
+        n_messages += 1
+        if wanted is not None and topic not in wanted:
+            return
         try:
-            obj = decode(m.data)
+            obj = decode(payload)
         except msgspec.DecodeError as exc:
             raise corrupt(at, f"message on {topic} is not JSON ({exc})") from None
         if not isinstance(obj, dict):
             raise corrupt(at, f"message on {topic} is not a JSON object")
-        messages.append(RecordedMessage(topic, m.log_time, m.publish_time, m.sequence, obj))
+        messages.append(RecordedMessage(topic, log_time, publish_time, sequence, obj))
 
     def take_records(recs: list[Any], at: int) -> None:
         for r in recs:
-            if isinstance(r, Schema):
+            if type(r) is tuple:
+                take(*r, at)
+            elif isinstance(r, Schema):
                 schemas[r.id] = r
             elif isinstance(r, Channel):
                 channel_topics[r.id] = r.topic
             elif isinstance(r, Message):
-                take(r, at)
+                take(r.channel_id, r.sequence, r.log_time, r.publish_time, r.data, at)
 
     while True:
         try:
@@ -972,12 +1053,14 @@ def read_recording(path: str | Path) -> Recording:
             raise corrupt(pos, _reason(exc)) from None
         if isinstance(rec, Chunk):
             try:
-                inner = breakup_chunk(rec, validate_crc=True)
+                inner = _chunk_records(rec)
             except Exception as exc:  # noqa: BLE001 - CRC, zstd or parse errors of a damaged chunk
                 raise corrupt(pos, f"chunk does not decode ({_reason(exc)})") from None
             take_records(inner, pos)
+        elif rec is _SKIPPED:
+            pass
         elif isinstance(rec, Message):
-            take(rec, pos)
+            take(rec.channel_id, rec.sequence, rec.log_time, rec.publish_time, rec.data, pos)
         elif isinstance(rec, Metadata):
             md[rec.name] = dict(rec.metadata)
             if rec.name == "teleop":
@@ -1000,8 +1083,8 @@ def read_recording(path: str | Path) -> Recording:
         if data_end is None:
             raise corrupt(pos, "the data-end record is missing, so the data section cannot be checked")
         _check_summary_crc(data, footer, corrupt)
-    if statistics is not None and statistics.message_count != len(messages):
-        raise corrupt(pos, f"summary counts {statistics.message_count} messages, the chunks hold {len(messages)}")
+    if statistics is not None and statistics.message_count != n_messages:
+        raise corrupt(pos, f"summary counts {statistics.message_count} messages, the chunks hold {n_messages}")
 
     if "teleop" not in md:
         if truncated:

@@ -165,6 +165,15 @@ def _validate(obj: Any, schema: dict[str, Any]) -> None:
             _validate(value, schema["items"])
 
 
+def test_reading_some_topics_only(reference: tuple[Path, dict[str, Any], Recording]) -> None:
+    path, _, full = reference
+    part = read_recording(path, topics={"/state", "/events"})
+    assert part.inputs == [] and part.steps == []
+    assert part.states == full.states and part.events == full.events
+    assert part.messages == [m for m in full.messages if m.channel in ("/state", "/events")]
+    assert part.metadata == full.metadata and part.attachments == full.attachments
+
+
 def test_channel_fields_document_every_schema() -> None:
     for topic, fields in CHANNEL_FIELDS.items():
         schema = CHANNEL_SCHEMAS[topic]
