@@ -367,13 +367,9 @@ def load(path: str | Path, model_path: str | Path | None = None, *, check: bool 
     if check:
         check_model(rec, model_path)
     name = str(rec.path)
+    n_int = _integration_size(rec)
     try:
         md = rec.metadata
-        layout = md["state_layout"]
-        n_int, n_ctrl = int(layout["integration"]), int(layout["controller"])
-        if rec.initial_state.size != n_int + n_ctrl:
-            raise RecordingError(f"{name!r}: initial state has {rec.initial_state.size} numbers, "
-                                 f"the layout says {n_int} + {n_ctrl}")
         settings = md.get("settings") or {}
         learning = bool(settings.get("learning", md["parameters"]["session"].get("learning", True)))
         steps_by: dict[int, dict[str, Any]] = {}
@@ -444,7 +440,26 @@ def load(path: str | Path, model_path: str | Path | None = None, *, check: bool 
     )
 
 
-def sim_config_of(session: RecordedSession) -> SimConfig:
+def _integration_size(rec: Recording) -> int:
+    """How many numbers of the initial state are MuJoCo's (the rest is the controller's).
+
+    Raises:
+        RecordingError: The layout is missing or does not fit the initial state.
+    """
+    name = str(rec.path)
+    try:
+        layout = rec.metadata["state_layout"]
+        n_int, n_ctrl = int(layout["integration"]), int(layout["controller"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise RecordingError(f"{name!r} is not a usable session recording: missing or malformed "
+                             f"field ({type(exc).__name__}: {exc})") from None
+    if rec.initial_state.size != n_int + n_ctrl:
+        raise RecordingError(f"{name!r}: initial state has {rec.initial_state.size} numbers, "
+                             f"the layout says {n_int} + {n_ctrl}")
+    return n_int
+
+
+def sim_config_of(session: RecordedSession | Recording) -> SimConfig:
     """The recorded controller settings as a :class:`~teleop.sim.SimConfig`.
 
     Raises:
@@ -452,7 +467,13 @@ def sim_config_of(session: RecordedSession) -> SimConfig:
     """
     from teleop.sim import SimConfig
 
-    return _config(SimConfig, session.metadata["parameters"]["sim"], str(session.recording.path))
+    rec = session.recording if isinstance(session, RecordedSession) else session
+    try:
+        values = rec.metadata["parameters"]["sim"]
+    except (KeyError, TypeError) as exc:
+        raise RecordingError(f"{str(rec.path)!r} is not a usable session recording: missing or malformed "
+                             f"field ({type(exc).__name__}: {exc})") from None
+    return _config(SimConfig, values, str(rec.path))
 
 
 def _config(cls: type, values: dict[str, Any], name: str) -> Any:
@@ -556,42 +577,92 @@ def _resimulate(model_path: str, sim_config: SimConfig, seg: _Segment) -> tuple[
     return float(dev[j]), int(np.flatnonzero(seg.compare)[j])
 
 
-def _segments(rs: RecordedSession, nq: int) -> tuple[list[_Segment], int]:
-    name = str(rs.recording.path)
-    segs: list[_Segment] = []
-    skipped = 0
-    cur: list[RecordedStep] = []
-    start: tuple[np.ndarray, np.ndarray] = (rs.initial_state, rs.initial_controller)
+_VERIFY_TOPICS = frozenset({"/inputs", "/state", "/events"})
+"""What re-simulation reads: the actions, the states to compare with, the trial starts and ends (not /step)."""
 
-    def close() -> None:
-        nonlocal skipped
-        if not cur:
-            return
-        expected = np.full((len(cur), nq), np.nan)
-        compare = np.zeros(len(cur), dtype=bool)
-        for j, st in enumerate(cur):
-            last_of_unstable = (rs.trial_ends.get(st.trial, {}).get("outcome") == "unstable"
-                                and (j == len(cur) - 1))
-            if st.qpos is None or last_of_unstable or st.qpos.shape != (nq,):
-                skipped += 1
-                continue
-            expected[j] = st.qpos
-            compare[j] = True
-        segs.append(_Segment(start[0], start[1], np.array([st.a for st in cur]), expected, compare,
-                             np.array([st.step for st in cur])))
 
-    for st in rs.steps:
-        if st.reset:
-            close()
-            cur = []
-            ev = rs.trial_starts.get(st.trial)
-            if ev is not None:
-                start = (np.asarray(ev["state"], dtype=np.float64),
-                         np.asarray(ev["controller"], dtype=np.float64))
-            elif segs:  # only the very first trial may start from the initial state alone
-                raise RecordingError(f"{name!r}: trial {st.trial} has no trial_start state; cannot re-simulate")
-        cur.append(st)
-    close()
+def _segments(rec: Recording, nq: int) -> tuple[list[_Segment], int]:
+    """The recording as re-simulation segments, one per trial; and the count of steps not compared.
+
+    Each segment starts at its recorded ``trial_start`` state (the first may start at
+    the initial state). Works on the raw messages, with one array conversion per
+    segment, so that reading costs little next to the physics.
+
+    Raises:
+        RecordingError: Steps out of order, a trial without its start state, malformed fields.
+    """
+    name = str(rec.path)
+    n_int = _integration_size(rec)
+    try:
+        starts: dict[int, dict[str, Any]] = {}
+        unstable: set[int] = set()
+        for m in rec.events:
+            d = m.data
+            kind = d.get("kind")
+            if kind == "trial_start":
+                starts[int(d["trial"])] = d
+            elif kind == "trial_end":
+                (unstable.add if d.get("outcome") == "unstable" else unstable.discard)(int(d["trial"]))
+        qpos_of = {int(m.data["step"]): m.data["qpos"] for m in rec.states}
+        inputs = [m.data for m in rec.inputs]
+        if any("trial" not in d for d in inputs):
+            # "trial" is optional in /inputs; /step names it too (read only when needed).
+            from teleop.recording import read_recording
+
+            steps = rec.steps or read_recording(rec.path).steps
+            trial_of = {int(m.data["step"]): int(m.data.get("trial", 0)) for m in steps}
+            inputs = [d if "trial" in d else {**d, "trial": trial_of.get(int(d["step"]), 0)} for d in inputs]
+        segs: list[_Segment] = []
+        skipped = 0
+        start = (rec.initial_state[:n_int].copy(), rec.initial_state[n_int:].copy())
+        cur: list[dict[str, Any]] = []
+        last = -1
+
+        def close() -> None:
+            nonlocal skipped
+            if not cur:
+                return
+            n = len(cur)
+            ids = [int(d["step"]) for d in cur]
+            expected = np.full((n, nq), np.nan)
+            compare = np.zeros(n, dtype=bool)
+            rows, values = [], []
+            end_unstable = int(cur[-1]["trial"]) in unstable
+            for j, i in enumerate(ids):
+                q = qpos_of.get(i)
+                # The last step of an unstable trial: its recorded state is already the reset one.
+                if q is None or len(q) != nq or (end_unstable and j == n - 1):
+                    skipped += 1
+                    continue
+                rows.append(j)
+                values.append(q)
+            if rows:
+                expected[rows] = np.array(values, dtype=np.float64)  # null (non-finite) becomes NaN
+                compare[rows] = True
+            actions = np.array([d["a"] for d in cur], dtype=np.float64)
+            segs.append(_Segment(start[0], start[1], actions, expected, compare, np.array(ids)))
+
+        for d in inputs:
+            i = int(d["step"])
+            if i <= last:
+                raise RecordingError(f"{name!r}: control steps out of order ({last} then {i})")
+            last = i
+            if d["reset"]:
+                close()
+                cur = []
+                ev = starts.get(int(d["trial"]))
+                if ev is not None:
+                    start = (np.asarray(ev["state"], dtype=np.float64),
+                             np.asarray(ev["controller"], dtype=np.float64))
+                elif segs:  # only the very first trial may start from the initial state alone
+                    raise RecordingError(f"{name!r}: trial {d['trial']} has no trial_start state; cannot re-simulate")
+            cur.append(d)
+        close()
+    except RecordingError:
+        raise
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise RecordingError(f"{name!r} is not a usable session recording: missing or malformed "
+                             f"field ({type(exc).__name__}: {exc})") from None
     return segs, skipped
 
 
@@ -610,20 +681,24 @@ def verify(path: str | Path, model_path: str | Path | None = None, *, jobs: int 
         RecordingError: Not a recording, damaged, incompatible, a different model,
             or a state that does not fit the model (one line).
     """
+    from teleop.recording import read_recording
+
     t0 = time.perf_counter()
-    rs = load(path, model_path)
-    name = str(rs.recording.path)
-    sim_config = sim_config_of(rs)
+    rec = read_recording(path, topics=_VERIFY_TOPICS)
+    check_model(rec, model_path)
+    name = str(rec.path)
+    sim_config = sim_config_of(rec)
     mp = str(model_path) if model_path is not None else str(scene_path())
     try:
         sim = _worker_sim(mp, sim_config)
     except ConfigError as exc:
         raise RecordingError(f"{name!r}: its settings do not fit the model: {exc}") from None
     need = mujoco.mj_stateSize(sim.model, _STATE_SPEC)
-    if rs.initial_state.size != need:
-        raise RecordingError(f"{name!r}: recorded state has {rs.initial_state.size} numbers, "
+    n_int = _integration_size(rec)
+    if n_int != need:
+        raise RecordingError(f"{name!r}: recorded state has {n_int} numbers, "
                              f"the model's integration state {need}")
-    segs, skipped = _segments(rs, sim.model.nq)
+    segs, skipped = _segments(rec, sim.model.nq)
     for seg in segs:
         if seg.state.size != need or seg.controller.shape != (4,):
             raise RecordingError(f"{name!r}: a trial_start state does not fit the model")
@@ -654,10 +729,10 @@ def verify(path: str | Path, model_path: str | Path | None = None, *, jobs: int 
             worst, worst_step = dev, int(seg.step_ids[j])
     n_steps = sum(len(s.actions) for s in segs)
     return VerifyResult(
-        path=rs.recording.path, steps=n_steps, compared=sum(int(s.compare.sum()) for s in segs),
+        path=rec.path, steps=n_steps, compared=sum(int(s.compare.sum()) for s in segs),
         trials=len(segs), max_deviation=worst, worst_step=worst_step,
         sim_seconds=n_steps * sim_config.control_dt, wall_seconds=time.perf_counter() - t0,
-        resim_seconds=t2 - t1, jobs=n_jobs, truncated=rs.recording.truncated, skipped=skipped,
+        resim_seconds=t2 - t1, jobs=n_jobs, truncated=rec.truncated, skipped=skipped,
     )
 
 
@@ -882,6 +957,7 @@ def bench_replay(*, trials: int = 8, repeats: int = 5, seed: int = 0,
         ``verify_speed_all``, ``verify_resim_speed_all``, ``verify_speed_cpu``,
         ``jobs``, ``max_deviation``, ``steps``.
     """
+    from teleop.recording import read_recording
     from teleop.session import Session, SessionConfig
     from teleop.supervisors import ScriptedSupervisor
 
@@ -910,11 +986,11 @@ def bench_replay(*, trials: int = 8, repeats: int = 5, seed: int = 0,
             files.append(f)
         v1 = verify(files[0], jobs=1)
         va = verify(files[0])
-        rs = load(files[0])
-        segs, _ = _segments(rs, _worker_sim(str(scene_path()), sim_config_of(rs)).model.nq)
+        rec = read_recording(files[0], topics=_VERIFY_TOPICS)
+        segs, _ = _segments(rec, _worker_sim(str(scene_path()), sim_config_of(rec)).model.nq)
         c0 = time.process_time()
         for seg in segs:
-            _resimulate(str(scene_path()), sim_config_of(rs), seg)
+            _resimulate(str(scene_path()), sim_config_of(rec), seg)
         cpu = time.process_time() - c0
     med = lambda xs: float(np.median(xs))  # noqa: E731
     pw, rw = med([x[0] for x in plain]), med([x[0] for x in recorded])

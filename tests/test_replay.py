@@ -51,6 +51,28 @@ def test_headless_recording_replays_with_deviation_zero(recorded: Path) -> None:
     assert replay.verify(recorded, jobs=1).max_deviation == 0.0
 
 
+def test_verify_reads_the_steps_load_lays_out(recorded: Path) -> None:
+    """--verify reads only /inputs, /state and /events and lays them out itself: the same
+    actions, recorded states and trial start states as :func:`replay.load` gives."""
+    rs = replay.load(recorded)
+    nq = len(rs.steps[0].qpos)
+    segs, skipped = replay._segments(read_recording(recorded, topics=replay._VERIFY_TOPICS), nq)
+    assert len(segs) == len(rs.trials()) == 2 and skipped == 0
+    for seg, trial in zip(segs, rs.trials()):
+        steps = [st for st in rs.steps if st.trial == trial]
+        assert seg.step_ids.tolist() == [st.step for st in steps]
+        assert np.array_equal(seg.actions, np.array([st.a for st in steps]))
+        assert np.array_equal(seg.expected, np.array([st.qpos for st in steps])) and seg.compare.all()
+        start = rs.trial_starts[trial]
+        assert np.array_equal(seg.state, start["state"]) and np.array_equal(seg.controller, start["controller"])
+    full = read_recording(recorded)
+    for m in full.inputs:
+        del m.data["trial"]  # optional in /inputs: then the /step messages tell the trial
+    again, _ = replay._segments(full, nq)
+    assert [s.step_ids.tolist() for s in again] == [s.step_ids.tolist() for s in segs]
+    assert all(np.array_equal(a.state, b.state) for a, b in zip(again, segs))
+
+
 def test_verify_reports_a_deviation(tmp_path: Path) -> None:
     """A world nudged behind the recorder's back (what non-determinism would do) is caught."""
     s = Session(SessionConfig(slot="upper", seed=2))
