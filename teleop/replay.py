@@ -32,11 +32,13 @@ happened.
 
 from __future__ import annotations
 
+import functools
 import gzip
 import hashlib
 import math
 import multiprocessing
 import os
+import pickle
 import tempfile
 import threading
 import time
@@ -45,7 +47,7 @@ from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Iterable, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Iterable, Sequence
 
 import mujoco
 import numpy as np
@@ -666,6 +668,70 @@ def _segments(rec: Recording, nq: int) -> tuple[list[_Segment], int]:
     return segs, skipped
 
 
+def _fork_map(fn: Callable[[Any], Any], items: Sequence[Any], jobs: int) -> list[Any]:
+    """``[fn(x) for x in items]`` in this process and ``jobs - 1`` forked children.
+
+    Every process takes the next item from a counter in shared memory, so they
+    share the work however long each item takes, and this process works too
+    instead of waiting. The children inherit ``fn`` and ``items`` (nothing is
+    pickled on the way out) and send their results back through a pipe. Items a
+    child took but did not deliver (it died) are computed here.
+
+    Raises:
+        Exception: Whatever ``fn`` raised, in this process or (re-raised here) in a child.
+    """
+    counter = multiprocessing.RawValue("l", 0)
+    lock = multiprocessing.Lock()
+
+    def work() -> list[tuple[int, Any]]:
+        out = []
+        while True:
+            with lock:
+                i = counter.value
+                counter.value = i + 1
+            if i >= len(items):
+                return out
+            out.append((i, fn(items[i])))
+
+    children = []
+    for _ in range(jobs - 1):
+        read_fd, write_fd = os.pipe()
+        pid = os.fork()
+        if pid == 0:  # the child: work, report, and leave without running the parent's exit handlers
+            code = 0
+            try:
+                os.close(read_fd)
+                try:
+                    payload = pickle.dumps((True, work()))
+                except Exception as exc:  # noqa: BLE001 - handed to the parent, which raises it
+                    payload = pickle.dumps((False, exc))
+                with os.fdopen(write_fd, "wb") as f:
+                    f.write(payload)
+            except BaseException:  # noqa: BLE001 - nothing may escape a forked child
+                code = 1
+            finally:
+                os._exit(code)
+        os.close(write_fd)
+        children.append((pid, read_fd))
+    reports = []
+    try:
+        results = dict(work())
+    finally:  # wait for the children even if this process's share failed
+        for pid, read_fd in children:
+            with os.fdopen(read_fd, "rb") as f:
+                reports.append(f.read())
+            os.waitpid(pid, 0)
+    for blob in reports:
+        try:
+            ok, payload = pickle.loads(blob)
+        except Exception:  # noqa: BLE001 - the child died before it reported
+            continue
+        if not ok:
+            raise payload
+        results.update(payload)
+    return [results[i] if i in results else fn(items[i]) for i in range(len(items))]
+
+
 def verify(path: str | Path, model_path: str | Path | None = None, *, jobs: int | None = None) -> VerifyResult:
     """Re-simulate a recording and compare every qpos with the recorded one.
 
@@ -704,24 +770,28 @@ def verify(path: str | Path, model_path: str | Path | None = None, *, jobs: int 
             raise RecordingError(f"{name!r}: a trial_start state does not fit the model")
     n_jobs = max(1, min(jobs or (os.cpu_count() or 1), len(segs)))
     t1 = time.perf_counter()
+    # Longest segments first, so no process is left with a long one at the end.
+    order = sorted(range(len(segs)), key=lambda i: -len(segs[i].actions))
+    by_length = [segs[i] for i in order]
+    resim = functools.partial(_resimulate, mp, sim_config)
     if n_jobs == 1:
-        results = [_resimulate(mp, sim_config, s) for s in segs]
+        done = [resim(seg) for seg in by_length]
+    elif "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1:
+        # fork is fast (the children inherit the loaded model and the segments) but
+        # unsafe in a process with other threads (a lock held at the fork stays held).
+        done = _fork_map(resim, by_length, n_jobs)
     else:
-        # fork is fast (the workers inherit the loaded model) but unsafe in a process
-        # with other threads (a lock held at the fork stays held in the child).
-        methods = multiprocessing.get_all_start_methods()
-        safe_fork = "fork" in methods and threading.active_count() == 1
-        ctx = multiprocessing.get_context("fork" if safe_fork else "forkserver" if "forkserver" in methods
+        ctx = multiprocessing.get_context("forkserver" if "forkserver" in multiprocessing.get_all_start_methods()
                                           else "spawn")
-        # Longest segments first, so no worker is left with a long one at the end.
-        order = sorted(range(len(segs)), key=lambda i: -len(segs[i].actions))
         try:
             with ProcessPoolExecutor(n_jobs, mp_context=ctx) as pool:
-                futures = {i: pool.submit(_resimulate, mp, sim_config, segs[i]) for i in order}
-                results = [futures[i].result() for i in range(len(segs))]
+                done = list(pool.map(resim, by_length))
         except BrokenProcessPool:  # workers could not start (e.g. no importable __main__)
             n_jobs = 1
-            results = [_resimulate(mp, sim_config, s) for s in segs]
+            done = [resim(seg) for seg in by_length]
+    results: list[tuple[float, int]] = [(0.0, -1)] * len(segs)
+    for i, r in zip(order, done):
+        results[i] = r
     t2 = time.perf_counter()
     worst, worst_step = 0.0, None
     for seg, (dev, j) in zip(segs, results):

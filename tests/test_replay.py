@@ -4,6 +4,7 @@ supervisor, training from recordings, inspect, and browser playback (web/playbac
 from __future__ import annotations
 
 import math
+import os
 import shutil
 import subprocess
 import sys
@@ -71,6 +72,26 @@ def test_verify_reads_the_steps_load_lays_out(recorded: Path) -> None:
     again, _ = replay._segments(full, nq)
     assert [s.step_ids.tolist() for s in again] == [s.step_ids.tolist() for s in segs]
     assert all(np.array_equal(a.state, b.state) for a, b in zip(again, segs))
+
+
+def test_fork_map_computes_every_item_once_in_order() -> None:
+    parent = os.getpid()
+
+    def square_or_die(x: int) -> int:
+        if x == 5 and os.getpid() != parent:
+            os._exit(3)  # a child dying mid-way: its items are computed by the parent
+        time.sleep(0.002)
+        return x * x
+
+    assert replay._fork_map(square_or_die, list(range(12)), 3) == [x * x for x in range(12)]
+
+    def fail_on_7(x: int) -> int:
+        if x == 7:
+            raise ValueError("seven")
+        return x
+
+    with pytest.raises(ValueError, match="seven"):
+        replay._fork_map(fail_on_7, list(range(10)), 2)
 
 
 def test_verify_reports_a_deviation(tmp_path: Path) -> None:
