@@ -1007,6 +1007,43 @@ def format_summary(path: str | Path, model_path: str | Path | None = None) -> tu
 # ====================================================================== benchmark
 
 
+def _controller_and_physics(model_path: str, sim_config: SimConfig, segs: list[_Segment]) -> tuple[float, float]:
+    """CPU time [s] of re-simulating ``segs`` as :func:`verify` does, and of the physics alone.
+
+    The first pass is :func:`_resimulate`'s loop (``ArmSim.step``: the controller,
+    then ``mj_step``) and keeps the ``ctrl`` the controller set at every step. The
+    second restores the same start states and only sets those ``ctrl`` before each
+    ``mj_step``: the very same trajectory without the controller's Python (checked:
+    both passes end in the same states; NaN times if not).
+    """
+    sim = _worker_sim(model_path, sim_config)
+    m, d = sim.model, sim.data
+    ctrls, ends = [], []
+    c0 = time.process_time()
+    for seg in segs:
+        mujoco.mj_setState(m, d, seg.state, _STATE_SPEC)
+        mujoco.mj_forward(m, d)
+        sim.set_controller_state(seg.controller)
+        ctrl = np.empty((len(seg.actions), m.nu))
+        for i, a in enumerate(seg.actions):
+            sim.step(a)
+            ctrl[i] = d.ctrl
+        ctrls.append(ctrl)
+        ends.append(d.qpos.copy())
+    full = time.process_time() - c0
+    same = True
+    c0 = time.process_time()
+    for seg, ctrl, end in zip(segs, ctrls, ends):
+        mujoco.mj_setState(m, d, seg.state, _STATE_SPEC)
+        mujoco.mj_forward(m, d)
+        for c in ctrl:
+            d.ctrl[:] = c
+            mujoco.mj_step(m, d, sim.n_substeps)
+        same = same and np.array_equal(d.qpos, end)
+    physics = time.process_time() - c0
+    return (full, physics) if same else (math.nan, math.nan)
+
+
 def bench_replay(*, trials: int = 8, repeats: int = 5, seed: int = 0,
                  directory: str | Path | None = None) -> dict[str, float]:
     """``teleop bench replay``: what recording costs a session, and how fast ``--verify`` is.
@@ -1017,34 +1054,44 @@ def bench_replay(*, trials: int = 8, repeats: int = 5, seed: int = 0,
     the median step times is the overhead. Wall time (the writer thread runs
     concurrently) is what a session sees but is noisy on a shared machine;
     process CPU time (both threads) is the steadier measure of the same cost.
+    It is split into the control thread's CPU time and the rest (the writer thread).
+
     Verify speed: re-simulating a recording just made, in one process and in
-    every core, as simulated seconds per wall second (reading included), and
-    per CPU second of the re-simulating process (the speed of one free core).
+    every core, as simulated seconds per wall second (reading included; medians
+    of 3 alternating runs), with the time of reading the file and laying out the
+    trials. Then, in this process, the CPU time of the re-simulation alone and of
+    its physics alone (``mj_step`` on the same controls, without the controller):
+    the speed of one free core, and the ceiling that physics sets.
 
     Returns:
         ``step_us_plain``/``step_us_recording``/``recording_ratio`` (wall),
-        ``cpu_us_plain``/``cpu_us_recording``/``cpu_ratio``, ``verify_speed_1``,
-        ``verify_speed_all``, ``verify_resim_speed_all``, ``verify_speed_cpu``,
-        ``jobs``, ``max_deviation``, ``steps``.
+        ``cpu_us_plain``/``cpu_us_recording``/``cpu_ratio`` (process CPU),
+        ``control_us_plain``/``control_us_recording`` (control-thread CPU),
+        ``writer_us`` (the rest of the process CPU, per step), ``verify_speed_1``,
+        ``verify_speed_all``, ``verify_resim_speed_all``, ``verify_read_ms``,
+        ``verify_speed_cpu`` (re-simulation per CPU second), ``physics_speed_cpu``
+        (its physics alone), ``controller_share`` (of the re-simulation's CPU time),
+        ``jobs``, ``max_deviation``, ``steps`` [µs per step, x real time].
     """
     from teleop.recording import read_recording
     from teleop.session import Session, SessionConfig
     from teleop.supervisors import ScriptedSupervisor
 
-    def one(path: Path | None) -> tuple[float, float, int]:
+    def one(path: Path | None) -> tuple[float, float, float, int]:
         s = Session(SessionConfig(slot="upper", seed=seed))
         s.set_supervisor(ScriptedSupervisor(s.task.geometry, s.sim.config))
         if path is not None:
             s.start_recording(path)
-        w0, c0 = time.perf_counter(), time.process_time()
+        w0, c0, th0 = time.perf_counter(), time.process_time(), time.thread_time()
         for _ in range(trials):
             s.run_trial()
+        th = time.thread_time() - th0
         if path is not None:
             # Counted in: the writer's work still queued (the last chunk's compression)
             # is part of what recording these steps costs.
             s.stop_recording()
         w, c, n = time.perf_counter() - w0, time.process_time() - c0, s.steps
-        return w / n * 1e6, c / n * 1e6, n
+        return w / n * 1e6, c / n * 1e6, th / n * 1e6, n
 
     plain, recorded = [], []
     with tempfile.TemporaryDirectory(dir=directory) as tmp:
@@ -1054,24 +1101,31 @@ def bench_replay(*, trials: int = 8, repeats: int = 5, seed: int = 0,
             f = Path(tmp) / f"bench{rep}.mcap"
             recorded.append(one(f))
             files.append(f)
-        v1 = verify(files[0], jobs=1)
-        va = verify(files[0])
+        v1s, vas = [], []
+        for _ in range(3):
+            v1s.append(verify(files[0], jobs=1))
+            vas.append(verify(files[0]))
         rec = read_recording(files[0], topics=_VERIFY_TOPICS)
-        segs, _ = _segments(rec, _worker_sim(str(scene_path()), sim_config_of(rec)).model.nq)
-        c0 = time.process_time()
-        for seg in segs:
-            _resimulate(str(scene_path()), sim_config_of(rec), seg)
-        cpu = time.process_time() - c0
+        mp, sim_config = str(scene_path()), sim_config_of(rec)
+        segs, _ = _segments(rec, _worker_sim(mp, sim_config).model.nq)
+        split = [_controller_and_physics(mp, sim_config, segs) for _ in range(3)]
     med = lambda xs: float(np.median(xs))  # noqa: E731
     pw, rw = med([x[0] for x in plain]), med([x[0] for x in recorded])
     pc, rc = med([x[1] for x in plain]), med([x[1] for x in recorded])
     best = min(x[0] for x in recorded) / min(x[0] for x in plain)
+    sim_s = v1s[0].sim_seconds
+    full, physics = med([x[0] for x in split]), med([x[1] for x in split])
     return {
-        "steps": float(plain[0][2]), "step_us_plain": pw, "step_us_recording": rw, "recording_ratio": rw / pw,
+        "steps": float(plain[0][3]), "step_us_plain": pw, "step_us_recording": rw, "recording_ratio": rw / pw,
         "recording_ratio_best": best,
         "cpu_us_plain": pc, "cpu_us_recording": rc, "cpu_ratio": rc / pc,
-        "verify_speed_1": v1.speed, "verify_speed_all": va.speed, "jobs": float(va.jobs),
-        "verify_resim_speed_all": va.sim_seconds / va.resim_seconds,
-        "verify_speed_cpu": v1.sim_seconds / cpu,
-        "max_deviation": max(v1.max_deviation, va.max_deviation),
+        "control_us_plain": med([x[2] for x in plain]), "control_us_recording": med([x[2] for x in recorded]),
+        "writer_us": med([x[1] - x[2] for x in recorded]),
+        "verify_speed_1": med([v.speed for v in v1s]), "verify_speed_all": med([v.speed for v in vas]),
+        "jobs": float(vas[0].jobs),
+        "verify_resim_speed_all": med([v.sim_seconds / v.resim_seconds for v in vas]),
+        "verify_read_ms": med([1e3 * (v.wall_seconds - v.resim_seconds) for v in v1s + vas]),
+        "verify_speed_cpu": sim_s / full, "physics_speed_cpu": sim_s / physics,
+        "controller_share": 1.0 - physics / full,
+        "max_deviation": max(v.max_deviation for v in v1s + vas),
     }
