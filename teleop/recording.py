@@ -434,6 +434,9 @@ class _Writer(Writer):
 
 _CLOSE = object()
 _CONTROL_STEP = "control step"  # queue items of Recorder.control_step: three messages in one
+_POLL = 0.005  # [s] the writer's sleep while the queue is empty
+_SLICE = 0.0005  # [s] longest the writer works through a backlog before it pauses
+_PAUSE = 0.0002  # [s] the pause: a real sleep, so the control thread gets the GIL
 
 
 def _floats(x: Any) -> Any:
@@ -692,41 +695,51 @@ class Recorder:
     # ------------------------------------------------------------------ writer thread
 
     def _run(self) -> None:
-        # The thread polls instead of blocking on the queue: waking it for every message
-        # would cost a futex wake in the control thread and a GIL hand-off per message;
-        # draining in batches every few ms costs neither.
-        poll = min(0.02, self._period / 4)
+        # The thread polls instead of blocking on the queue: waking it for every item
+        # would cost the control thread a futex wake per put (and on a busy machine a
+        # woken writer can preempt it). Each wake drains what was queued, holding the
+        # GIL, and the control thread coming back from mj_step (which releases it)
+        # waits until the writer lets go: CPython forces a switch only after
+        # sys.getswitchinterval() (5 ms). So the polls are frequent enough for a batch
+        # to be a few steps' worth (tens of µs), and a backlog is drained in slices
+        # with a real sleep in between, since only a blocking call hands the GIL over.
+        poll = min(_POLL, self._period / 4)
         pending_since: float | None = None  # enqueue time of the oldest message not yet flushed
-        closing = False
-        get = self._queue.get_nowait
-        while not closing:
-            while True:
-                try:
-                    item = get()
-                except queue.Empty:
-                    break
-                if item is _CLOSE:
-                    closing = True
-                    break
-                if self._error is not None:
-                    continue  # writing stopped; drop what is still queued
-                try:
-                    if item[0] is _CONTROL_STEP:
-                        self._write_control_step(*item)
-                    else:
-                        self._write(*item)
-                except Exception as exc:  # noqa: BLE001 - a bug here must not kill the thread silently
-                    self._error = f"internal error while writing: {type(exc).__name__}: {exc}"
-                if pending_since is None:
-                    pending_since = item[3]
-                elif time.monotonic() >= pending_since + self._period:
-                    break  # flush now even if a backlog is still queued
-            if pending_since is not None and (closing or time.monotonic() >= pending_since + self._period):
+        get, monotonic = self._queue.get_nowait, time.monotonic
+        busy_since = monotonic()
+        while True:
+            due = None if pending_since is None else pending_since + self._period
+            try:
+                item = get()
+            except queue.Empty:
+                now = monotonic()
+                if due is not None and now >= due:
+                    self._flush()
+                    pending_since = None
+                else:
+                    time.sleep(poll if due is None else min(poll, due - now))
+                    busy_since = monotonic()
+                continue
+            now = monotonic()
+            if due is not None and now >= due:
+                self._flush()  # now, even if a backlog is still queued
                 pending_since = None
-                if self._error is None:
-                    self._guard(self._writer.flush)
-            if not closing:
-                time.sleep(poll)
+            elif now - busy_since > _SLICE and not self._closed:  # closing: nobody waits for the GIL
+                time.sleep(_PAUSE)
+                busy_since = monotonic()
+            if item is _CLOSE:
+                break
+            if self._error is not None:
+                continue  # writing stopped; drop what is still queued
+            try:
+                if item[0] is _CONTROL_STEP:
+                    self._write_control_step(*item)
+                else:
+                    self._write(*item)
+            except Exception as exc:  # noqa: BLE001 - a bug here must not kill the thread silently
+                self._error = f"internal error while writing: {type(exc).__name__}: {exc}"
+            if pending_since is None:
+                pending_since = item[3]
         if self._error is None:
             self._guard(self._writer.finish)
         try:
@@ -734,6 +747,11 @@ class Recorder:
         except OSError as exc:
             if self._error is None:
                 self._error = f"closing the file: {exc.strerror or exc}"
+
+    def _flush(self) -> None:
+        """Write the chunk in progress to the OS."""
+        if self._error is None:
+            self._guard(self._writer.flush)
 
     def _guard(self, fn: Any, *args: Any) -> None:
         """Run a writer call; on failure remember the error and stop writing."""
