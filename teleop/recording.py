@@ -757,9 +757,14 @@ class Recorder:
         """Run a writer call; on failure remember the error and stop writing."""
         try:
             fn(*args)
-        except OSError as exc:
-            self._error = f"{exc.strerror or exc} (errno {exc.errno})" if exc.errno else str(exc)
         except Exception as exc:  # noqa: BLE001 - the writer thread must never die silently
+            self._fail(exc)
+
+    def _fail(self, exc: Exception) -> None:
+        """Remember why writing failed (writing stops)."""
+        if isinstance(exc, OSError):
+            self._error = f"{exc.strerror or exc} (errno {exc.errno})" if exc.errno else str(exc)
+        else:
             self._error = f"{type(exc).__name__}: {exc}"
 
     def _write(self, topic: str, t: float, pub_ns: int, _mono: float, data: dict[str, Any]) -> None:
@@ -795,8 +800,11 @@ class Recorder:
     def _add(self, topic: str, t: float, pub_ns: int, payload: bytes) -> None:
         seq = self._sequence[topic]
         self._sequence[topic] = seq + 1
-        self._guard(self._writer.add_message, self._channel_ids[topic], round(t * 1e9), payload, pub_ns, seq)
-        if self._error is None:
+        try:
+            self._writer.add_message(self._channel_ids[topic], round(t * 1e9), payload, pub_ns, seq)
+        except Exception as exc:  # noqa: BLE001 - the writer thread must never die silently
+            self._fail(exc)
+        else:
             self._messages_written += 1
 
 
