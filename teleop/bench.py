@@ -256,8 +256,8 @@ def cli_main(args: argparse.Namespace) -> int:
               f" {r['control_us_recording'] - r['control_us_plain']:+.0f} us, writer thread {r['writer_us']:.0f} us")
         print(f"  --verify, 1 process:  {r['verify_speed_1']:5.0f}x real time (sim-s per wall-s, reading included)")
         print(f"  --verify, {int(r['jobs'])} processes: {r['verify_speed_all']:5.0f}x real time "
-              f"(re-simulation alone {r['verify_resim_speed_all']:.0f}x; reading {r['verify_read_ms']:.0f} ms)"
-              "   target >= 200x")
+              f"(re-simulation alone {r['verify_resim_speed_all']:.0f}x; reading {r['verify_read_ms']:.0f} ms;"
+              f" a fresh process first loads the model, {r['model_load_ms']:.0f} ms)   target >= 200x")
         print(f"  one core, per CPU-s:  re-simulation {r['verify_speed_cpu']:.0f}x, its physics alone "
               f"{r['physics_speed_cpu']:.0f}x (the controller is {100 * r['controller_share']:.0f} % of it)")
         print(f"  max |qpos deviation|: {r['max_deviation']:.3g}")

@@ -1059,7 +1059,8 @@ def bench_replay(*, trials: int = 8, repeats: int = 5, seed: int = 0,
     Verify speed: re-simulating a recording just made, in one process and in
     every core, as simulated seconds per wall second (reading included; medians
     of 3 alternating runs), with the time of reading the file and laying out the
-    trials. Then, in this process, the CPU time of the re-simulation alone and of
+    trials. The model is loaded once per process (``teleop replay --verify`` pays
+    that too; the medians do not, it is reported apart). Then, in this process, the CPU time of the re-simulation alone and of
     its physics alone (``mj_step`` on the same controls, without the controller):
     the speed of one free core, and the ceiling that physics sets.
 
@@ -1071,7 +1072,7 @@ def bench_replay(*, trials: int = 8, repeats: int = 5, seed: int = 0,
         ``verify_speed_all``, ``verify_resim_speed_all``, ``verify_read_ms``,
         ``verify_speed_cpu`` (re-simulation per CPU second), ``physics_speed_cpu``
         (its physics alone), ``controller_share`` (of the re-simulation's CPU time),
-        ``jobs``, ``max_deviation``, ``steps`` [µs per step, x real time].
+        ``model_load_ms``, ``jobs``, ``max_deviation``, ``steps`` [µs per step, x real time].
     """
     from teleop.recording import read_recording
     from teleop.session import Session, SessionConfig
@@ -1109,6 +1110,11 @@ def bench_replay(*, trials: int = 8, repeats: int = 5, seed: int = 0,
         mp, sim_config = str(scene_path()), sim_config_of(rec)
         segs, _ = _segments(rec, _worker_sim(mp, sim_config).model.nq)
         split = [_controller_and_physics(mp, sim_config, segs) for _ in range(3)]
+        from teleop.sim import ArmSim
+
+        t0 = time.perf_counter()
+        ArmSim(mp, sim_config)  # what a fresh process pays once; the medians above do not
+        model_ms = 1e3 * (time.perf_counter() - t0)
     med = lambda xs: float(np.median(xs))  # noqa: E731
     pw, rw = med([x[0] for x in plain]), med([x[0] for x in recorded])
     pc, rc = med([x[1] for x in plain]), med([x[1] for x in recorded])
@@ -1127,5 +1133,5 @@ def bench_replay(*, trials: int = 8, repeats: int = 5, seed: int = 0,
         "verify_read_ms": med([1e3 * (v.wall_seconds - v.resim_seconds) for v in v1s + vas]),
         "verify_speed_cpu": sim_s / full, "physics_speed_cpu": sim_s / physics,
         "controller_share": 1.0 - physics / full,
-        "max_deviation": max(v.max_deviation for v in v1s + vas),
+        "max_deviation": max(v.max_deviation for v in v1s + vas), "model_load_ms": model_ms,
     }
