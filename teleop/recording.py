@@ -450,8 +450,9 @@ class Recorder:
     """Writes one session to an MCAP file from its own thread.
 
     ``inputs``, ``step``, ``state`` and ``event`` validate and copy the message
-    in the calling thread (a few µs) and put it on a queue; they never touch
-    the disk and never raise because of it. The writer thread encodes, chunks
+    in the calling thread (a few µs) and put it on a queue; ``control_step``
+    queues a session step's three messages at once, unchecked field by field
+    (the session's fast path). None of them touches the disk or raises because of it. The writer thread encodes, chunks
     (zstd) and flushes so that every message is handed to the OS at most
     ``flush_interval`` after it was queued (the writer aims at 0.8 of it to
     leave room for compression). If writing fails (full disk, permissions,
