@@ -1060,9 +1060,10 @@ def bench_replay(*, trials: int = 8, repeats: int = 5, seed: int = 0,
     every core, as simulated seconds per wall second (reading included; medians
     of 3 alternating runs), with the time of reading the file and laying out the
     trials. The model is loaded once per process (``teleop replay --verify`` pays
-    that too; the medians do not, it is reported apart). Then, in this process, the CPU time of the re-simulation alone and of
-    its physics alone (``mj_step`` on the same controls, without the controller):
-    the speed of one free core, and the ceiling that physics sets.
+    that too; the medians do not, it is reported apart). Then, in this process,
+    the CPU time of the re-simulation alone and of its physics alone (``mj_step``
+    on the same controls, without the controller): the speed of one free core,
+    and the ceiling that physics sets.
 
     Returns:
         ``step_us_plain``/``step_us_recording``/``recording_ratio`` (wall),
