@@ -250,7 +250,8 @@ def cli_main(args: argparse.Namespace) -> int:
               "medians of 5 alternating runs (plain, recording)")
         print(f"  session step, wall:  plain {r['step_us_plain']:5.0f} us, recording {r['step_us_recording']:5.0f} us,"
               f" ratio {r['recording_ratio']:.3f}x (+{100 * (r['recording_ratio'] - 1):.1f} %;"
-              f" fastest runs {r['recording_ratio_best']:.3f}x)   target <= 1.10x")
+              f" fastest runs {r['recording_ratio_best']:.3f}x; pairs {r['recording_ratio_pairs_min']:.2f}"
+              f"-{r['recording_ratio_pairs_max']:.2f}x)   target <= 1.10x")
         print(f"  session step, CPU:   plain {r['cpu_us_plain']:5.0f} us, recording {r['cpu_us_recording']:5.0f} us,"
               f" ratio {r['cpu_ratio']:.3f}x (+{100 * (r['cpu_ratio'] - 1):.1f} %): control thread"
               f" {r['control_us_recording'] - r['control_us_plain']:+.0f} us, writer thread {r['writer_us']:.0f} us")

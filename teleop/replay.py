@@ -1066,7 +1066,9 @@ def bench_replay(*, trials: int = 8, repeats: int = 5, seed: int = 0,
     and the ceiling that physics sets.
 
     Returns:
-        ``step_us_plain``/``step_us_recording``/``recording_ratio`` (wall),
+        ``step_us_plain``/``step_us_recording``/``recording_ratio`` (wall; the ratio of
+        the fastest runs ``recording_ratio_best``, the range over alternating pairs
+        ``recording_ratio_pairs_min``/``_max``),
         ``cpu_us_plain``/``cpu_us_recording``/``cpu_ratio`` (process CPU),
         ``control_us_plain``/``control_us_recording`` (control-thread CPU),
         ``writer_us`` (the rest of the process CPU, per step), ``verify_speed_1``,
@@ -1120,11 +1122,13 @@ def bench_replay(*, trials: int = 8, repeats: int = 5, seed: int = 0,
     pw, rw = med([x[0] for x in plain]), med([x[0] for x in recorded])
     pc, rc = med([x[1] for x in plain]), med([x[1] for x in recorded])
     best = min(x[0] for x in recorded) / min(x[0] for x in plain)
+    pairs = [r[0] / p[0] for p, r in zip(plain, recorded)]  # each recording run over the plain run before it
     sim_s = v1s[0].sim_seconds
     full, physics = med([x[0] for x in split]), med([x[1] for x in split])
     return {
         "steps": float(plain[0][3]), "step_us_plain": pw, "step_us_recording": rw, "recording_ratio": rw / pw,
-        "recording_ratio_best": best,
+        "recording_ratio_best": best, "recording_ratio_pairs_min": min(pairs),
+        "recording_ratio_pairs_max": max(pairs),
         "cpu_us_plain": pc, "cpu_us_recording": rc, "cpu_ratio": rc / pc,
         "control_us_plain": med([x[2] for x in plain]), "control_us_recording": med([x[2] for x in recorded]),
         "writer_us": med([x[1] - x[2] for x in recorded]),
