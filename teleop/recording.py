@@ -67,12 +67,15 @@ from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-from typing import Any, BinaryIO, Literal, Mapping
+from typing import Any, BinaryIO, Collection, Literal, Mapping
 
 import msgspec
 import numpy as np
-from mcap.records import (Attachment, Channel, Chunk, DataEnd, Footer, Message, Metadata, Schema,
-                          Statistics)
+import zstandard
+from mcap.opcode import Opcode
+from mcap.records import (Attachment, Channel, Chunk, DataEnd, Footer, Message, MessageIndex, Metadata,
+                          Schema, Statistics)
+from mcap.data_stream import ReadDataStream
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
@@ -373,15 +376,83 @@ def session_filename(directory: str | Path, start_time: datetime | float | None 
     return candidate
 
 
+class _MessageIndex(MessageIndex):
+    """mcap's message index record, written in two ``struct.pack`` calls instead of two per message."""
+
+    def write(self, stream: Any) -> None:
+        n = len(self.records)
+        stream.write(_INDEX_HEAD.pack(_OP_MESSAGE_INDEX, 6 + 16 * n, self.channel_id, 16 * n))
+        stream.write(struct.pack(f"<{2 * n}Q", *[x for pair in self.records for x in pair]))
+
+
+_INDEX_HEAD = struct.Struct("<BQHI")  # opcode, record length, channel id, length of the (time, offset) array
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time
+_OP_MESSAGE, _OP_MESSAGE_INDEX = int(Opcode.MESSAGE), int(Opcode.MESSAGE_INDEX)
+_OP_SCHEMA, _OP_CHANNEL = int(Opcode.SCHEMA), int(Opcode.CHANNEL)
+
+
+class _Writer(Writer):
+    """mcap's ``Writer`` whose ``add_message`` writes the same bytes with far less Python.
+
+    mcap's own ``add_message`` builds a record object and packs it field by field
+    (a few µs a message, most of the writer thread's time); this one packs the
+    record header in one call, appends it and the payload to the chunk in
+    progress and keeps the same statistics and message index, so the file is the
+    same byte for byte (a test checks it against mcap's own method). It reaches
+    into the parent's private state: that is why ``mcap`` is pinned to one version.
+    """
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
+                    sequence: int = 0) -> None:
+        chunk = self._Writer__chunk_builder  # type: ignore[attr-defined]
+        if chunk is None:
+            super().add_message(channel_id, log_time, data, publish_time, sequence)
+            return
+        stats = self._Writer__statistics  # type: ignore[attr-defined]
+        if stats.message_count == 0 or log_time < stats.message_start_time:
+            stats.message_start_time = log_time
+        if log_time > stats.message_end_time:
+            stats.message_end_time = log_time
+        stats.channel_message_counts[channel_id] += 1
+        stats.message_count += 1
+        if chunk.num_messages == 0 or log_time < chunk.message_start_time:
+            chunk.message_start_time = log_time
+        if log_time > chunk.message_end_time:
+            chunk.message_end_time = log_time
+        index = chunk.message_indices.get(channel_id)
+        if index is None:
+            index = chunk.message_indices[channel_id] = _MessageIndex(channel_id=channel_id, records=[])
+        out = chunk.record_writer
+        offset = out.count
+        index.records.append((log_time, offset))
+        chunk.num_messages += 1
+        out.write(_MESSAGE_HEAD.pack(_OP_MESSAGE, 22 + len(data), channel_id, sequence, log_time, publish_time))
+        out.write(data)
+        if offset + _MESSAGE_HEAD.size + len(data) > self._Writer__chunk_size:  # type: ignore[attr-defined]
+            self._Writer__finalize_chunk()  # type: ignore[attr-defined]
+
+
 _CLOSE = object()
+_CONTROL_STEP = "control step"  # queue items of Recorder.control_step: three messages in one
+_POLL = 0.005  # [s] the writer's sleep while the queue is empty
+_SLICE = 0.0005  # [s] longest the writer works through a backlog before it pauses
+_PAUSE = 0.0002  # [s] the pause: a real sleep, so the control thread gets the GIL
+
+
+def _floats(x: Any) -> Any:
+    """A plain copy of a vector (a float64 array is the common case: ``tolist``)."""
+    if type(x) is _ndarray:
+        return x.tolist()
+    return None if x is None else _plain(x)
 
 
 class Recorder:
     """Writes one session to an MCAP file from its own thread.
 
     ``inputs``, ``step``, ``state`` and ``event`` validate and copy the message
-    in the calling thread (a few µs) and put it on a queue; they never touch
-    the disk and never raise because of it. The writer thread encodes, chunks
+    in the calling thread (a few µs) and put it on a queue; ``control_step``
+    queues a session step's three messages at once, unchecked field by field
+    (the session's fast path). None of them touches the disk or raises because of it. The writer thread encodes, chunks
     (zstd) and flushes so that every message is handed to the OS at most
     ``flush_interval`` after it was queued (the writer aims at 0.8 of it to
     leave room for compression). If writing fails (full disk, permissions,
@@ -454,7 +525,7 @@ class Recorder:
         except OSError as exc:
             raise RecordingError(f"cannot create recording {str(self.path)!r}: {exc.strerror or exc}") from None
         try:
-            self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD,
+            self._writer = _Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD,
                                   enable_crcs=True, enable_data_crcs=True)
             self._writer.start(library=f"teleop/{software['teleop_version']}; "
                                        f"mcap-python/{software['mcap_version']}")
@@ -530,6 +601,49 @@ class Recorder:
             raise ValueError("event fields may not be named 't' or 'kind'")
         self._enqueue("/events", t, {"t": t, "kind": kind, **{k: _plain(v) for k, v in fields.items()}})
 
+    def control_step(self, t: float, t_after: float, *, step: int, trial: int, reset: bool,
+                     slot: str | None, a: Any, s: Any, a_super: Any, a_actor: Any, a_explore: Any,
+                     k: float, r: float, delta: float, supervisor_active: bool, qpos: Any,
+                     qvel: Any) -> None:
+        """Queue the ``/inputs``, ``/step`` and ``/state`` messages of one control step at once.
+
+        The session's fast path: one queue put per step instead of three validated
+        messages. The arrays are copied here (``tolist``) and the scalars converted
+        to Python numbers, so the field types are right by construction and no
+        field is checked one by one; the writer thread builds the three messages
+        with the same fields, in the same order, as :meth:`inputs`, :meth:`step`
+        and :meth:`state` would, and marks non-finite values in the same way.
+
+        Args:
+            t: Session time at the start of the step [s] (``/inputs`` and ``/step``).
+            t_after: Session time at its end [s] (``/state``: the state after the step).
+            step: Control step index within the session.
+            trial: Trial index within the session.
+            reset: The simulator was reset to the start of a trial before this step.
+            slot: Target slot, or None.
+            a: Composite action sent to the environment, (3,).
+            s: Learner state, (3,).
+            a_super: Supervisor action (3,), or None when not supervising.
+            a_actor: Actor action, (3,).
+            a_explore: Exploration, (3,).
+            k: Gain used.
+            r: Reward.
+            delta: TD error.
+            supervisor_active: The supervisor gave an action this step.
+            qpos: MuJoCo qpos after the step, (nq,).
+            qvel: MuJoCo qvel after the step, (nv,).
+        """
+        if self._closed:
+            return
+        t, t_after = float(t), float(t_after)
+        if not (0.0 <= t <= t_after < 1.8e10):
+            raise ValueError(f"control_step: t and t_after must be session times with 0 <= t <= t_after [s], "
+                             f"got {t!r} and {t_after!r}")
+        self._queue.put((_CONTROL_STEP, t, time.time_ns(), time.monotonic(), (
+            t_after, int(step), int(trial), bool(reset), slot, _floats(a), _floats(s), _floats(a_super),
+            _floats(a_actor), _floats(a_explore), float(k), float(r), float(delta), bool(supervisor_active),
+            _floats(qpos), _floats(qvel))))
+
     def _put(self, topic: str, t: float, msg: Mapping[str, Any]) -> None:
         if self._closed:
             return
@@ -582,38 +696,51 @@ class Recorder:
     # ------------------------------------------------------------------ writer thread
 
     def _run(self) -> None:
-        # The thread polls instead of blocking on the queue: waking it for every message
-        # would cost a futex wake in the control thread and a GIL hand-off per message;
-        # draining in batches every few ms costs neither.
-        poll = min(0.02, self._period / 4)
+        # The thread polls instead of blocking on the queue: waking it for every item
+        # would cost the control thread a futex wake per put (and on a busy machine a
+        # woken writer can preempt it). Each wake drains what was queued, holding the
+        # GIL, and the control thread coming back from mj_step (which releases it)
+        # waits until the writer lets go: CPython forces a switch only after
+        # sys.getswitchinterval() (5 ms). So the polls are frequent enough for a batch
+        # to be a few steps' worth (tens of µs), and a backlog is drained in slices
+        # with a real sleep in between, since only a blocking call hands the GIL over.
+        poll = min(_POLL, self._period / 4)
         pending_since: float | None = None  # enqueue time of the oldest message not yet flushed
-        closing = False
-        get = self._queue.get_nowait
-        while not closing:
-            while True:
-                try:
-                    item = get()
-                except queue.Empty:
-                    break
-                if item is _CLOSE:
-                    closing = True
-                    break
-                if self._error is not None:
-                    continue  # writing stopped; drop what is still queued
-                try:
-                    self._write(*item)
-                except Exception as exc:  # noqa: BLE001 - a bug here must not kill the thread silently
-                    self._error = f"internal error while writing: {type(exc).__name__}: {exc}"
-                if pending_since is None:
-                    pending_since = item[3]
-                elif time.monotonic() >= pending_since + self._period:
-                    break  # flush now even if a backlog is still queued
-            if pending_since is not None and (closing or time.monotonic() >= pending_since + self._period):
+        get, monotonic = self._queue.get_nowait, time.monotonic
+        busy_since = monotonic()
+        while True:
+            due = None if pending_since is None else pending_since + self._period
+            try:
+                item = get()
+            except queue.Empty:
+                now = monotonic()
+                if due is not None and now >= due:
+                    self._flush()
+                    pending_since = None
+                else:
+                    time.sleep(poll if due is None else min(poll, due - now))
+                    busy_since = monotonic()
+                continue
+            now = monotonic()
+            if due is not None and now >= due:
+                self._flush()  # now, even if a backlog is still queued
                 pending_since = None
-                if self._error is None:
-                    self._guard(self._writer.flush)
-            if not closing:
-                time.sleep(poll)
+            elif now - busy_since > _SLICE and not self._closed:  # closing: nobody waits for the GIL
+                time.sleep(_PAUSE)
+                busy_since = monotonic()
+            if item is _CLOSE:
+                break
+            if self._error is not None:
+                continue  # writing stopped; drop what is still queued
+            try:
+                if item[0] is _CONTROL_STEP:
+                    self._write_control_step(*item)
+                else:
+                    self._write(*item)
+            except Exception as exc:  # noqa: BLE001 - a bug here must not kill the thread silently
+                self._error = f"internal error while writing: {type(exc).__name__}: {exc}"
+            if pending_since is None:
+                pending_since = item[3]
         if self._error is None:
             self._guard(self._writer.finish)
         try:
@@ -622,13 +749,23 @@ class Recorder:
             if self._error is None:
                 self._error = f"closing the file: {exc.strerror or exc}"
 
+    def _flush(self) -> None:
+        """Write the chunk in progress to the OS."""
+        if self._error is None:
+            self._guard(self._writer.flush)
+
     def _guard(self, fn: Any, *args: Any) -> None:
         """Run a writer call; on failure remember the error and stop writing."""
         try:
             fn(*args)
-        except OSError as exc:
-            self._error = f"{exc.strerror or exc} (errno {exc.errno})" if exc.errno else str(exc)
         except Exception as exc:  # noqa: BLE001 - the writer thread must never die silently
+            self._fail(exc)
+
+    def _fail(self, exc: Exception) -> None:
+        """Remember why writing failed (writing stops)."""
+        if isinstance(exc, OSError):
+            self._error = f"{exc.strerror or exc} (errno {exc.errno})" if exc.errno else str(exc)
+        else:
             self._error = f"{type(exc).__name__}: {exc}"
 
     def _write(self, topic: str, t: float, pub_ns: int, _mono: float, data: dict[str, Any]) -> None:
@@ -650,11 +787,25 @@ class Recorder:
                 {"t": t, "kind": "nonfinite", "channel": topic, "fields": bad,
                  "sequence": self._sequence[topic] - 1}))
 
+    def _write_control_step(self, _topic: str, t: float, pub_ns: int, _mono: float, v: tuple[Any, ...]) -> None:
+        """The three messages of a :meth:`control_step` item, as the three public calls make them."""
+        (t_after, step, trial, reset, slot, a, s, a_super, a_actor, a_explore, k, r, delta, active,
+         qpos, qvel) = v
+        self._write("/inputs", t, pub_ns, _mono, {"t": t, "step": step, "a": a, "reset": reset,
+                                                  "slot": slot, "trial": trial})
+        self._write("/step", t, pub_ns, _mono, {
+            "t": t, "step": step, "trial": trial, "s": s, "aS": a_super, "aA": a_actor, "aE": a_explore,
+            "k": k, "a": a, "r": r, "delta": delta, "supervisor_active": active})
+        self._write("/state", t_after, pub_ns, _mono, {"t": t_after, "step": step, "qpos": qpos, "qvel": qvel})
+
     def _add(self, topic: str, t: float, pub_ns: int, payload: bytes) -> None:
         seq = self._sequence[topic]
         self._sequence[topic] = seq + 1
-        self._guard(self._writer.add_message, self._channel_ids[topic], round(t * 1e9), payload, pub_ns, seq)
-        if self._error is None:
+        try:
+            self._writer.add_message(self._channel_ids[topic], round(t * 1e9), payload, pub_ns, seq)
+        except Exception as exc:  # noqa: BLE001 - the writer thread must never die silently
+            self._fail(exc)
+        else:
             self._messages_written += 1
 
 
@@ -749,11 +900,81 @@ def _reason(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
-def read_recording(path: str | Path) -> Recording:
+class _Records(StreamReader):
+    """mcap's StreamReader, leaving message index records unparsed.
+
+    The messages are read from their chunks, so the index is not needed; parsing
+    it costs as much as the messages themselves. Its bytes are still read (as the
+    parent's padding), so the data-section CRC still covers them, and
+    :data:`_SKIPPED` is yielded in its place, so the caller's offset moves past it.
+    """
+
+    def _read_record(self, opcode: int, length: int) -> Any:
+        if opcode == _OP_MESSAGE_INDEX:
+            return _SKIPPED
+        return super()._read_record(opcode, length)
+
+
+class _Skipped:
+    """Stands for a record :class:`_Records` did not parse."""
+
+
+_SKIPPED = _Skipped()
+
+
+_RECORD_HEAD = struct.Struct("<BQ")  # opcode, record length
+_MESSAGE_FIELDS = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+
+
+def _chunk_records(chunk: Chunk) -> list[Any]:
+    """The records of a chunk, its CRC checked.
+
+    Messages come as ``(channel_id, sequence, log_time, publish_time, data)`` tuples,
+    schema and channel records as mcap's. mcap's ``breakup_chunk`` reads every
+    message field by field through a stream object (a few µs each); this slices
+    the decompressed bytes.
+
+    Raises:
+        ValueError: The CRC does not match, or a record runs past the chunk's end.
+        zstandard.ZstdError: The data does not decompress.
+    """
+    if chunk.compression == "zstd":
+        data = zstandard.decompress(chunk.data, chunk.uncompressed_size)
+    elif chunk.compression == "":
+        data = chunk.data
+    else:  # not written by the Recorder; mcap knows how
+        return [(r.channel_id, r.sequence, r.log_time, r.publish_time, r.data) if isinstance(r, Message) else r
+                for r in breakup_chunk(chunk, validate_crc=True)]
+    if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
+        raise ValueError(f"CRC {zlib.crc32(data)} instead of {chunk.uncompressed_crc}")
+    out: list[Any] = []
+    off, n = 0, len(data)
+    head, fields = _RECORD_HEAD.unpack_from, _MESSAGE_FIELDS.unpack_from
+    while off < n:
+        if n - off < 9:
+            raise ValueError(f"a record header runs past the end of the chunk at {off}")
+        opcode, length = head(data, off)
+        body, off = off + 9, off + 9 + length
+        if off > n:
+            raise ValueError(f"a record runs past the end of the chunk at {body - 9}")
+        if opcode == _OP_MESSAGE:
+            if length < _MESSAGE_FIELDS.size:
+                raise ValueError(f"a message record of {length} bytes at {body - 9}")
+            out.append((*fields(data, body), data[body + _MESSAGE_FIELDS.size:off]))
+        elif opcode == _OP_SCHEMA or opcode == _OP_CHANNEL:
+            stream = ReadDataStream(io.BytesIO(data[body:off]))
+            out.append(Schema.read(stream) if opcode == _OP_SCHEMA else Channel.read(stream))
+    return out
+
+
+def read_recording(path: str | Path, *, topics: Collection[str] | None = None) -> Recording:
     """Read a recording, tolerating a missing footer (a crash).
 
     Args:
         path: A ``.mcap`` file written by :class:`Recorder`.
+        topics: Decode only these channels' messages; the others are checked as
+            always (CRC, sequence numbers) but not decoded, and their lists in
+            ``channels`` stay empty. None decodes every channel.
 
     Returns:
         The recording; ``truncated`` tells whether the file was cut off.
@@ -780,7 +1001,7 @@ def read_recording(path: str | Path) -> Recording:
         return RecordingError(f"{name!r} is corrupted at byte {pos} of {len(data)}: {why}")
 
     buf = io.BytesIO(data)
-    reader = StreamReader(buf, emit_chunks=True, validate_crcs=True, record_size_limit=len(data))
+    reader = _Records(buf, emit_chunks=True, validate_crcs=True, record_size_limit=len(data))
     records = reader.records
     md: dict[str, dict[str, str]] = {}
     attachments: dict[str, bytes] = {}
@@ -791,6 +1012,8 @@ def read_recording(path: str | Path) -> Recording:
     footer: Footer | None = None
     data_end: DataEnd | None = None
     next_sequence: dict[int, int] = {}
+    n_messages = 0
+    wanted = None if topics is None else frozenset(topics)
     truncated = False
     pos = 8
     decode = msgspec.json.decode
@@ -807,35 +1030,41 @@ def read_recording(path: str | Path) -> Recording:
                                  f"{sorted(SUPPORTED_FORMAT_VERSIONS)}")
         return fmt
 
-    def take(m: Message, at: int) -> None:
+    def take(channel_id: int, sequence: int, log_time: int, publish_time: int, payload: bytes, at: int) -> None:
+        nonlocal n_messages
         if "teleop" not in md:
             raise RecordingError(f"{name!r} is an MCAP file but not a teleop recording "
                                  "(messages before any 'teleop' metadata)")
-        topic = channel_topics.get(m.channel_id)
+        topic = channel_topics.get(channel_id)
         if topic is None:
-            raise corrupt(at, f"message on unknown channel id {m.channel_id}")
+            raise corrupt(at, f"message on unknown channel id {channel_id}")
         # The Recorder numbers each channel's messages 0, 1, 2, ...: a gap means a record
         # was lost in the middle (e.g. a chunk whose opcode was damaged and got skipped).
-        expected = next_sequence.get(m.channel_id, 0)
-        if m.sequence != expected:
-            raise corrupt(at, f"messages missing on {topic} (sequence {expected} expected, found {m.sequence})")
-        next_sequence[m.channel_id] = expected + 1
+        expected = next_sequence.get(channel_id, 0)
+        if sequence != expected:
+            raise corrupt(at, f"messages missing on {topic} (sequence {expected} expected, found {sequence})")
+        next_sequence[channel_id] = expected + 1
+        n_messages += 1
+        if wanted is not None and topic not in wanted:
+            return
         try:
-            obj = decode(m.data)
+            obj = decode(payload)
         except msgspec.DecodeError as exc:
             raise corrupt(at, f"message on {topic} is not JSON ({exc})") from None
         if not isinstance(obj, dict):
             raise corrupt(at, f"message on {topic} is not a JSON object")
-        messages.append(RecordedMessage(topic, m.log_time, m.publish_time, m.sequence, obj))
+        messages.append(RecordedMessage(topic, log_time, publish_time, sequence, obj))
 
     def take_records(recs: list[Any], at: int) -> None:
         for r in recs:
-            if isinstance(r, Schema):
+            if type(r) is tuple:
+                take(*r, at)
+            elif isinstance(r, Schema):
                 schemas[r.id] = r
             elif isinstance(r, Channel):
                 channel_topics[r.id] = r.topic
             elif isinstance(r, Message):
-                take(r, at)
+                take(r.channel_id, r.sequence, r.log_time, r.publish_time, r.data, at)
 
     while True:
         try:
@@ -851,12 +1080,14 @@ def read_recording(path: str | Path) -> Recording:
             raise corrupt(pos, _reason(exc)) from None
         if isinstance(rec, Chunk):
             try:
-                inner = breakup_chunk(rec, validate_crc=True)
+                inner = _chunk_records(rec)
             except Exception as exc:  # noqa: BLE001 - CRC, zstd or parse errors of a damaged chunk
                 raise corrupt(pos, f"chunk does not decode ({_reason(exc)})") from None
             take_records(inner, pos)
+        elif rec is _SKIPPED:
+            pass
         elif isinstance(rec, Message):
-            take(rec, pos)
+            take(rec.channel_id, rec.sequence, rec.log_time, rec.publish_time, rec.data, pos)
         elif isinstance(rec, Metadata):
             md[rec.name] = dict(rec.metadata)
             if rec.name == "teleop":
@@ -879,8 +1110,8 @@ def read_recording(path: str | Path) -> Recording:
         if data_end is None:
             raise corrupt(pos, "the data-end record is missing, so the data section cannot be checked")
         _check_summary_crc(data, footer, corrupt)
-    if statistics is not None and statistics.message_count != len(messages):
-        raise corrupt(pos, f"summary counts {statistics.message_count} messages, the chunks hold {len(messages)}")
+    if statistics is not None and statistics.message_count != n_messages:
+        raise corrupt(pos, f"summary counts {statistics.message_count} messages, the chunks hold {n_messages}")
 
     if "teleop" not in md:
         if truncated:

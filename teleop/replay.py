@@ -32,11 +32,13 @@ happened.
 
 from __future__ import annotations
 
+import functools
 import gzip
 import hashlib
 import math
 import multiprocessing
 import os
+import pickle
 import tempfile
 import threading
 import time
@@ -45,7 +47,7 @@ from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Iterable, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Iterable, Sequence
 
 import mujoco
 import numpy as np
@@ -367,13 +369,9 @@ def load(path: str | Path, model_path: str | Path | None = None, *, check: bool 
     if check:
         check_model(rec, model_path)
     name = str(rec.path)
+    n_int = _integration_size(rec)
     try:
         md = rec.metadata
-        layout = md["state_layout"]
-        n_int, n_ctrl = int(layout["integration"]), int(layout["controller"])
-        if rec.initial_state.size != n_int + n_ctrl:
-            raise RecordingError(f"{name!r}: initial state has {rec.initial_state.size} numbers, "
-                                 f"the layout says {n_int} + {n_ctrl}")
         settings = md.get("settings") or {}
         learning = bool(settings.get("learning", md["parameters"]["session"].get("learning", True)))
         steps_by: dict[int, dict[str, Any]] = {}
@@ -444,7 +442,26 @@ def load(path: str | Path, model_path: str | Path | None = None, *, check: bool 
     )
 
 
-def sim_config_of(session: RecordedSession) -> SimConfig:
+def _integration_size(rec: Recording) -> int:
+    """How many numbers of the initial state are MuJoCo's (the rest is the controller's).
+
+    Raises:
+        RecordingError: The layout is missing or does not fit the initial state.
+    """
+    name = str(rec.path)
+    try:
+        layout = rec.metadata["state_layout"]
+        n_int, n_ctrl = int(layout["integration"]), int(layout["controller"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise RecordingError(f"{name!r} is not a usable session recording: missing or malformed "
+                             f"field ({type(exc).__name__}: {exc})") from None
+    if rec.initial_state.size != n_int + n_ctrl:
+        raise RecordingError(f"{name!r}: initial state has {rec.initial_state.size} numbers, "
+                             f"the layout says {n_int} + {n_ctrl}")
+    return n_int
+
+
+def sim_config_of(session: RecordedSession | Recording) -> SimConfig:
     """The recorded controller settings as a :class:`~teleop.sim.SimConfig`.
 
     Raises:
@@ -452,7 +469,13 @@ def sim_config_of(session: RecordedSession) -> SimConfig:
     """
     from teleop.sim import SimConfig
 
-    return _config(SimConfig, session.metadata["parameters"]["sim"], str(session.recording.path))
+    rec = session.recording if isinstance(session, RecordedSession) else session
+    try:
+        values = rec.metadata["parameters"]["sim"]
+    except (KeyError, TypeError) as exc:
+        raise RecordingError(f"{str(rec.path)!r} is not a usable session recording: missing or malformed "
+                             f"field ({type(exc).__name__}: {exc})") from None
+    return _config(SimConfig, values, str(rec.path))
 
 
 def _config(cls: type, values: dict[str, Any], name: str) -> Any:
@@ -556,43 +579,157 @@ def _resimulate(model_path: str, sim_config: SimConfig, seg: _Segment) -> tuple[
     return float(dev[j]), int(np.flatnonzero(seg.compare)[j])
 
 
-def _segments(rs: RecordedSession, nq: int) -> tuple[list[_Segment], int]:
-    name = str(rs.recording.path)
-    segs: list[_Segment] = []
-    skipped = 0
-    cur: list[RecordedStep] = []
-    start: tuple[np.ndarray, np.ndarray] = (rs.initial_state, rs.initial_controller)
+_VERIFY_TOPICS = frozenset({"/inputs", "/state", "/events"})
+"""What re-simulation reads: the actions, the states to compare with, the trial starts and ends (not /step)."""
 
-    def close() -> None:
-        nonlocal skipped
-        if not cur:
-            return
-        expected = np.full((len(cur), nq), np.nan)
-        compare = np.zeros(len(cur), dtype=bool)
-        for j, st in enumerate(cur):
-            last_of_unstable = (rs.trial_ends.get(st.trial, {}).get("outcome") == "unstable"
-                                and (j == len(cur) - 1))
-            if st.qpos is None or last_of_unstable or st.qpos.shape != (nq,):
-                skipped += 1
-                continue
-            expected[j] = st.qpos
-            compare[j] = True
-        segs.append(_Segment(start[0], start[1], np.array([st.a for st in cur]), expected, compare,
-                             np.array([st.step for st in cur])))
 
-    for st in rs.steps:
-        if st.reset:
-            close()
-            cur = []
-            ev = rs.trial_starts.get(st.trial)
-            if ev is not None:
-                start = (np.asarray(ev["state"], dtype=np.float64),
-                         np.asarray(ev["controller"], dtype=np.float64))
-            elif segs:  # only the very first trial may start from the initial state alone
-                raise RecordingError(f"{name!r}: trial {st.trial} has no trial_start state; cannot re-simulate")
-        cur.append(st)
-    close()
+def _segments(rec: Recording, nq: int) -> tuple[list[_Segment], int]:
+    """The recording as re-simulation segments, one per trial; and the count of steps not compared.
+
+    Each segment starts at its recorded ``trial_start`` state (the first may start at
+    the initial state). Works on the raw messages, with one array conversion per
+    segment, so that reading costs little next to the physics.
+
+    Raises:
+        RecordingError: Steps out of order, a trial without its start state, malformed fields.
+    """
+    name = str(rec.path)
+    n_int = _integration_size(rec)
+    try:
+        starts: dict[int, dict[str, Any]] = {}
+        unstable: set[int] = set()
+        for m in rec.events:
+            d = m.data
+            kind = d.get("kind")
+            if kind == "trial_start":
+                starts[int(d["trial"])] = d
+            elif kind == "trial_end":
+                (unstable.add if d.get("outcome") == "unstable" else unstable.discard)(int(d["trial"]))
+        qpos_of = {int(m.data["step"]): m.data["qpos"] for m in rec.states}
+        inputs = [m.data for m in rec.inputs]
+        if any("trial" not in d for d in inputs):
+            # "trial" is optional in /inputs; /step names it too (read only when needed).
+            from teleop.recording import read_recording
+
+            steps = rec.steps or read_recording(rec.path).steps
+            trial_of = {int(m.data["step"]): int(m.data.get("trial", 0)) for m in steps}
+            inputs = [d if "trial" in d else {**d, "trial": trial_of.get(int(d["step"]), 0)} for d in inputs]
+        segs: list[_Segment] = []
+        skipped = 0
+        start = (rec.initial_state[:n_int].copy(), rec.initial_state[n_int:].copy())
+        cur: list[dict[str, Any]] = []
+        last = -1
+
+        def close() -> None:
+            nonlocal skipped
+            if not cur:
+                return
+            n = len(cur)
+            ids = [int(d["step"]) for d in cur]
+            expected = np.full((n, nq), np.nan)
+            compare = np.zeros(n, dtype=bool)
+            rows, values = [], []
+            end_unstable = int(cur[-1]["trial"]) in unstable
+            for j, i in enumerate(ids):
+                q = qpos_of.get(i)
+                # The last step of an unstable trial: its recorded state is already the reset one.
+                if q is None or len(q) != nq or (end_unstable and j == n - 1):
+                    skipped += 1
+                    continue
+                rows.append(j)
+                values.append(q)
+            if rows:
+                expected[rows] = np.array(values, dtype=np.float64)  # null (non-finite) becomes NaN
+                compare[rows] = True
+            actions = np.array([d["a"] for d in cur], dtype=np.float64)
+            segs.append(_Segment(start[0], start[1], actions, expected, compare, np.array(ids)))
+
+        for d in inputs:
+            i = int(d["step"])
+            if i <= last:
+                raise RecordingError(f"{name!r}: control steps out of order ({last} then {i})")
+            last = i
+            if d["reset"]:
+                close()
+                cur = []
+                ev = starts.get(int(d["trial"]))
+                if ev is not None:
+                    start = (np.asarray(ev["state"], dtype=np.float64),
+                             np.asarray(ev["controller"], dtype=np.float64))
+                elif segs:  # only the very first trial may start from the initial state alone
+                    raise RecordingError(f"{name!r}: trial {d['trial']} has no trial_start state; cannot re-simulate")
+            cur.append(d)
+        close()
+    except RecordingError:
+        raise
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise RecordingError(f"{name!r} is not a usable session recording: missing or malformed "
+                             f"field ({type(exc).__name__}: {exc})") from None
     return segs, skipped
+
+
+def _fork_map(fn: Callable[[Any], Any], items: Sequence[Any], jobs: int) -> list[Any]:
+    """``[fn(x) for x in items]`` in this process and ``jobs - 1`` forked children.
+
+    Every process takes the next item from a counter in shared memory, so they
+    share the work however long each item takes, and this process works too
+    instead of waiting. The children inherit ``fn`` and ``items`` (nothing is
+    pickled on the way out) and send their results back through a pipe. Items a
+    child took but did not deliver (it died) are computed here.
+
+    Raises:
+        Exception: Whatever ``fn`` raised, in this process or (re-raised here) in a child.
+    """
+    counter = multiprocessing.RawValue("l", 0)
+    lock = multiprocessing.Lock()
+
+    def work() -> list[tuple[int, Any]]:
+        out = []
+        while True:
+            with lock:
+                i = counter.value
+                counter.value = i + 1
+            if i >= len(items):
+                return out
+            out.append((i, fn(items[i])))
+
+    children = []
+    for _ in range(jobs - 1):
+        read_fd, write_fd = os.pipe()
+        pid = os.fork()
+        if pid == 0:  # the child: work, report, and leave without running the parent's exit handlers
+            code = 0
+            try:
+                os.close(read_fd)
+                try:
+                    payload = pickle.dumps((True, work()))
+                except Exception as exc:  # noqa: BLE001 - handed to the parent, which raises it
+                    payload = pickle.dumps((False, exc))
+                with os.fdopen(write_fd, "wb") as f:
+                    f.write(payload)
+            except BaseException:  # noqa: BLE001 - nothing may escape a forked child
+                code = 1
+            finally:
+                os._exit(code)
+        os.close(write_fd)
+        children.append((pid, read_fd))
+    reports = []
+    try:
+        results = dict(work())
+    finally:  # wait for the children even if this process's share failed
+        for pid, read_fd in children:
+            with os.fdopen(read_fd, "rb") as f:
+                reports.append(f.read())
+            os.waitpid(pid, 0)
+    for blob in reports:
+        try:
+            ok, payload = pickle.loads(blob)
+        except Exception:  # noqa: BLE001 - the child died before it reported
+            continue
+        if not ok:
+            raise payload
+        results.update(payload)
+    return [results[i] if i in results else fn(items[i]) for i in range(len(items))]
 
 
 def verify(path: str | Path, model_path: str | Path | None = None, *, jobs: int | None = None) -> VerifyResult:
@@ -610,43 +747,51 @@ def verify(path: str | Path, model_path: str | Path | None = None, *, jobs: int 
         RecordingError: Not a recording, damaged, incompatible, a different model,
             or a state that does not fit the model (one line).
     """
+    from teleop.recording import read_recording
+
     t0 = time.perf_counter()
-    rs = load(path, model_path)
-    name = str(rs.recording.path)
-    sim_config = sim_config_of(rs)
+    rec = read_recording(path, topics=_VERIFY_TOPICS)
+    check_model(rec, model_path)
+    name = str(rec.path)
+    sim_config = sim_config_of(rec)
     mp = str(model_path) if model_path is not None else str(scene_path())
     try:
         sim = _worker_sim(mp, sim_config)
     except ConfigError as exc:
         raise RecordingError(f"{name!r}: its settings do not fit the model: {exc}") from None
     need = mujoco.mj_stateSize(sim.model, _STATE_SPEC)
-    if rs.initial_state.size != need:
-        raise RecordingError(f"{name!r}: recorded state has {rs.initial_state.size} numbers, "
+    n_int = _integration_size(rec)
+    if n_int != need:
+        raise RecordingError(f"{name!r}: recorded state has {n_int} numbers, "
                              f"the model's integration state {need}")
-    segs, skipped = _segments(rs, sim.model.nq)
+    segs, skipped = _segments(rec, sim.model.nq)
     for seg in segs:
         if seg.state.size != need or seg.controller.shape != (4,):
             raise RecordingError(f"{name!r}: a trial_start state does not fit the model")
     n_jobs = max(1, min(jobs or (os.cpu_count() or 1), len(segs)))
     t1 = time.perf_counter()
+    # Longest segments first, so no process is left with a long one at the end.
+    order = sorted(range(len(segs)), key=lambda i: -len(segs[i].actions))
+    by_length = [segs[i] for i in order]
+    resim = functools.partial(_resimulate, mp, sim_config)
     if n_jobs == 1:
-        results = [_resimulate(mp, sim_config, s) for s in segs]
+        done = [resim(seg) for seg in by_length]
+    elif "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1:
+        # fork is fast (the children inherit the loaded model and the segments) but
+        # unsafe in a process with other threads (a lock held at the fork stays held).
+        done = _fork_map(resim, by_length, n_jobs)
     else:
-        # fork is fast (the workers inherit the loaded model) but unsafe in a process
-        # with other threads (a lock held at the fork stays held in the child).
-        methods = multiprocessing.get_all_start_methods()
-        safe_fork = "fork" in methods and threading.active_count() == 1
-        ctx = multiprocessing.get_context("fork" if safe_fork else "forkserver" if "forkserver" in methods
+        ctx = multiprocessing.get_context("forkserver" if "forkserver" in multiprocessing.get_all_start_methods()
                                           else "spawn")
-        # Longest segments first, so no worker is left with a long one at the end.
-        order = sorted(range(len(segs)), key=lambda i: -len(segs[i].actions))
         try:
             with ProcessPoolExecutor(n_jobs, mp_context=ctx) as pool:
-                futures = {i: pool.submit(_resimulate, mp, sim_config, segs[i]) for i in order}
-                results = [futures[i].result() for i in range(len(segs))]
+                done = list(pool.map(resim, by_length))
         except BrokenProcessPool:  # workers could not start (e.g. no importable __main__)
             n_jobs = 1
-            results = [_resimulate(mp, sim_config, s) for s in segs]
+            done = [resim(seg) for seg in by_length]
+    results: list[tuple[float, int]] = [(0.0, -1)] * len(segs)
+    for i, r in zip(order, done):
+        results[i] = r
     t2 = time.perf_counter()
     worst, worst_step = 0.0, None
     for seg, (dev, j) in zip(segs, results):
@@ -654,10 +799,10 @@ def verify(path: str | Path, model_path: str | Path | None = None, *, jobs: int 
             worst, worst_step = dev, int(seg.step_ids[j])
     n_steps = sum(len(s.actions) for s in segs)
     return VerifyResult(
-        path=rs.recording.path, steps=n_steps, compared=sum(int(s.compare.sum()) for s in segs),
+        path=rec.path, steps=n_steps, compared=sum(int(s.compare.sum()) for s in segs),
         trials=len(segs), max_deviation=worst, worst_step=worst_step,
         sim_seconds=n_steps * sim_config.control_dt, wall_seconds=time.perf_counter() - t0,
-        resim_seconds=t2 - t1, jobs=n_jobs, truncated=rs.recording.truncated, skipped=skipped,
+        resim_seconds=t2 - t1, jobs=n_jobs, truncated=rec.truncated, skipped=skipped,
     )
 
 
@@ -862,6 +1007,43 @@ def format_summary(path: str | Path, model_path: str | Path | None = None) -> tu
 # ====================================================================== benchmark
 
 
+def _controller_and_physics(model_path: str, sim_config: SimConfig, segs: list[_Segment]) -> tuple[float, float]:
+    """CPU time [s] of re-simulating ``segs`` as :func:`verify` does, and of the physics alone.
+
+    The first pass is :func:`_resimulate`'s loop (``ArmSim.step``: the controller,
+    then ``mj_step``) and keeps the ``ctrl`` the controller set at every step. The
+    second restores the same start states and only sets those ``ctrl`` before each
+    ``mj_step``: the very same trajectory without the controller's Python (checked:
+    both passes end in the same states; NaN times if not).
+    """
+    sim = _worker_sim(model_path, sim_config)
+    m, d = sim.model, sim.data
+    ctrls, ends = [], []
+    c0 = time.process_time()
+    for seg in segs:
+        mujoco.mj_setState(m, d, seg.state, _STATE_SPEC)
+        mujoco.mj_forward(m, d)
+        sim.set_controller_state(seg.controller)
+        ctrl = np.empty((len(seg.actions), m.nu))
+        for i, a in enumerate(seg.actions):
+            sim.step(a)
+            ctrl[i] = d.ctrl
+        ctrls.append(ctrl)
+        ends.append(d.qpos.copy())
+    full = time.process_time() - c0
+    same = True
+    c0 = time.process_time()
+    for seg, ctrl, end in zip(segs, ctrls, ends):
+        mujoco.mj_setState(m, d, seg.state, _STATE_SPEC)
+        mujoco.mj_forward(m, d)
+        for c in ctrl:
+            d.ctrl[:] = c
+            mujoco.mj_step(m, d, sim.n_substeps)
+        same = same and np.array_equal(d.qpos, end)
+    physics = time.process_time() - c0
+    return (full, physics) if same else (math.nan, math.nan)
+
+
 def bench_replay(*, trials: int = 8, repeats: int = 5, seed: int = 0,
                  directory: str | Path | None = None) -> dict[str, float]:
     """``teleop bench replay``: what recording costs a session, and how fast ``--verify`` is.
@@ -872,33 +1054,48 @@ def bench_replay(*, trials: int = 8, repeats: int = 5, seed: int = 0,
     the median step times is the overhead. Wall time (the writer thread runs
     concurrently) is what a session sees but is noisy on a shared machine;
     process CPU time (both threads) is the steadier measure of the same cost.
+    It is split into the control thread's CPU time and the rest (the writer thread).
+
     Verify speed: re-simulating a recording just made, in one process and in
-    every core, as simulated seconds per wall second (reading included), and
-    per CPU second of the re-simulating process (the speed of one free core).
+    every core, as simulated seconds per wall second (reading included; medians
+    of 3 alternating runs), with the time of reading the file and laying out the
+    trials. The model is loaded once per process (``teleop replay --verify`` pays
+    that too; the medians do not, it is reported apart). Then, in this process,
+    the CPU time of the re-simulation alone and of its physics alone (``mj_step``
+    on the same controls, without the controller): the speed of one free core,
+    and the ceiling that physics sets.
 
     Returns:
-        ``step_us_plain``/``step_us_recording``/``recording_ratio`` (wall),
-        ``cpu_us_plain``/``cpu_us_recording``/``cpu_ratio``, ``verify_speed_1``,
-        ``verify_speed_all``, ``verify_resim_speed_all``, ``verify_speed_cpu``,
-        ``jobs``, ``max_deviation``, ``steps``.
+        ``step_us_plain``/``step_us_recording``/``recording_ratio`` (wall; the ratio of
+        the fastest runs ``recording_ratio_best``, the range over alternating pairs
+        ``recording_ratio_pairs_min``/``_max``),
+        ``cpu_us_plain``/``cpu_us_recording``/``cpu_ratio`` (process CPU),
+        ``control_us_plain``/``control_us_recording`` (control-thread CPU),
+        ``writer_us`` (the rest of the process CPU, per step), ``verify_speed_1``,
+        ``verify_speed_all``, ``verify_resim_speed_all``, ``verify_read_ms``,
+        ``verify_speed_cpu`` (re-simulation per CPU second), ``physics_speed_cpu``
+        (its physics alone), ``controller_share`` (of the re-simulation's CPU time),
+        ``model_load_ms``, ``jobs``, ``max_deviation``, ``steps`` [µs per step, x real time].
     """
+    from teleop.recording import read_recording
     from teleop.session import Session, SessionConfig
     from teleop.supervisors import ScriptedSupervisor
 
-    def one(path: Path | None) -> tuple[float, float, int]:
+    def one(path: Path | None) -> tuple[float, float, float, int]:
         s = Session(SessionConfig(slot="upper", seed=seed))
         s.set_supervisor(ScriptedSupervisor(s.task.geometry, s.sim.config))
         if path is not None:
             s.start_recording(path)
-        w0, c0 = time.perf_counter(), time.process_time()
+        w0, c0, th0 = time.perf_counter(), time.process_time(), time.thread_time()
         for _ in range(trials):
             s.run_trial()
+        th = time.thread_time() - th0
         if path is not None:
             # Counted in: the writer's work still queued (the last chunk's compression)
             # is part of what recording these steps costs.
             s.stop_recording()
         w, c, n = time.perf_counter() - w0, time.process_time() - c0, s.steps
-        return w / n * 1e6, c / n * 1e6, n
+        return w / n * 1e6, c / n * 1e6, th / n * 1e6, n
 
     plain, recorded = [], []
     with tempfile.TemporaryDirectory(dir=directory) as tmp:
@@ -908,24 +1105,38 @@ def bench_replay(*, trials: int = 8, repeats: int = 5, seed: int = 0,
             f = Path(tmp) / f"bench{rep}.mcap"
             recorded.append(one(f))
             files.append(f)
-        v1 = verify(files[0], jobs=1)
-        va = verify(files[0])
-        rs = load(files[0])
-        segs, _ = _segments(rs, _worker_sim(str(scene_path()), sim_config_of(rs)).model.nq)
-        c0 = time.process_time()
-        for seg in segs:
-            _resimulate(str(scene_path()), sim_config_of(rs), seg)
-        cpu = time.process_time() - c0
+        v1s, vas = [], []
+        for _ in range(3):
+            v1s.append(verify(files[0], jobs=1))
+            vas.append(verify(files[0]))
+        rec = read_recording(files[0], topics=_VERIFY_TOPICS)
+        mp, sim_config = str(scene_path()), sim_config_of(rec)
+        segs, _ = _segments(rec, _worker_sim(mp, sim_config).model.nq)
+        split = [_controller_and_physics(mp, sim_config, segs) for _ in range(3)]
+        from teleop.sim import ArmSim
+
+        t0 = time.perf_counter()
+        ArmSim(mp, sim_config)  # what a fresh process pays once; the medians above do not
+        model_ms = 1e3 * (time.perf_counter() - t0)
     med = lambda xs: float(np.median(xs))  # noqa: E731
     pw, rw = med([x[0] for x in plain]), med([x[0] for x in recorded])
     pc, rc = med([x[1] for x in plain]), med([x[1] for x in recorded])
     best = min(x[0] for x in recorded) / min(x[0] for x in plain)
+    pairs = [r[0] / p[0] for p, r in zip(plain, recorded)]  # each recording run over the plain run before it
+    sim_s = v1s[0].sim_seconds
+    full, physics = med([x[0] for x in split]), med([x[1] for x in split])
     return {
-        "steps": float(plain[0][2]), "step_us_plain": pw, "step_us_recording": rw, "recording_ratio": rw / pw,
-        "recording_ratio_best": best,
+        "steps": float(plain[0][3]), "step_us_plain": pw, "step_us_recording": rw, "recording_ratio": rw / pw,
+        "recording_ratio_best": best, "recording_ratio_pairs_min": min(pairs),
+        "recording_ratio_pairs_max": max(pairs),
         "cpu_us_plain": pc, "cpu_us_recording": rc, "cpu_ratio": rc / pc,
-        "verify_speed_1": v1.speed, "verify_speed_all": va.speed, "jobs": float(va.jobs),
-        "verify_resim_speed_all": va.sim_seconds / va.resim_seconds,
-        "verify_speed_cpu": v1.sim_seconds / cpu,
-        "max_deviation": max(v1.max_deviation, va.max_deviation),
+        "control_us_plain": med([x[2] for x in plain]), "control_us_recording": med([x[2] for x in recorded]),
+        "writer_us": med([x[1] - x[2] for x in recorded]),
+        "verify_speed_1": med([v.speed for v in v1s]), "verify_speed_all": med([v.speed for v in vas]),
+        "jobs": float(vas[0].jobs),
+        "verify_resim_speed_all": med([v.sim_seconds / v.resim_seconds for v in vas]),
+        "verify_read_ms": med([1e3 * (v.wall_seconds - v.resim_seconds) for v in v1s + vas]),
+        "verify_speed_cpu": sim_s / full, "physics_speed_cpu": sim_s / physics,
+        "controller_share": 1.0 - physics / full,
+        "max_deviation": max(v.max_deviation for v in v1s + vas), "model_load_ms": model_ms,
     }

@@ -4,6 +4,7 @@ supervisor, training from recordings, inspect, and browser playback (web/playbac
 from __future__ import annotations
 
 import math
+import os
 import shutil
 import subprocess
 import sys
@@ -49,6 +50,48 @@ def test_headless_recording_replays_with_deviation_zero(recorded: Path) -> None:
     assert r.steps == r.compared == len(read_recording(recorded).inputs) and r.trials == 2
     assert not r.truncated and r.sim_seconds == pytest.approx(r.steps * 0.05)
     assert replay.verify(recorded, jobs=1).max_deviation == 0.0
+
+
+def test_verify_reads_the_steps_load_lays_out(recorded: Path) -> None:
+    """--verify reads only /inputs, /state and /events and lays them out itself: the same
+    actions, recorded states and trial start states as :func:`replay.load` gives."""
+    rs = replay.load(recorded)
+    nq = len(rs.steps[0].qpos)
+    segs, skipped = replay._segments(read_recording(recorded, topics=replay._VERIFY_TOPICS), nq)
+    assert len(segs) == len(rs.trials()) == 2 and skipped == 0
+    for seg, trial in zip(segs, rs.trials()):
+        steps = [st for st in rs.steps if st.trial == trial]
+        assert seg.step_ids.tolist() == [st.step for st in steps]
+        assert np.array_equal(seg.actions, np.array([st.a for st in steps]))
+        assert np.array_equal(seg.expected, np.array([st.qpos for st in steps])) and seg.compare.all()
+        start = rs.trial_starts[trial]
+        assert np.array_equal(seg.state, start["state"]) and np.array_equal(seg.controller, start["controller"])
+    full = read_recording(recorded)
+    for m in full.inputs:
+        del m.data["trial"]  # optional in /inputs: then the /step messages tell the trial
+    again, _ = replay._segments(full, nq)
+    assert [s.step_ids.tolist() for s in again] == [s.step_ids.tolist() for s in segs]
+    assert all(np.array_equal(a.state, b.state) for a, b in zip(again, segs))
+
+
+def test_fork_map_computes_every_item_once_in_order() -> None:
+    parent = os.getpid()
+
+    def square_or_die(x: int) -> int:
+        if x == 5 and os.getpid() != parent:
+            os._exit(3)  # a child dying mid-way: its items are computed by the parent
+        time.sleep(0.002)
+        return x * x
+
+    assert replay._fork_map(square_or_die, list(range(12)), 3) == [x * x for x in range(12)]
+
+    def fail_on_7(x: int) -> int:
+        if x == 7:
+            raise ValueError("seven")
+        return x
+
+    with pytest.raises(ValueError, match="seven"):
+        replay._fork_map(fail_on_7, list(range(10)), 2)
 
 
 def test_verify_reports_a_deviation(tmp_path: Path) -> None:
@@ -395,5 +438,9 @@ def test_playback_in_a_real_browser(tmp_path: Path, open_viewer) -> None:
 def test_bench_replay_reports_both_ratios(tmp_path: Path) -> None:
     r = replay.bench_replay(trials=1, repeats=1, directory=tmp_path)
     assert r["max_deviation"] == 0.0 and r["steps"] > 100
-    for key in ("recording_ratio", "cpu_ratio", "verify_speed_1", "verify_speed_all", "verify_speed_cpu"):
+    for key in ("recording_ratio", "cpu_ratio", "verify_speed_1", "verify_speed_all", "verify_speed_cpu",
+                "physics_speed_cpu", "writer_us", "verify_read_ms"):
         assert math.isfinite(r[key]) and r[key] > 0, key
+    # NaN would mean the physics-only pass did not simulate the same trajectory; the
+    # value itself is a difference of two short CPU times, noisy on a busy machine.
+    assert math.isfinite(r["controller_share"]) and r["controller_share"] < 1.0
