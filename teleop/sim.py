@@ -197,6 +197,17 @@ def _solve3(a: np.ndarray, b0: float, b1: float, b2: float) -> np.ndarray:
     return np.array([x0, x1, x2])
 
 
+def _clip(x: float, lo: float, hi: float) -> float:
+    """``np.clip`` of one float, bit for bit (NaN propagates, a tie gives the bound), at a
+    fraction of its call overhead on three-element arrays."""
+    if x != x:
+        return x
+    x = x if x > lo else lo
+    if x != x:
+        return x
+    return x if x < hi else hi
+
+
 def _id(model: mujoco.MjModel, kind: mujoco.mjtObj, name: str, plural: str, count: int) -> int:
     """The id of a named element, or a ModelError listing the names there are."""
     i = mujoco.mj_name2id(model, kind, name)
@@ -266,11 +277,19 @@ class ArmSim:
         )
         self._home = _id(m, obj.mjOBJ_KEY, "home", "keys", m.nkey)
 
-        self._jacp = np.zeros((3, m.nv))
-        self._jacr = np.zeros((3, m.nv))
-        self._jac = np.zeros((3, 3))
+        # mj_jacSite fills the two halves of one buffer; one fancy index then picks the
+        # planar rows (x and z of the position Jacobian, y of the rotation one) and the
+        # arm's columns.
+        self._jac6 = np.zeros((6, m.nv))
+        self._jacp, self._jacr = self._jac6[:3], self._jac6[3:]
+        self._jac_index = (np.array([[0], [2], [4]]), self._arm_dof[None, :])
         self._damp = (config.ik_damping**2) * np.eye(3)
-        self._q_ref = np.zeros(3)
+        # The per-joint arithmetic after the IK runs on plain floats (cheaper than
+        # numpy for three numbers, and the same IEEE operations in the same order).
+        self._arm_bounds = [(float(lo), float(hi)) for lo, hi in self._arm_range]
+        self._lead_list = self._lead.tolist()
+        self._ctrl_index = np.concatenate((self._arm_act, self._finger_act))
+        self._q_ref = [0.0, 0.0, 0.0]
         self._finger_ref = 0.0
         self._xmat = self.data.site_xmat[self._site]
         self._xpos = self.data.site_xpos[self._site]
@@ -292,9 +311,9 @@ class ArmSim:
         d.qpos[self._peg_qadr] += peg_offset[0]
         d.qpos[self._peg_qadr + 1] += peg_offset[1]
         mujoco.mj_forward(m, d)
-        self._q_ref[:] = d.qpos[self._arm_qadr]
+        self._q_ref = d.qpos[self._arm_qadr].tolist()
         self._finger_ref = float(d.ctrl[self._finger_act[0]])
-        self._warnings_seen = int(self._warning_counts.sum())
+        self._warnings_seen = sum(self._warning_counts.tolist())
 
     def controller_state(self) -> np.ndarray:
         """The Cartesian controller's own state, (4,): arm joint targets [rad] and finger target [m].
@@ -302,14 +321,14 @@ class ArmSim:
         Together with ``mj_getState(..., mjSTATE_INTEGRATION)`` this is everything a
         re-simulation needs to continue bit for bit.
         """
-        return np.append(self._q_ref, self._finger_ref)
+        return np.array([*self._q_ref, self._finger_ref])
 
     def set_controller_state(self, state: np.ndarray) -> None:
         """Restores :meth:`controller_state` (after ``mj_setState``)."""
         state = np.asarray(state, dtype=float)
         if state.shape != (4,) or not np.all(np.isfinite(state)):
             raise ConfigError(f"controller state must be 4 finite numbers, got {state!r}")
-        self._q_ref[:] = state[:3]
+        self._q_ref = state[:3].tolist()
         self._finger_ref = float(state[3])
 
     @property
@@ -381,24 +400,24 @@ class ArmSim:
         # Damped least squares (Wampler 1986): dq = J^T (J J^T + lambda^2 I)^-1 v,
         # on the planar rows of the site Jacobian: x, z and rotation about y.
         mujoco.mj_jacSite(m, d, self._jacp, self._jacr, self._site)
-        jac = self._jac
-        dof = self._arm_dof
-        jac[0] = self._jacp[0, dof]
-        jac[1] = self._jacp[2, dof]
-        jac[2] = self._jacr[1, dof]
+        jac = self._jac6[self._jac_index]
         wy = -cfg.wrist_gain * self.gripper_pitch()
-        dq = jac.T @ _solve3(jac @ jac.T + self._damp, vx, vz, wy)
+        dq = (jac.T @ _solve3(jac @ jac.T + self._damp, vx, vz, wy)).tolist()
 
-        q = d.qpos[self._arm_qadr]
+        # Joint targets: integrate dq, stay within max_lag of the joint and inside its
+        # range; the servos get the target led by their lag.
+        dt, lag = cfg.control_dt, cfg.max_lag
         q_ref = self._q_ref
-        q_ref += dq * cfg.control_dt
-        np.clip(q_ref, q - cfg.max_lag, q + cfg.max_lag, out=q_ref)
-        np.clip(q_ref, self._arm_range[:, 0], self._arm_range[:, 1], out=q_ref)
-        d.ctrl[self._arm_act] = q_ref + self._lead * dq
+        ctrl = []
+        for i, q in enumerate(d.qpos[self._arm_qadr].tolist()):
+            lo, hi = self._arm_bounds[i]
+            r = _clip(_clip(q_ref[i] + dq[i] * dt, q - lag, q + lag), lo, hi)
+            q_ref[i] = r
+            ctrl.append(r + self._lead_list[i] * dq[i])
         goal = cfg.finger_closed if grip >= 0.5 else cfg.finger_open
         step = cfg.finger_speed * cfg.control_dt
         self._finger_ref = min(max(goal, self._finger_ref - step), self._finger_ref + step)
-        d.ctrl[self._finger_act] = self._finger_ref
+        d.ctrl[self._ctrl_index] = [*ctrl, self._finger_ref, self._finger_ref]
 
         mujoco.mj_step(m, d, self.n_substeps)
         return self._check()
@@ -408,15 +427,17 @@ class ArmSim:
         d = self.data
         # MuJoCo counts its warnings (bad qacc, contact buffer full, ...); any new one
         # means the step cannot be trusted. It may also have reset the state itself.
-        seen = int(self._warning_counts.sum())
+        seen = sum(self._warning_counts.tolist())  # eight ints: a list is cheaper than numpy
         if seen != self._warnings_seen:
             self._warnings_seen = seen
             names = [mujoco.mjtWarning(i).name for i, c in enumerate(self._warning_counts) if c > 0]
             return StepInfo(True, f"MuJoCo warning {', '.join(names)} at t = {d.time:.3f} s")
-        total = float(np.sum(d.qpos)) + float(np.sum(d.qvel))
+        # np.add.reduce is np.sum without its Python wrapper (the same pairwise sum).
+        qvel = d.qvel
+        total = float(np.add.reduce(d.qpos)) + float(np.add.reduce(qvel))
         if not math.isfinite(total):
             return StepInfo(True, f"non-finite state at t = {d.time:.3f} s")
-        vmax = float(np.max(np.abs(d.qvel)))
+        vmax = float(np.maximum.reduce(np.abs(qvel)))
         if vmax > self.config.max_qvel:
             return StepInfo(True, f"joint speed {vmax:.3g} exceeds {self.config.max_qvel:g} at t = {d.time:.3f} s")
         return _STABLE
