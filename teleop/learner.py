@@ -197,13 +197,6 @@ class SupervisedActorCritic:
         self._critic_hashed = critic_tiles.memory_size is not None
         self._actor_hashed = actor_tiles.memory_size is not None
 
-        # One control step encodes s for act() and update() and s_next again as the next
-        # step's s; a two-entry memo per coder removes those repeats.
-        self._critic_active = _ActiveMemo(critic_tiles)
-        self._actor_active = (
-            self._critic_active if actor_tiles is critic_tiles else _ActiveMemo(actor_tiles)
-        )
-
         self._e = np.zeros(critic_tiles.n_features)
         self._live = np.zeros(0, dtype=np.int64)  # indices with e != 0
         self._in_live = np.zeros(critic_tiles.n_features, dtype=bool)
@@ -247,7 +240,7 @@ class SupervisedActorCritic:
         Returns:
             V(s), in the units of the return.
         """
-        return float(self._theta[self._critic_active(s)].sum())
+        return float(self._theta[self.critic_tiles.active(s)].sum())
 
     def value_batch(self, states: ArrayLike) -> np.ndarray:
         """``V`` of a batch of states, shape ``(n,)``, from states ``(n, D)``."""
@@ -262,7 +255,7 @@ class SupervisedActorCritic:
         Returns:
             a_A, shape ``(n_actions,)``, in the units of the action.
         """
-        a = self._w[self._actor_active(s)].sum(axis=0)
+        a = self._w[self.actor_tiles.active(s)].sum(axis=0)
         return self._clip(a)
 
     def act_batch(self, states: ArrayLike) -> np.ndarray:
@@ -348,9 +341,11 @@ class SupervisedActorCritic:
             The TD error delta.
         """
         cfg = self.config
-        idx = self._critic_active(s)
+        # act() encoded s already, and s_next is the next step's s: TileCoder.active
+        # remembers its last two inputs, so a control step encodes each state once.
+        idx = self.critic_tiles.active(s)
         theta = self._theta
-        v_next = 0.0 if terminal else float(theta[self._critic_active(s_next)].sum())
+        v_next = 0.0 if terminal else float(theta[self.critic_tiles.active(s_next)].sum())
         delta = float(r) + cfg.gamma * v_next - float(theta[idx].sum())
 
         # Replacing traces: decay the live ones, drop the negligible, set active(s) to 1.
@@ -386,7 +381,7 @@ class SupervisedActorCritic:
             else:
                 grad = grad + ((1.0 - k) * cfg.td_scale * delta) * err  # Eq. 2
         step = self._alpha_n * grad
-        a_idx = self._actor_active(s)
+        a_idx = self.actor_tiles.active(s)
         if self._actor_hashed:
             np.add.at(self._w, a_idx, step)
         else:
@@ -490,32 +485,6 @@ class SupervisedActorCritic:
         if self._high is not None:
             a = np.minimum(a, self._high)
         return a
-
-
-class _ActiveMemo:
-    """``tiles.active`` with the last two results remembered (keyed by the exact bytes)."""
-
-    def __init__(self, tiles: TileCoder) -> None:
-        self._tiles = tiles
-        # Each slot is one (key, indices) tuple, replaced whole, so a reader on another
-        # thread never sees a key paired with the wrong indices.
-        self._a: tuple[bytes, np.ndarray] = (b"", np.zeros(0, dtype=np.int64))
-        self._b: tuple[bytes, np.ndarray] = (b"", np.zeros(0, dtype=np.int64))
-
-    def __call__(self, s: ArrayLike) -> np.ndarray:
-        x = np.asarray(s, dtype=np.float64)
-        key = x.tobytes()
-        a = self._a
-        if a[0] == key:
-            return a[1]
-        b = self._b
-        if b[0] == key:
-            self._a, self._b = b, a
-            return b[1]
-        idx = self._tiles.active(x)
-        idx.flags.writeable = False  # shared by later hits
-        self._a, self._b = (key, idx), a
-        return idx
 
 
 def _float_tuple(name: str, value: Any) -> tuple[float, ...]:

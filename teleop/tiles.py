@@ -200,6 +200,13 @@ class TileCoder:
         # FNV-1a state after the tiling number, (T,): the t column never changes.
         self._hash_t = (FNV_OFFSET ^ t.astype(np.uint64)) * FNV_PRIME
         self._mem_u64 = np.uint64(self.memory_size or 1)
+        # The last two results of active(), keyed by the input's exact bytes: a control
+        # step asks for the same state several times (actor, critic, gain; s_next is the
+        # next step's s). Each slot is one (key, indices) tuple, replaced whole, so a
+        # reader on another thread never sees a key paired with the wrong indices.
+        empty = np.zeros(0, dtype=np.int64)
+        self._memo_a: tuple[bytes, np.ndarray] = (b"", empty)
+        self._memo_b: tuple[bytes, np.ndarray] = (b"", empty)
 
     # ------------------------------------------------------------------ specs
     @property
@@ -274,11 +281,27 @@ class TileCoder:
 
         Returns:
             Feature indices, int64, shape ``(n_tilings,)``; entry ``t`` belongs
-            to tiling ``t``.
+            to tiling ``t``. Read-only: the last two inputs are remembered, and
+            asking again for the same input returns the same array.
         """
         x = np.asarray(x, dtype=np.float64)
         if x.shape != (self.n_dims,):
             raise ValueError(f"expected an input of shape ({self.n_dims},), got {x.shape}")
+        key = x.tobytes()
+        a = self._memo_a
+        if a[0] == key:
+            return a[1]
+        b = self._memo_b
+        if b[0] == key:
+            self._memo_a, self._memo_b = b, a
+            return b[1]
+        idx = self._active(x)
+        idx.flags.writeable = False  # shared by later hits
+        self._memo_a, self._memo_b = (key, idx), a
+        return idx
+
+    def _active(self, x: np.ndarray) -> np.ndarray:
+        """:meth:`active` of a checked float64 input (D,), computed afresh."""
         z = self._scaled(x)
         if not np.isfinite(z).all():
             # NaN would become an arbitrary integer index: refuse it loudly (a bug upstream).

@@ -133,6 +133,19 @@ def test_matches_contract_formula(data: st.DataObject) -> None:
     np.testing.assert_array_equal(tc.active(x), _reference_index(tc, x))
 
 
+@pytest.mark.parametrize("memory_size", [None, 997])
+def test_active_remembers_the_last_two_inputs(memory_size: int | None) -> None:
+    tc = TileCoder([0, 0], [1, 1], [0.1, 0.1], n_tilings=8, memory_size=memory_size)
+    xs = np.random.default_rng(0).random((4, 2))
+    for i in [0, 1, 0, 1, 2, 0, 2, 3, 1, 1, 3, 0]:  # hits, swaps and evictions
+        idx = tc.active(xs[i])
+        np.testing.assert_array_equal(idx, _reference_index(tc, xs[i]))
+        assert not idx.flags.writeable  # shared with later hits
+    assert tc.active(xs[0]) is tc.active(list(xs[0]))  # keyed by the values, not the object
+    with pytest.raises(ValueError, match="shape"):
+        tc.active(xs[0][None, :])  # same bytes, wrong shape: still refused
+
+
 def test_hash_golden_values() -> None:
     # Fixed numbers so another implementation (the numba kernel) can check itself.
     coords = np.array([[0, 0, 0], [3, 7, 11], [24, 13, 9]])
