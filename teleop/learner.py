@@ -198,8 +198,7 @@ class SupervisedActorCritic:
         self._actor_hashed = actor_tiles.memory_size is not None
 
         self._e = np.zeros(critic_tiles.n_features)
-        self._live = np.zeros(0, dtype=np.int64)  # indices with e != 0
-        self._in_live = np.zeros(critic_tiles.n_features, dtype=bool)
+        self._live = np.zeros(0, dtype=np.int64)  # the indices with e != 0, in order of arrival
 
     # -------------------------------------------------------------- access
     @property
@@ -228,7 +227,6 @@ class SupervisedActorCritic:
     def begin_trial(self) -> None:
         """Clears the eligibility traces, ``e <- 0`` (start of each trial in Figure 2)."""
         self._e[self._live] = 0.0
-        self._in_live[self._live] = False
         self._live = np.zeros(0, dtype=np.int64)
 
     def value(self, s: ArrayLike) -> float:
@@ -255,7 +253,8 @@ class SupervisedActorCritic:
         Returns:
             a_A, shape ``(n_actions,)``, in the units of the action.
         """
-        a = self._w[self.actor_tiles.active(s)].sum(axis=0)
+        # take() is w[idx] (the same rows, in order) without fancy indexing's overhead.
+        a = np.add.reduce(self._w.take(self.actor_tiles.active(s), axis=0), axis=0)
         return self._clip(a)
 
     def act_batch(self, states: ArrayLike) -> np.ndarray:
@@ -345,47 +344,51 @@ class SupervisedActorCritic:
         # remembers its last two inputs, so a control step encodes each state once.
         idx = self.critic_tiles.active(s)
         theta = self._theta
-        v_next = 0.0 if terminal else float(theta[self.critic_tiles.active(s_next)].sum())
-        delta = float(r) + cfg.gamma * v_next - float(theta[idx].sum())
+        # np.add.reduce is ndarray.sum without its Python wrapper (the same pairwise sum).
+        v_next = 0.0 if terminal else float(np.add.reduce(theta[self.critic_tiles.active(s_next)]))
+        delta = float(r) + cfg.gamma * v_next - float(np.add.reduce(theta[idx]))
 
         # Replacing traces: decay the live ones, drop the negligible, set active(s) to 1.
+        # A trace is nonzero exactly while its index is in the live list, so e itself
+        # tells which of active(s) are new.
         e, live = self._e, self._live
         if live.size:
             decayed = e[live] * self._gl
             keep = decayed >= cfg.trace_cutoff if cfg.trace_cutoff > 0 else decayed != 0.0
-            if not keep.all():
-                dropped = live[~keep]
-                e[dropped] = 0.0
-                self._in_live[dropped] = False
+            if keep.all():
+                e[live] = decayed
+            else:
+                e[live] = decayed * keep  # the dropped become exactly 0, the kept stay as they are
                 live = live[keep]
-                decayed = decayed[keep]
-            e[live] = decayed
-        new = idx[~self._in_live[idx]]
+        new = idx[e[idx] == 0.0]
         if new.size:
             if self._critic_hashed:
                 new = np.unique(new)
-            self._in_live[new] = True
             live = np.concatenate((live, new))
         e[idx] = 1.0
         self._live = live
         theta[live] += (self._beta_n * delta) * e[live]
 
-        # Actor: the gradient of a CMAC output is 1 on its active tiles.
-        a_e = np.asarray(a_explore, dtype=np.float64)
+        # Actor: the gradient of a CMAC output is 1 on its active tiles. The action has
+        # a few entries, so plain floats (the same operations, elementwise) beat numpy.
         k = float(k_used)
-        grad = (k * cfg.td_scale * delta) * a_e
+        c_explore = k * cfg.td_scale * delta
+        grad = [c_explore * x for x in np.asarray(a_explore, dtype=np.float64).tolist()]
         if a_super is not None and k != 1.0:
-            err = np.asarray(a_super, dtype=np.float64) - np.asarray(a_actor, dtype=np.float64)
+            err = (np.asarray(a_super, dtype=np.float64) - np.asarray(a_actor, dtype=np.float64)).tolist()
             if cfg.rule == "eq1":
-                grad = grad + (1.0 - k) * err  # Eq. 1: supervised error, not modulated by delta
+                c_super = 1.0 - k  # Eq. 1: supervised error, not modulated by delta
             else:
-                grad = grad + ((1.0 - k) * cfg.td_scale * delta) * err  # Eq. 2
-        step = self._alpha_n * grad
+                c_super = (1.0 - k) * cfg.td_scale * delta  # Eq. 2
+            grad = [g + c_super * x for g, x in zip(grad, err)]
+        step = [self._alpha_n * g for g in grad]
         a_idx = self.actor_tiles.active(s)
         if self._actor_hashed:
             np.add.at(self._w, a_idx, step)
         else:
-            self._w[a_idx] += step
+            rows = self._w.take(a_idx, axis=0)  # what w[a_idx] += step does, with a cheaper gather
+            rows += step
+            self._w[a_idx] = rows
         return delta
 
     # ------------------------------------------------------------ storage
@@ -471,11 +474,14 @@ class SupervisedActorCritic:
         live = arrays["live"].astype(np.int64)
         if live.size and (live.min() < 0 or live.max() >= critic.n_features):
             raise ConfigError(f"{where}: trace indices out of range")
+        traces = arrays["traces"]
+        if np.count_nonzero(traces) != live.size or not np.all(traces[live] != 0.0):
+            # update() relies on it: a trace is nonzero exactly while it is in the live list.
+            raise ConfigError(f"{where}: the nonzero traces and the live trace indices disagree")
         learner._theta[:] = arrays["critic_weights"]
         learner._w[:] = arrays["actor_weights"]
-        learner._e[:] = arrays["traces"]
+        learner._e[:] = traces
         learner._live = live
-        learner._in_live[live] = True
         return learner
 
     # ------------------------------------------------------------ helpers

@@ -352,3 +352,17 @@ def test_load_errors(tmp_path: Path) -> None:
     np.savez(other, x=np.zeros(3))
     with pytest.raises(ConfigError, match="not a teleop learner file"):
         SupervisedActorCritic.load(other)
+
+
+def test_load_refuses_traces_that_disagree_with_the_live_list(tmp_path: Path) -> None:
+    learner = _learner(seed=2)
+    _run(learner, np.random.default_rng(9), 130)
+    path = tmp_path / "learner.npz"
+    learner.save(path)
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["live"] = arrays["live"][1:]  # a nonzero trace that is not in the live list
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, **arrays)
+    with pytest.raises(ConfigError, match="disagree"):
+        SupervisedActorCritic.load(bad)
