@@ -293,6 +293,7 @@ class ArmSim:
         self._finger_ref = 0.0
         self._xmat = self.data.site_xmat[self._site]
         self._xpos = self.data.site_xpos[self._site]
+        self._peg_xmat = self.data.xmat[self._peg_body]  # live views, like the two above
         self._warning_counts = self.data.warning.number  # live view, (mjNWARNING,)
         self._warnings_seen = 0
         self.reset()
@@ -338,7 +339,7 @@ class ArmSim:
 
     def gripper_xz(self) -> np.ndarray:
         """Position of the gripper site (between the finger pads) in the plane, (2,) [m]."""
-        return np.array([self._xpos[0], self._xpos[2]])
+        return self._xpos[::2].copy()  # (x, y, z)[::2] = (x, z)
 
     def gripper_pitch(self) -> float:
         """Tilt of the gripper about y [rad]; 0 is level (fingers pointing down)."""
@@ -352,12 +353,12 @@ class ArmSim:
 
     def peg_axis(self) -> np.ndarray:
         """Unit vector along the peg's long axis (its body x) in world coordinates, (3,)."""
-        return self.data.xmat[self._peg_body].reshape(3, 3)[:, 0].copy()
+        return self._peg_xmat[::3].copy()  # column 0 of the row-major 3x3 matrix
 
     def finger_gap(self) -> float:
         """Distance between the inner faces of the finger pads [m] (0.05 open, 0.02 on the peg)."""
-        q = self.data.qpos[self._finger_qadr]
-        return 0.05 - float(q[0]) - float(q[1])
+        q0, q1 = self.data.qpos[self._finger_qadr].tolist()
+        return 0.05 - q0 - q1
 
     def held(self) -> bool:
         """Whether the peg touches both finger pads (a physical grasp, from the contact list)."""

@@ -139,13 +139,14 @@ def waypoint_action(
         (phase, action): a name from :data:`PHASES` and the action (3,) =
         [vx [m/s], vz [m/s], grip].
     """
-    phase, action = _waypoint(obs, geometry, sim_config, config, slot)
+    phase, (vx, vz, grip) = _waypoint(obs, geometry, sim_config, config, slot)
     # Small corrections on the other axis (descend, insert) must not add speed.
     speed = config.speed_fraction * sim_config.max_speed
-    norm = float(np.hypot(action[0], action[1]))
+    norm = float(np.hypot(vx, vz))
     if norm > speed:
-        action[:2] *= speed / norm
-    return phase, action
+        scale = speed / norm
+        vx, vz = vx * scale, vz * scale
+    return phase, np.array([vx, vz, grip])
 
 
 def _waypoint(
@@ -154,8 +155,9 @@ def _waypoint(
     sim_config: SimConfig,
     config: ScriptedConfig,
     slot: str | None,
-) -> tuple[str, np.ndarray]:
-    """The phase and raw action of :func:`waypoint_action` (each axis capped, not the norm)."""
+) -> tuple[str, tuple[float, float, float]]:
+    """The phase and raw action (vx, vz, grip) of :func:`waypoint_action` (each axis capped,
+    not the norm), as plain floats: numpy costs more than it saves on three numbers."""
     speed = config.speed_fraction * sim_config.max_speed
     gain, tol = config.gain, config.tolerance
     target = slot if slot is not None else obs.slot
@@ -163,36 +165,36 @@ def _waypoint(
     def p(err: float) -> float:
         return min(max(gain * err, -speed), speed)
 
-    gx, gz = float(obs.gripper_xz[0]), float(obs.gripper_xz[1])
-    px, pz = float(obs.peg_pos[0]), float(obs.peg_pos[2])
-    depth = geometry.depth(float(obs.peg_tip[0]))
-    tip_z = float(obs.peg_tip[2])
+    gx, gz = obs.gripper_xz.tolist()
+    px, _, pz = obs.peg_pos.tolist()
+    tip_x, _, tip_z = obs.peg_tip.tolist()
+    depth = geometry.depth(tip_x)
     peg_width = 2 * geometry.peg_half_width
 
     if not obs.held:
         if depth >= config.insert_depth - 3 * tol and geometry.slot_at(tip_z) == target:
-            return "open", np.array([0.0, 0.0, 0.0])  # released in the slot: stay clear
+            return "open", (0.0, 0.0, 0.0)  # released in the slot: stay clear
         # Anywhere else (on the stand, on the floor, part-way into a slot) grasp it
         # at its centre again.
         if abs(gx - px) > 4 * tol:
             hover = pz + config.above
             if gz < hover - tol:
-                return "approach", np.array([0.0, p(hover - gz), 0.0])
-            return "approach", np.array([p(px - gx), 0.0, 0.0])
+                return "approach", (0.0, p(hover - gz), 0.0)
+            return "approach", (p(px - gx), 0.0, 0.0)
         if abs(gz - pz) > tol:
             closing = gz - pz < config.close_above
             if not closing and obs.finger_gap < peg_width + 0.02 and gz < pz + config.above:
                 # Still closed from an earlier try: open on the way up, so the pads
                 # neither hit the peg nor stay jammed against the stand.
-                return "approach", np.array([0.0, p(pz + config.above - gz), 0.0])
+                return "approach", (0.0, p(pz + config.above - gz), 0.0)
             # Straight down; the small x term removes what is left of the approach error.
-            return "descend", np.array([p(px - gx), p(pz - gz), 1.0 if closing else 0.0])
+            return "descend", (p(px - gx), p(pz - gz), 1.0 if closing else 0.0)
         if obs.finger_gap < peg_width - 0.004:
-            return "descend", np.array([0.0, 0.0, 0.0])  # closed on nothing: open, retry
-        return "close", np.array([p(px - gx), p(pz - gz), 1.0])
+            return "descend", (0.0, 0.0, 0.0)  # closed on nothing: open, retry
+        return "close", (p(px - gx), p(pz - gz), 1.0)
 
     if obs.finger_gap > peg_width + 0.002:
-        return "close", np.array([0.0, 0.0, 1.0])  # touching, not yet squeezing
+        return "close", (0.0, 0.0, 1.0)  # touching, not yet squeezing
 
     slot_z = geometry.slot_z[target]
     dz = slot_z - tip_z
@@ -200,43 +202,43 @@ def _waypoint(
     lift_z = geometry.rest[2] + config.lift
     slip = gx - px
     # Angle between the peg's axis and +x, whether it pitched or yawed in the hand.
-    tilt = float(np.arccos(np.clip((float(obs.peg_tip[0]) - px) / geometry.peg_half_length, -1.0, 1.0)))
+    tilt = float(np.arccos(min(max((tip_x - px) / geometry.peg_half_length, -1.0), 1.0)))
     # A bad grip cannot be inserted (the arm's reach ends, or the peg is crooked).
     bad_grip = abs(slip) > config.max_slip or tilt > config.max_tilt
     if depth >= config.insert_depth - tol and in_target:
-        return "open", np.array([0.0, 0.0, 0.0])
+        return "open", (0.0, 0.0, 0.0)
     if depth > 0:
         # The tip is in the board: push on inside the target slot, else pull out.
         if in_target and not bad_grip:
-            return "insert", np.array([p(config.insert_depth - depth), p(dz), 1.0])
-        return "retract", np.array([-speed, 0.0, 1.0])
+            return "insert", (p(config.insert_depth - depth), p(dz), 1.0)
+        return "retract", (-speed, 0.0, 1.0)
     if bad_grip:
         # Put the peg back on its stand and let go; the branch above then grasps
         # it afresh at its centre.
         rest_x, rest_z = geometry.rest[0], geometry.rest[2]
         lowest = min(tip_z, 2 * pz - tip_z) - geometry.peg_half_width  # either end, crooked or not
         if abs(px - rest_x) < 8 * tol and lowest < rest_z - geometry.peg_half_width + 0.003:
-            return "place", np.array([0.0, 0.0, 0.0])  # over the stand and touching it
+            return "place", (0.0, 0.0, 0.0)  # over the stand and touching it
         if abs(px - rest_x) > 4 * tol:  # carry the peg's centre over the stand, high
             if gz < lift_z - 3 * tol:
-                return "place", np.array([0.0, p(lift_z - gz), 1.0])
-            return "place", np.array([p(rest_x - px), 0.0, 1.0])
-        return "place", np.array([p(rest_x - px), p(rest_z - pz), 1.0])  # down onto it
+                return "place", (0.0, p(lift_z - gz), 1.0)
+            return "place", (p(rest_x - px), 0.0, 1.0)
+        return "place", (p(rest_x - px), p(rest_z - pz), 1.0)  # down onto it
     clearance = geometry.slot_half_height[target] - geometry.peg_half_width
     if depth > -config.standoff + tol:
         # Between the stand-off and the board: go on while the tip stays well inside
         # the opening (hysteresis over the tighter alignment tolerance), else back off.
         if abs(dz) < clearance - 0.0005:
-            return "insert", np.array([p(config.insert_depth - depth), p(dz), 1.0])
-        return "retract", np.array([p(-config.standoff - depth), 0.0, 1.0])
+            return "insert", (p(config.insert_depth - depth), p(dz), 1.0)
+        return "retract", (p(-config.standoff - depth), 0.0, 1.0)
     near_stand = abs(gx - geometry.rest[0]) < geometry.peg_half_length + 0.02
     if near_stand and gz < lift_z - 3 * tol:  # 3 tol: no relapse when the load sags
-        return "lift", np.array([0.0, p(lift_z - gz), 1.0])
+        return "lift", (0.0, p(lift_z - gz), 1.0)
     if -config.standoff - depth > tol:
-        return "transport", np.array([p(-config.standoff - depth), 0.0, 1.0])
+        return "transport", (p(-config.standoff - depth), 0.0, 1.0)
     if abs(dz) > config.align_tolerance:
-        return "align", np.array([0.0, p(dz), 1.0])
-    return "insert", np.array([p(config.insert_depth - depth), p(dz), 1.0])
+        return "align", (0.0, p(dz), 1.0)
+    return "insert", (p(config.insert_depth - depth), p(dz), 1.0)
 
 
 class ScriptedSupervisor:

@@ -270,7 +270,7 @@ class PegTask:
         pos, quat = sim.peg_pose()
         tip = pos + self.geometry.peg_half_length * sim.peg_axis()
         return Observation(
-            s=np.array([xz[0], xz[1], 1.0 if held else 0.0]),
+            s=np.array([*xz.tolist(), 1.0 if held else 0.0]),
             gripper_xz=xz,
             held=held,
             peg_pos=pos,
@@ -305,17 +305,20 @@ class PegTask:
     def _judge(self, obs: Observation) -> str | None:
         """The outcome the observation shows, or None while the trial goes on."""
         cfg, geo = self.config, self.geometry
-        depth = geo.depth(float(obs.peg_tip[0]))
-        in_slot = geo.slot_at(float(obs.peg_tip[2])) if depth > 0 else None
+        tip_x, _, tip_z = obs.peg_tip.tolist()
+        depth = geo.depth(tip_x)
+        in_slot = geo.slot_at(tip_z) if depth > 0 else None
         if in_slot == self.slot and depth >= cfg.success_depth:
             released = not obs.held or obs.finger_gap >= 2 * geo.peg_half_width + cfg.release_gap
             if released or not cfg.require_release:
                 return "success"
         elif in_slot is not None and in_slot != self.slot and depth >= cfg.wrong_depth:
             return "wrong_slot"
-        if obs.peg_pos[2] < cfg.drop_height:
+        peg = obs.peg_pos.tolist()
+        if peg[2] < cfg.drop_height:
             return "dropped"
-        on_stand = bool(np.all(np.abs(obs.peg_pos - np.asarray(geo.rest)) <= np.asarray(cfg.stand_box)))
+        # Three numbers: plain floats (the same comparisons) are cheaper than numpy.
+        on_stand = all(abs(p - r) <= b for p, r, b in zip(peg, geo.rest, cfg.stand_box))
         if obs.held or on_stand or in_slot is not None:
             self._lost = 0
         else:
