@@ -382,7 +382,7 @@ class SupervisedActorCritic:
                 c_super = (1.0 - k) * cfg.td_scale * delta  # Eq. 2
             grad = [g + c_super * x for g, x in zip(grad, err)]
         step = [self._alpha_n * g for g in grad]
-        a_idx = self.actor_tiles.active(s)
+        a_idx = idx if self.actor_tiles is self.critic_tiles else self.actor_tiles.active(s)
         if self._actor_hashed:
             np.add.at(self._w, a_idx, step)
         else:

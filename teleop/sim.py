@@ -277,12 +277,12 @@ class ArmSim:
         )
         self._home = _id(m, obj.mjOBJ_KEY, "home", "keys", m.nkey)
 
-        # mj_jacSite fills the two halves of one buffer; one fancy index then picks the
-        # planar rows (x and z of the position Jacobian, y of the rotation one) and the
-        # arm's columns.
+        # mj_jacSite fills the two halves of one buffer; one take() of flat indices then
+        # picks the planar rows (x and z of the position Jacobian, y of the rotation one)
+        # and the arm's columns, (3, 3).
         self._jac6 = np.zeros((6, m.nv))
         self._jacp, self._jacr = self._jac6[:3], self._jac6[3:]
-        self._jac_index = (np.array([[0], [2], [4]]), self._arm_dof[None, :])
+        self._jac_take = np.array([[0], [2], [4]]) * m.nv + self._arm_dof[None, :]
         self._damp = (config.ik_damping**2) * np.eye(3)
         # The per-joint arithmetic after the IK runs on plain floats (cheaper than
         # numpy for three numbers, and the same IEEE operations in the same order).
@@ -357,7 +357,7 @@ class ArmSim:
 
     def finger_gap(self) -> float:
         """Distance between the inner faces of the finger pads [m] (0.05 open, 0.02 on the peg)."""
-        q0, q1 = self.data.qpos[self._finger_qadr].tolist()
+        q0, q1 = self.data.qpos.take(self._finger_qadr).tolist()
         return 0.05 - q0 - q1
 
     def held(self) -> bool:
@@ -394,14 +394,14 @@ class ArmSim:
         m, d, cfg = self.model, self.data, self.config
         if len(action) != 3:
             raise ConfigError(f"an action is [vx, vz, grip] (3 numbers), got {len(action)}: {action!r}")
-        xpos = self._xpos
-        vx, vz = limit_velocity(float(xpos[0]), float(xpos[2]), float(action[0]), float(action[1]), cfg)
+        x, _, z = self._xpos.tolist()
+        vx, vz = limit_velocity(x, z, float(action[0]), float(action[1]), cfg)
         grip = float(action[2])
 
         # Damped least squares (Wampler 1986): dq = J^T (J J^T + lambda^2 I)^-1 v,
         # on the planar rows of the site Jacobian: x, z and rotation about y.
         mujoco.mj_jacSite(m, d, self._jacp, self._jacr, self._site)
-        jac = self._jac6[self._jac_index]
+        jac = self._jac6.take(self._jac_take)
         wy = -cfg.wrist_gain * self.gripper_pitch()
         dq = (jac.T @ _solve3(jac @ jac.T + self._damp, vx, vz, wy)).tolist()
 
@@ -410,7 +410,7 @@ class ArmSim:
         dt, lag = cfg.control_dt, cfg.max_lag
         q_ref = self._q_ref
         ctrl = []
-        for i, q in enumerate(d.qpos[self._arm_qadr].tolist()):
+        for i, q in enumerate(d.qpos.take(self._arm_qadr).tolist()):
             lo, hi = self._arm_bounds[i]
             r = _clip(_clip(q_ref[i] + dq[i] * dt, q - lag, q + lag), lo, hi)
             q_ref[i] = r
@@ -438,7 +438,7 @@ class ArmSim:
         total = float(np.add.reduce(d.qpos)) + float(np.add.reduce(qvel))
         if not math.isfinite(total):
             return StepInfo(True, f"non-finite state at t = {d.time:.3f} s")
-        vmax = float(np.maximum.reduce(np.abs(qvel)))
+        vmax = max(map(abs, qvel.tolist()))  # all finite here: the same number as np.max(np.abs(qvel))
         if vmax > self.config.max_qvel:
             return StepInfo(True, f"joint speed {vmax:.3g} exceeds {self.config.max_qvel:g} at t = {d.time:.3f} s")
         return _STABLE
