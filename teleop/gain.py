@@ -174,9 +174,8 @@ class VisitationGain:
 
     def k(self, s: ArrayLike) -> float:
         """``min(k_max, sum of the weights active at s)``, s of shape ``(D,)``."""
-        # np.add.reduce of take() is weights[idx].sum() (the same numbers, the same pairwise
-        # sum) without two layers of Python wrappers; this runs every control step.
-        return min(self.k_max, float(np.add.reduce(self._weights.take(self.tiles.active(s)))))
+        # np.add.reduce is ndarray.sum without its Python wrapper (the same pairwise sum).
+        return min(self.k_max, float(np.add.reduce(self._weights[self.tiles.active(s)])))
 
     def k_batch(self, states: ArrayLike) -> np.ndarray:
         """k for a batch of states (for drawing the autonomy map).

@@ -300,7 +300,11 @@ class SupervisedActorCritic:
             k_used = 1.0 if self.rng.random() < k else 0.0
         else:
             k_used = float(k)
-        return k_used * mine + (1.0 - k_used) * np.asarray(a_super, dtype=np.float64), k_used
+        # Elementwise on plain floats: the same operations as k * mine + (1 - k) * a_S,
+        # cheaper than three numpy calls for a few numbers.
+        k_super = 1.0 - k_used
+        a_s = np.asarray(a_super, dtype=np.float64).tolist()
+        return np.array([k_used * m + k_super * s for m, s in zip(mine.tolist(), a_s)]), k_used
 
     def update(
         self,
@@ -355,7 +359,7 @@ class SupervisedActorCritic:
         if live.size:
             decayed = e[live] * self._gl
             keep = decayed >= cfg.trace_cutoff if cfg.trace_cutoff > 0 else decayed != 0.0
-            if keep.all():
+            if np.count_nonzero(keep) == live.size:  # all kept (cheaper than keep.all())
                 e[live] = decayed
             else:
                 e[live] = decayed * keep  # the dropped become exactly 0, the kept stay as they are

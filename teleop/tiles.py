@@ -27,6 +27,7 @@ the same indices, so the floating-point operations are spelled out in order):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, Literal, Sequence
 
@@ -170,6 +171,7 @@ class TileCoder:
         self._low = lo
         self._high = hi
         self._widths = wd
+        self._low_list, self._high_list, self._width_list = lo.tolist(), hi.tolist(), wd.tolist()
         self.tiles_per_dim: np.ndarray = (np.floor((hi - lo) / wd) + 2).astype(np.int64)
         tiles_per_tiling = int(np.prod(self.tiles_per_dim.astype(object)))  # exact, no overflow
         if self.memory_size is None:
@@ -302,11 +304,17 @@ class TileCoder:
 
     def _active(self, x: np.ndarray) -> np.ndarray:
         """:meth:`active` of a checked float64 input (D,), computed afresh."""
-        z = self._scaled(x)
-        if not np.isfinite(z).all():
+        # z_d = (clip(x_d) - low_d) / w_d on plain floats: for a few numbers the same IEEE
+        # operations cost less than four numpy calls. (A clip tie may give the other sign
+        # of zero, which floor(z + o) with o >= 0 turns into the same integer.)
+        z = [
+            (min(max(v, lo), hi) - lo) / w
+            for v, lo, hi, w in zip(x.tolist(), self._low_list, self._high_list, self._width_list)
+        ]
+        if not all(map(math.isfinite, z)):
             # NaN would become an arbitrary integer index: refuse it loudly (a bug upstream).
             raise ValueError(f"tile coder input must be finite, got {x.tolist()}")
-        q = np.floor(z + self._offsets).astype(np.int64)  # (T, D)
+        q = np.floor(np.add(self._offsets, z)).astype(np.int64)  # (T, D)
         if self.memory_size is None:
             return self._base + q @ self._strides
         return self._hash_q(q)
