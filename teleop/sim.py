@@ -403,7 +403,8 @@ class ArmSim:
         mujoco.mj_jacSite(m, d, self._jacp, self._jacr, self._site)
         jac = self._jac6.take(self._jac_take)
         wy = -cfg.wrist_gain * self.gripper_pitch()
-        dq = (jac.T @ _solve3(jac @ jac.T + self._damp, vx, vz, wy)).tolist()
+        # ndarray.dot calls the same BLAS routines as @ (syrk, gemv) with less overhead.
+        dq = jac.T.dot(_solve3(jac.dot(jac.T) + self._damp, vx, vz, wy)).tolist()
 
         # Joint targets: integrate dq, stay within max_lag of the joint and inside its
         # range; the servos get the target led by their lag.

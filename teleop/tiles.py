@@ -199,6 +199,7 @@ class TileCoder:
             strides[d] = strides[d + 1] * self.tiles_per_dim[d + 1]
         self._strides = strides
         self._base = t * tiles_per_tiling  # (T,) first index of each tiling
+        self._strides_f, self._base_f = strides.astype(np.float64), self._base.astype(np.float64)
         # FNV-1a state after the tiling number, (T,): the t column never changes.
         self._hash_t = (FNV_OFFSET ^ t.astype(np.uint64)) * FNV_PRIME
         self._mem_u64 = np.uint64(self.memory_size or 1)
@@ -314,10 +315,12 @@ class TileCoder:
         if not all(map(math.isfinite, z)):
             # NaN would become an arbitrary integer index: refuse it loudly (a bug upstream).
             raise ValueError(f"tile coder input must be finite, got {x.tolist()}")
-        q = np.floor(np.add(self._offsets, z)).astype(np.int64)  # (T, D)
+        q = np.floor(self._offsets + np.array(z))  # (T, D), whole numbers as float64
         if self.memory_size is None:
-            return self._base + q @ self._strides
-        return self._hash_q(q)
+            # Below MAX_FEATURES every product and partial sum is an integer held exactly in
+            # float64, so this float dot product (cheaper than integer matmul) is exact.
+            return (q.dot(self._strides_f) + self._base_f).astype(np.int64)
+        return self._hash_q(q.astype(np.int64))
 
     def active_batch(self, xs: ArrayLike) -> np.ndarray:
         """Active tile indices of a batch of inputs, without a loop over inputs.
