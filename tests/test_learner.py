@@ -257,6 +257,16 @@ def test_composite_action() -> None:
         learner.composite(a_a, a_e, a_s, 1.5)
 
 
+def test_composite_is_the_numpy_formula_bit_for_bit() -> None:
+    learner = _learner()
+    rng = np.random.default_rng(4)
+    for _ in range(500):
+        a_a, a_e, a_s = rng.normal(size=(3, 3)) * rng.choice([1e-3, 1.0, 1e3])
+        k = float(rng.random())
+        a, _ = learner.composite(a_a, a_e, a_s, k)
+        assert a.tobytes() == (k * (a_a + a_e) + (1.0 - k) * a_s).tobytes()
+
+
 def test_stochastic_k_footnote2() -> None:
     learner = _learner(stochastic_k=True)
     a_a, a_e, a_s = np.ones(3), np.zeros(3), -np.ones(3)

@@ -7,10 +7,12 @@ from pathlib import Path
 import mujoco
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from teleop.errors import ConfigError, ModelError
 from teleop.paths import scene_path
-from teleop.sim import ArmSim, SimConfig, StepInfo, limit_velocity, predict
+from teleop.sim import ArmSim, SimConfig, StepInfo, _clip, limit_velocity, predict
 
 
 @pytest.fixture(scope="module")
@@ -188,6 +190,16 @@ def test_predictor_is_ideal_kinematics() -> None:
     np.testing.assert_allclose(end, [cfg.workspace[1], cfg.workspace[3]])
     with pytest.raises(ConfigError):
         predict(lambda s: np.zeros(3), np.zeros(2), cfg)
+
+
+_SPECIAL = st.sampled_from([0.0, -0.0, 1.0, -1.0, float("inf"), float("-inf"), float("nan")])
+
+
+@given(x=st.floats() | _SPECIAL, lo=st.floats() | _SPECIAL, hi=st.floats() | _SPECIAL)
+def test_scalar_clip_is_numpy_clip_bit_for_bit(x: float, lo: float, hi: float) -> None:
+    # The controller clips its joint targets with _clip instead of np.clip on (3,) arrays.
+    ref = np.clip(np.array([x, 0.0, 0.0]), np.array([lo, 0.0, 0.0]), np.array([hi, 1.0, 1.0]))
+    assert np.array([_clip(x, lo, hi)]).tobytes() == ref[:1].tobytes()
 
 
 # -- instability ---------------------------------------------------------------------------
