@@ -174,7 +174,8 @@ class VisitationGain:
 
     def k(self, s: ArrayLike) -> float:
         """``min(k_max, sum of the weights active at s)``, s of shape ``(D,)``."""
-        return min(self.k_max, float(self._weights[self.tiles.active(s)].sum()))
+        # np.add.reduce is ndarray.sum without its Python wrapper (the same pairwise sum).
+        return min(self.k_max, float(np.add.reduce(self._weights[self.tiles.active(s)])))
 
     def k_batch(self, states: ArrayLike) -> np.ndarray:
         """k for a batch of states (for drawing the autonomy map).

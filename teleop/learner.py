@@ -197,16 +197,8 @@ class SupervisedActorCritic:
         self._critic_hashed = critic_tiles.memory_size is not None
         self._actor_hashed = actor_tiles.memory_size is not None
 
-        # One control step encodes s for act() and update() and s_next again as the next
-        # step's s; a two-entry memo per coder removes those repeats.
-        self._critic_active = _ActiveMemo(critic_tiles)
-        self._actor_active = (
-            self._critic_active if actor_tiles is critic_tiles else _ActiveMemo(actor_tiles)
-        )
-
         self._e = np.zeros(critic_tiles.n_features)
-        self._live = np.zeros(0, dtype=np.int64)  # indices with e != 0
-        self._in_live = np.zeros(critic_tiles.n_features, dtype=bool)
+        self._live = np.zeros(0, dtype=np.int64)  # the indices with e != 0, in order of arrival
 
     # -------------------------------------------------------------- access
     @property
@@ -235,7 +227,6 @@ class SupervisedActorCritic:
     def begin_trial(self) -> None:
         """Clears the eligibility traces, ``e <- 0`` (start of each trial in Figure 2)."""
         self._e[self._live] = 0.0
-        self._in_live[self._live] = False
         self._live = np.zeros(0, dtype=np.int64)
 
     def value(self, s: ArrayLike) -> float:
@@ -247,7 +238,7 @@ class SupervisedActorCritic:
         Returns:
             V(s), in the units of the return.
         """
-        return float(self._theta[self._critic_active(s)].sum())
+        return float(self._theta[self.critic_tiles.active(s)].sum())
 
     def value_batch(self, states: ArrayLike) -> np.ndarray:
         """``V`` of a batch of states, shape ``(n,)``, from states ``(n, D)``."""
@@ -262,7 +253,8 @@ class SupervisedActorCritic:
         Returns:
             a_A, shape ``(n_actions,)``, in the units of the action.
         """
-        a = self._w[self._actor_active(s)].sum(axis=0)
+        # take() is w[idx] (the same rows, in order) without fancy indexing's overhead.
+        a = np.add.reduce(self._w.take(self.actor_tiles.active(s), axis=0), axis=0)
         return self._clip(a)
 
     def act_batch(self, states: ArrayLike) -> np.ndarray:
@@ -308,7 +300,11 @@ class SupervisedActorCritic:
             k_used = 1.0 if self.rng.random() < k else 0.0
         else:
             k_used = float(k)
-        return k_used * mine + (1.0 - k_used) * np.asarray(a_super, dtype=np.float64), k_used
+        # Elementwise on plain floats: the same operations as k * mine + (1 - k) * a_S,
+        # cheaper than three numpy calls for a few numbers.
+        k_super = 1.0 - k_used
+        a_s = np.asarray(a_super, dtype=np.float64).tolist()
+        return np.array([k_used * m + k_super * s for m, s in zip(mine.tolist(), a_s)]), k_used
 
     def update(
         self,
@@ -348,49 +344,55 @@ class SupervisedActorCritic:
             The TD error delta.
         """
         cfg = self.config
-        idx = self._critic_active(s)
+        # act() encoded s already, and s_next is the next step's s: TileCoder.active
+        # remembers its last two inputs, so a control step encodes each state once.
+        idx = self.critic_tiles.active(s)
         theta = self._theta
-        v_next = 0.0 if terminal else float(theta[self._critic_active(s_next)].sum())
-        delta = float(r) + cfg.gamma * v_next - float(theta[idx].sum())
+        # np.add.reduce is ndarray.sum without its Python wrapper (the same pairwise sum).
+        v_next = 0.0 if terminal else float(np.add.reduce(theta[self.critic_tiles.active(s_next)]))
+        delta = float(r) + cfg.gamma * v_next - float(np.add.reduce(theta[idx]))
 
         # Replacing traces: decay the live ones, drop the negligible, set active(s) to 1.
+        # A trace is nonzero exactly while its index is in the live list, so e itself
+        # tells which of active(s) are new.
         e, live = self._e, self._live
         if live.size:
             decayed = e[live] * self._gl
             keep = decayed >= cfg.trace_cutoff if cfg.trace_cutoff > 0 else decayed != 0.0
-            if not keep.all():
-                dropped = live[~keep]
-                e[dropped] = 0.0
-                self._in_live[dropped] = False
+            if np.count_nonzero(keep) == live.size:  # all kept (cheaper than keep.all())
+                e[live] = decayed
+            else:
+                e[live] = decayed * keep  # the dropped become exactly 0, the kept stay as they are
                 live = live[keep]
-                decayed = decayed[keep]
-            e[live] = decayed
-        new = idx[~self._in_live[idx]]
+        new = idx[e[idx] == 0.0]
         if new.size:
             if self._critic_hashed:
                 new = np.unique(new)
-            self._in_live[new] = True
             live = np.concatenate((live, new))
         e[idx] = 1.0
         self._live = live
         theta[live] += (self._beta_n * delta) * e[live]
 
-        # Actor: the gradient of a CMAC output is 1 on its active tiles.
-        a_e = np.asarray(a_explore, dtype=np.float64)
+        # Actor: the gradient of a CMAC output is 1 on its active tiles. The action has
+        # a few entries, so plain floats (the same operations, elementwise) beat numpy.
         k = float(k_used)
-        grad = (k * cfg.td_scale * delta) * a_e
+        c_explore = k * cfg.td_scale * delta
+        grad = [c_explore * x for x in np.asarray(a_explore, dtype=np.float64).tolist()]
         if a_super is not None and k != 1.0:
-            err = np.asarray(a_super, dtype=np.float64) - np.asarray(a_actor, dtype=np.float64)
+            err = (np.asarray(a_super, dtype=np.float64) - np.asarray(a_actor, dtype=np.float64)).tolist()
             if cfg.rule == "eq1":
-                grad = grad + (1.0 - k) * err  # Eq. 1: supervised error, not modulated by delta
+                c_super = 1.0 - k  # Eq. 1: supervised error, not modulated by delta
             else:
-                grad = grad + ((1.0 - k) * cfg.td_scale * delta) * err  # Eq. 2
-        step = self._alpha_n * grad
-        a_idx = self._actor_active(s)
+                c_super = (1.0 - k) * cfg.td_scale * delta  # Eq. 2
+            grad = [g + c_super * x for g, x in zip(grad, err)]
+        step = [self._alpha_n * g for g in grad]
+        a_idx = idx if self.actor_tiles is self.critic_tiles else self.actor_tiles.active(s)
         if self._actor_hashed:
             np.add.at(self._w, a_idx, step)
         else:
-            self._w[a_idx] += step
+            rows = self._w.take(a_idx, axis=0)  # what w[a_idx] += step does, with a cheaper gather
+            rows += step
+            self._w[a_idx] = rows
         return delta
 
     # ------------------------------------------------------------ storage
@@ -476,11 +478,14 @@ class SupervisedActorCritic:
         live = arrays["live"].astype(np.int64)
         if live.size and (live.min() < 0 or live.max() >= critic.n_features):
             raise ConfigError(f"{where}: trace indices out of range")
+        traces = arrays["traces"]
+        if np.count_nonzero(traces) != live.size or not np.all(traces[live] != 0.0):
+            # update() relies on it: a trace is nonzero exactly while it is in the live list.
+            raise ConfigError(f"{where}: the nonzero traces and the live trace indices disagree")
         learner._theta[:] = arrays["critic_weights"]
         learner._w[:] = arrays["actor_weights"]
-        learner._e[:] = arrays["traces"]
+        learner._e[:] = traces
         learner._live = live
-        learner._in_live[live] = True
         return learner
 
     # ------------------------------------------------------------ helpers
@@ -490,32 +495,6 @@ class SupervisedActorCritic:
         if self._high is not None:
             a = np.minimum(a, self._high)
         return a
-
-
-class _ActiveMemo:
-    """``tiles.active`` with the last two results remembered (keyed by the exact bytes)."""
-
-    def __init__(self, tiles: TileCoder) -> None:
-        self._tiles = tiles
-        # Each slot is one (key, indices) tuple, replaced whole, so a reader on another
-        # thread never sees a key paired with the wrong indices.
-        self._a: tuple[bytes, np.ndarray] = (b"", np.zeros(0, dtype=np.int64))
-        self._b: tuple[bytes, np.ndarray] = (b"", np.zeros(0, dtype=np.int64))
-
-    def __call__(self, s: ArrayLike) -> np.ndarray:
-        x = np.asarray(s, dtype=np.float64)
-        key = x.tobytes()
-        a = self._a
-        if a[0] == key:
-            return a[1]
-        b = self._b
-        if b[0] == key:
-            self._a, self._b = b, a
-            return b[1]
-        idx = self._tiles.active(x)
-        idx.flags.writeable = False  # shared by later hits
-        self._a, self._b = (key, idx), a
-        return idx
 
 
 def _float_tuple(name: str, value: Any) -> tuple[float, ...]:

@@ -197,6 +197,17 @@ def _solve3(a: np.ndarray, b0: float, b1: float, b2: float) -> np.ndarray:
     return np.array([x0, x1, x2])
 
 
+def _clip(x: float, lo: float, hi: float) -> float:
+    """``np.clip`` of one float, bit for bit (NaN propagates, a tie gives the bound), at a
+    fraction of its call overhead on three-element arrays."""
+    if x != x:
+        return x
+    x = x if x > lo else lo
+    if x != x:
+        return x
+    return x if x < hi else hi
+
+
 def _id(model: mujoco.MjModel, kind: mujoco.mjtObj, name: str, plural: str, count: int) -> int:
     """The id of a named element, or a ModelError listing the names there are."""
     i = mujoco.mj_name2id(model, kind, name)
@@ -266,14 +277,23 @@ class ArmSim:
         )
         self._home = _id(m, obj.mjOBJ_KEY, "home", "keys", m.nkey)
 
-        self._jacp = np.zeros((3, m.nv))
-        self._jacr = np.zeros((3, m.nv))
-        self._jac = np.zeros((3, 3))
+        # mj_jacSite fills the two halves of one buffer; one take() of flat indices then
+        # picks the planar rows (x and z of the position Jacobian, y of the rotation one)
+        # and the arm's columns, (3, 3).
+        self._jac6 = np.zeros((6, m.nv))
+        self._jacp, self._jacr = self._jac6[:3], self._jac6[3:]
+        self._jac_take = np.array([[0], [2], [4]]) * m.nv + self._arm_dof[None, :]
         self._damp = (config.ik_damping**2) * np.eye(3)
-        self._q_ref = np.zeros(3)
+        # The per-joint arithmetic after the IK runs on plain floats (cheaper than
+        # numpy for three numbers, and the same IEEE operations in the same order).
+        self._arm_bounds = [(float(lo), float(hi)) for lo, hi in self._arm_range]
+        self._lead_list = self._lead.tolist()
+        self._ctrl_index = np.concatenate((self._arm_act, self._finger_act))
+        self._q_ref = [0.0, 0.0, 0.0]
         self._finger_ref = 0.0
         self._xmat = self.data.site_xmat[self._site]
         self._xpos = self.data.site_xpos[self._site]
+        self._peg_xmat = self.data.xmat[self._peg_body]  # live views, like the two above
         self._warning_counts = self.data.warning.number  # live view, (mjNWARNING,)
         self._warnings_seen = 0
         self.reset()
@@ -292,9 +312,9 @@ class ArmSim:
         d.qpos[self._peg_qadr] += peg_offset[0]
         d.qpos[self._peg_qadr + 1] += peg_offset[1]
         mujoco.mj_forward(m, d)
-        self._q_ref[:] = d.qpos[self._arm_qadr]
+        self._q_ref = d.qpos[self._arm_qadr].tolist()
         self._finger_ref = float(d.ctrl[self._finger_act[0]])
-        self._warnings_seen = int(self._warning_counts.sum())
+        self._warnings_seen = sum(self._warning_counts.tolist())
 
     def controller_state(self) -> np.ndarray:
         """The Cartesian controller's own state, (4,): arm joint targets [rad] and finger target [m].
@@ -302,14 +322,14 @@ class ArmSim:
         Together with ``mj_getState(..., mjSTATE_INTEGRATION)`` this is everything a
         re-simulation needs to continue bit for bit.
         """
-        return np.append(self._q_ref, self._finger_ref)
+        return np.array([*self._q_ref, self._finger_ref])
 
     def set_controller_state(self, state: np.ndarray) -> None:
         """Restores :meth:`controller_state` (after ``mj_setState``)."""
         state = np.asarray(state, dtype=float)
         if state.shape != (4,) or not np.all(np.isfinite(state)):
             raise ConfigError(f"controller state must be 4 finite numbers, got {state!r}")
-        self._q_ref[:] = state[:3]
+        self._q_ref = state[:3].tolist()
         self._finger_ref = float(state[3])
 
     @property
@@ -319,7 +339,7 @@ class ArmSim:
 
     def gripper_xz(self) -> np.ndarray:
         """Position of the gripper site (between the finger pads) in the plane, (2,) [m]."""
-        return np.array([self._xpos[0], self._xpos[2]])
+        return self._xpos[::2].copy()  # (x, y, z)[::2] = (x, z)
 
     def gripper_pitch(self) -> float:
         """Tilt of the gripper about y [rad]; 0 is level (fingers pointing down)."""
@@ -333,12 +353,12 @@ class ArmSim:
 
     def peg_axis(self) -> np.ndarray:
         """Unit vector along the peg's long axis (its body x) in world coordinates, (3,)."""
-        return self.data.xmat[self._peg_body].reshape(3, 3)[:, 0].copy()
+        return self._peg_xmat[::3].copy()  # column 0 of the row-major 3x3 matrix
 
     def finger_gap(self) -> float:
         """Distance between the inner faces of the finger pads [m] (0.05 open, 0.02 on the peg)."""
-        q = self.data.qpos[self._finger_qadr]
-        return 0.05 - float(q[0]) - float(q[1])
+        q0, q1 = self.data.qpos.take(self._finger_qadr).tolist()
+        return 0.05 - q0 - q1
 
     def held(self) -> bool:
         """Whether the peg touches both finger pads (a physical grasp, from the contact list)."""
@@ -374,31 +394,32 @@ class ArmSim:
         m, d, cfg = self.model, self.data, self.config
         if len(action) != 3:
             raise ConfigError(f"an action is [vx, vz, grip] (3 numbers), got {len(action)}: {action!r}")
-        xpos = self._xpos
-        vx, vz = limit_velocity(float(xpos[0]), float(xpos[2]), float(action[0]), float(action[1]), cfg)
+        x, _, z = self._xpos.tolist()
+        vx, vz = limit_velocity(x, z, float(action[0]), float(action[1]), cfg)
         grip = float(action[2])
 
         # Damped least squares (Wampler 1986): dq = J^T (J J^T + lambda^2 I)^-1 v,
         # on the planar rows of the site Jacobian: x, z and rotation about y.
         mujoco.mj_jacSite(m, d, self._jacp, self._jacr, self._site)
-        jac = self._jac
-        dof = self._arm_dof
-        jac[0] = self._jacp[0, dof]
-        jac[1] = self._jacp[2, dof]
-        jac[2] = self._jacr[1, dof]
+        jac = self._jac6.take(self._jac_take)
         wy = -cfg.wrist_gain * self.gripper_pitch()
-        dq = jac.T @ _solve3(jac @ jac.T + self._damp, vx, vz, wy)
+        # ndarray.dot calls the same BLAS routines as @ (syrk, gemv) with less overhead.
+        dq = jac.T.dot(_solve3(jac.dot(jac.T) + self._damp, vx, vz, wy)).tolist()
 
-        q = d.qpos[self._arm_qadr]
+        # Joint targets: integrate dq, stay within max_lag of the joint and inside its
+        # range; the servos get the target led by their lag.
+        dt, lag = cfg.control_dt, cfg.max_lag
         q_ref = self._q_ref
-        q_ref += dq * cfg.control_dt
-        np.clip(q_ref, q - cfg.max_lag, q + cfg.max_lag, out=q_ref)
-        np.clip(q_ref, self._arm_range[:, 0], self._arm_range[:, 1], out=q_ref)
-        d.ctrl[self._arm_act] = q_ref + self._lead * dq
+        ctrl = []
+        for i, q in enumerate(d.qpos.take(self._arm_qadr).tolist()):
+            lo, hi = self._arm_bounds[i]
+            r = _clip(_clip(q_ref[i] + dq[i] * dt, q - lag, q + lag), lo, hi)
+            q_ref[i] = r
+            ctrl.append(r + self._lead_list[i] * dq[i])
         goal = cfg.finger_closed if grip >= 0.5 else cfg.finger_open
         step = cfg.finger_speed * cfg.control_dt
         self._finger_ref = min(max(goal, self._finger_ref - step), self._finger_ref + step)
-        d.ctrl[self._finger_act] = self._finger_ref
+        d.ctrl[self._ctrl_index] = [*ctrl, self._finger_ref, self._finger_ref]
 
         mujoco.mj_step(m, d, self.n_substeps)
         return self._check()
@@ -408,15 +429,17 @@ class ArmSim:
         d = self.data
         # MuJoCo counts its warnings (bad qacc, contact buffer full, ...); any new one
         # means the step cannot be trusted. It may also have reset the state itself.
-        seen = int(self._warning_counts.sum())
+        seen = sum(self._warning_counts.tolist())  # eight ints: a list is cheaper than numpy
         if seen != self._warnings_seen:
             self._warnings_seen = seen
             names = [mujoco.mjtWarning(i).name for i, c in enumerate(self._warning_counts) if c > 0]
             return StepInfo(True, f"MuJoCo warning {', '.join(names)} at t = {d.time:.3f} s")
-        total = float(np.sum(d.qpos)) + float(np.sum(d.qvel))
+        # np.add.reduce is np.sum without its Python wrapper (the same pairwise sum).
+        qvel = d.qvel
+        total = float(np.add.reduce(d.qpos)) + float(np.add.reduce(qvel))
         if not math.isfinite(total):
             return StepInfo(True, f"non-finite state at t = {d.time:.3f} s")
-        vmax = float(np.max(np.abs(d.qvel)))
+        vmax = max(map(abs, qvel.tolist()))  # all finite here: the same number as np.max(np.abs(qvel))
         if vmax > self.config.max_qvel:
             return StepInfo(True, f"joint speed {vmax:.3g} exceeds {self.config.max_qvel:g} at t = {d.time:.3f} s")
         return _STABLE

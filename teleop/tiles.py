@@ -27,6 +27,7 @@ the same indices, so the floating-point operations are spelled out in order):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, Literal, Sequence
 
@@ -170,6 +171,7 @@ class TileCoder:
         self._low = lo
         self._high = hi
         self._widths = wd
+        self._low_list, self._high_list, self._width_list = lo.tolist(), hi.tolist(), wd.tolist()
         self.tiles_per_dim: np.ndarray = (np.floor((hi - lo) / wd) + 2).astype(np.int64)
         tiles_per_tiling = int(np.prod(self.tiles_per_dim.astype(object)))  # exact, no overflow
         if self.memory_size is None:
@@ -197,9 +199,17 @@ class TileCoder:
             strides[d] = strides[d + 1] * self.tiles_per_dim[d + 1]
         self._strides = strides
         self._base = t * tiles_per_tiling  # (T,) first index of each tiling
+        self._strides_f, self._base_f = strides.astype(np.float64), self._base.astype(np.float64)
         # FNV-1a state after the tiling number, (T,): the t column never changes.
         self._hash_t = (FNV_OFFSET ^ t.astype(np.uint64)) * FNV_PRIME
         self._mem_u64 = np.uint64(self.memory_size or 1)
+        # The last two results of active(), keyed by the input's exact bytes: a control
+        # step asks for the same state several times (actor, critic, gain; s_next is the
+        # next step's s). Each slot is one (key, indices) tuple, replaced whole, so a
+        # reader on another thread never sees a key paired with the wrong indices.
+        empty = np.zeros(0, dtype=np.int64)
+        self._memo_a: tuple[bytes, np.ndarray] = (b"", empty)
+        self._memo_b: tuple[bytes, np.ndarray] = (b"", empty)
 
     # ------------------------------------------------------------------ specs
     @property
@@ -274,19 +284,43 @@ class TileCoder:
 
         Returns:
             Feature indices, int64, shape ``(n_tilings,)``; entry ``t`` belongs
-            to tiling ``t``.
+            to tiling ``t``. Read-only: the last two inputs are remembered, and
+            asking again for the same input returns the same array.
         """
         x = np.asarray(x, dtype=np.float64)
         if x.shape != (self.n_dims,):
             raise ValueError(f"expected an input of shape ({self.n_dims},), got {x.shape}")
-        z = self._scaled(x)
-        if not np.isfinite(z).all():
+        key = x.tobytes()
+        a = self._memo_a
+        if a[0] == key:
+            return a[1]
+        b = self._memo_b
+        if b[0] == key:
+            self._memo_a, self._memo_b = b, a
+            return b[1]
+        idx = self._active(x)
+        idx.flags.writeable = False  # shared by later hits
+        self._memo_a, self._memo_b = (key, idx), a
+        return idx
+
+    def _active(self, x: np.ndarray) -> np.ndarray:
+        """:meth:`active` of a checked float64 input (D,), computed afresh."""
+        # z_d = (clip(x_d) - low_d) / w_d on plain floats: for a few numbers the same IEEE
+        # operations cost less than four numpy calls. (A clip tie may give the other sign
+        # of zero, which floor(z + o) with o >= 0 turns into the same integer.)
+        z = [
+            (min(max(v, lo), hi) - lo) / w
+            for v, lo, hi, w in zip(x.tolist(), self._low_list, self._high_list, self._width_list)
+        ]
+        if not all(map(math.isfinite, z)):
             # NaN would become an arbitrary integer index: refuse it loudly (a bug upstream).
             raise ValueError(f"tile coder input must be finite, got {x.tolist()}")
-        q = np.floor(z + self._offsets).astype(np.int64)  # (T, D)
+        q = np.floor(self._offsets + np.array(z))  # (T, D), whole numbers as float64
         if self.memory_size is None:
-            return self._base + q @ self._strides
-        return self._hash_q(q)
+            # Below MAX_FEATURES every product and partial sum is an integer held exactly in
+            # float64, so this float dot product (cheaper than integer matmul) is exact.
+            return (q.dot(self._strides_f) + self._base_f).astype(np.int64)
+        return self._hash_q(q.astype(np.int64))
 
     def active_batch(self, xs: ArrayLike) -> np.ndarray:
         """Active tile indices of a batch of inputs, without a loop over inputs.

@@ -257,6 +257,16 @@ def test_composite_action() -> None:
         learner.composite(a_a, a_e, a_s, 1.5)
 
 
+def test_composite_is_the_numpy_formula_bit_for_bit() -> None:
+    learner = _learner()
+    rng = np.random.default_rng(4)
+    for _ in range(500):
+        a_a, a_e, a_s = rng.normal(size=(3, 3)) * rng.choice([1e-3, 1.0, 1e3])
+        k = float(rng.random())
+        a, _ = learner.composite(a_a, a_e, a_s, k)
+        assert a.tobytes() == (k * (a_a + a_e) + (1.0 - k) * a_s).tobytes()
+
+
 def test_stochastic_k_footnote2() -> None:
     learner = _learner(stochastic_k=True)
     a_a, a_e, a_s = np.ones(3), np.zeros(3), -np.ones(3)
@@ -352,3 +362,17 @@ def test_load_errors(tmp_path: Path) -> None:
     np.savez(other, x=np.zeros(3))
     with pytest.raises(ConfigError, match="not a teleop learner file"):
         SupervisedActorCritic.load(other)
+
+
+def test_load_refuses_traces_that_disagree_with_the_live_list(tmp_path: Path) -> None:
+    learner = _learner(seed=2)
+    _run(learner, np.random.default_rng(9), 130)
+    path = tmp_path / "learner.npz"
+    learner.save(path)
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["live"] = arrays["live"][1:]  # a nonzero trace that is not in the live list
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, **arrays)
+    with pytest.raises(ConfigError, match="disagree"):
+        SupervisedActorCritic.load(bad)
