@@ -110,6 +110,14 @@ def unit_float(text: str) -> float:
     return value
 
 
+def sigma_triple(text: str) -> tuple[float, float, float]:
+    """argparse type: three numbers >= 0 separated by commas (σ of vx, vz, grip)."""
+    parts = text.split(",")
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError(f"expected three numbers VX,VZ,GRIP, got {text!r}")
+    return tuple(nonneg_float(p.strip()) for p in parts)  # type: ignore[return-value]
+
+
 def existing_file(text: str) -> Path:
     """argparse type: a path to an existing file."""
     path = Path(text)
@@ -129,6 +137,9 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                         "default auto, but 0 with --supervisor intermittent (it takes over when it steps in)")
     p.add_argument("--seed", type=int, default=0, help="master seed")
     p.add_argument("--eval", action="store_true", help="actor alone: no supervisor, exploration or learning")
+    p.add_argument("--eval-every", type=positive_int, default=None, metavar="N",
+                   help="every N trials and after the last, run one trial of the actor alone "
+                        "(as --eval would, on a copy) and report it: the autonomous actor's curve")
     p.add_argument("--load-learner", type=existing_file, default=None, metavar="F", help="start from a saved learner")
     p.add_argument("--save-learner", type=Path, default=None, metavar="F", help="save the learner at the end")
     p.add_argument("--record", type=Path, default=None, metavar="FILE", help="record the session to an .mcap file")
@@ -138,6 +149,12 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--critic-init", type=finite_float, default=None, help="initial V(s) (default -150)")
     p.add_argument("--failure-cut", type=unit_float, default=None,
                    help="beyond the paper: a failed trial cuts its states' autonomy by this fraction (default 0)")
+    p.add_argument("--sigma", type=sigma_triple, default=None, metavar="VX,VZ,GRIP",
+                   help="exploration std of vx, vz [m/s] and grip (default 0.005,0.005,0.02)")
+    p.add_argument("--actor-delta-clip", type=nonneg_float, default=None, metavar="C",
+                   help="beyond the paper: the actor learns from clip(δ, -C, C), the critic from δ (default 0: off)")
+    p.add_argument("--stall-cut", type=unit_float, default=None, metavar="C",
+                   help="beyond the paper: where the actor stalls 2 s at k >= 0.5, cut its autonomy by C (default 0)")
     p.add_argument("--out", type=out_dir, default=Path("out/run"), help="output directory")
     p.set_defaults(func=_cmd_run)
 

@@ -192,6 +192,14 @@ class VisitationGain:
         """Marks the tiles active at s as visited in this trial."""
         self._visited[self.tiles.active(s)] = True
 
+    def cut(self, s: ArrayLike, fraction: float) -> None:
+        """Beyond the paper: the tiles active at s lose ``fraction`` of their weight at once.
+
+        The session calls it where the actor stalls under autonomy (``SessionConfig.stall_cut``),
+        so the supervisor takes over there within the same trial.
+        """
+        self._weights[self.tiles.active(s)] *= 1.0 - _check_unit("fraction", fraction)
+
     def end_trial(self, success: bool = True) -> None:
         """Decays every weight, then adds the increment to this trial's visited tiles.
 

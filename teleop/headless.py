@@ -51,6 +51,19 @@ class RunConfig:
     """Record the session to this .mcap file."""
     model_path: Path | None = None
     """An MJCF scene other than the built-in one."""
+    eval_every: int = 0
+    """Every this many trials and after the last, one trial of the actor alone on a copy of
+    the learner (as ``eval`` runs it); 0 = never."""
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """One trial of the actor alone during a run (``RunConfig.eval_every``)."""
+
+    after_trial: int
+    """Training trials completed before it."""
+    result: TrialResult
+    """The evaluation trial (its own session, trial 1)."""
 
 
 def check_supervisor_name(name: str) -> str:
@@ -96,8 +109,26 @@ def _build_session(cfg: RunConfig, *, recorder=None) -> Session:
     return session
 
 
-def run(cfg: RunConfig, *, progress: bool = True, on_trial: Callable[[TrialResult], None] | None = None) -> tuple[Session, list[TrialResult]]:
-    """Run ``cfg.trials`` trials headless; returns the session and its trial results."""
+def evaluate(session: Session, cfg: RunConfig, after_trial: int) -> Evaluation:
+    """One trial of the actor alone, as ``teleop run --eval`` runs it, on a copy of the learner.
+
+    The evaluation session has the run's parameters and seed, with learning,
+    exploration and the supervisor off and k = 1; the training session is untouched.
+    """
+    import copy
+
+    config = replace(cfg.session, learning=False, exploration=False, k=1.0)
+    alone = Session(config, learner=copy.deepcopy(session.learner), model_path=cfg.model_path)
+    return Evaluation(after_trial, alone.run_trial())
+
+
+def run(cfg: RunConfig, *, progress: bool = True, on_trial: Callable[[TrialResult], None] | None = None,
+        evaluations: list[Evaluation] | None = None) -> tuple[Session, list[TrialResult]]:
+    """Run ``cfg.trials`` trials headless; returns the session and its trial results.
+
+    With ``cfg.eval_every`` > 0 the actor alone is evaluated every that many trials
+    and after the last; the evaluations are appended to ``evaluations``.
+    """
     from tqdm import tqdm
 
     session = _build_session(cfg)
@@ -115,7 +146,14 @@ def run(cfg: RunConfig, *, progress: bool = True, on_trial: Callable[[TrialResul
                 if on_trial is not None:
                     on_trial(result)
                 ok = sum(r.outcome == "success" for r in results)
-                bar.set_postfix_str(f"{result.outcome} {result.time_s:.1f}s  ok {ok}/{len(results)}")
+                text = f"{result.outcome} {result.time_s:.1f}s  ok {ok}/{len(results)}"
+                n = len(results)
+                if cfg.eval_every > 0 and not cfg.eval and (n % cfg.eval_every == 0 or n == cfg.trials):
+                    e = evaluate(session, cfg, n)
+                    if evaluations is not None:
+                        evaluations.append(e)
+                    text += f"  alone {e.result.outcome} {e.result.time_s:.1f}s"
+                bar.set_postfix_str(text)
                 bar.update(1)
         finally:
             bar.close()
@@ -165,8 +203,9 @@ def _finite_or_none(x: float) -> float | None:
     return x if np.isfinite(x) else None
 
 
-def plot_learning(results: list[TrialResult], supervisor_time: dict[str, float], path: Path, title: str) -> None:
-    """learning.png: time to insert and supervisor share against trial."""
+def plot_learning(results: list[TrialResult], supervisor_time: dict[str, float], path: Path, title: str,
+                  evaluations: list[Evaluation] = ()) -> None:
+    """learning.png: time to insert (and the actor alone's, if evaluated) and supervisor share against trial."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -182,11 +221,23 @@ def plot_learning(results: list[TrialResult], supervisor_time: dict[str, float],
     if fails.any():
         top = np.nanmax(times) if np.isfinite(times).any() else 1.0
         ax0.plot(trials[fails], np.full(fails.sum(), top * 1.05), "x", color="C3", label="failed trial")
+    if evaluations:
+        ev_t = np.array([e.after_trial for e in evaluations])
+        ev_ok = np.array([e.result.outcome == "success" for e in evaluations])
+        ev_time = np.array([e.result.time_s for e in evaluations])
+        ax0.plot(ev_t[ev_ok], ev_time[ev_ok], "o-", color="k", ms=4, lw=1.2, label="actor alone (evaluation)")
+        if (~ev_ok).any():
+            top = np.nanmax(times) if np.isfinite(times).any() else 1.0
+            ax0.plot(ev_t[~ev_ok], np.full((~ev_ok).sum(), top * 1.08), "v", color="k",
+                     label="actor alone failed")
     slots = sorted({r.slot for r in results})
     for i, slot in enumerate(slots):
         if np.isfinite(supervisor_time.get(slot, np.nan)):
             ax0.axhline(supervisor_time[slot], ls="--", lw=1, color=f"C{i + 1}",
                         label=f"scripted supervisor, {slot} slot")
+            if evaluations:
+                ax0.axhline(0.85 * supervisor_time[slot], ls=":", lw=1, color=f"C{i + 1}",
+                            label=f"0.85 × supervisor, {slot} slot")
     ax0.set_ylabel("time to insert [s]")
     ax0.legend(fontsize=8, loc="upper right")
     ax0.set_title(title, fontsize=10)
@@ -208,7 +259,9 @@ def cli_run(args) -> int:
         # it loses confidence"); a blend at the histogram's k would not correct anything.
         k = 0.0 if args.supervisor == "intermittent" else "auto"
     learner_overrides = {
-        name: getattr(args, name) for name in ("lam", "td_scale", "critic_init") if getattr(args, name, None) is not None
+        name: getattr(args, name)
+        for name in ("lam", "td_scale", "critic_init", "sigma", "actor_delta_clip", "stall_cut")
+        if getattr(args, name, None) is not None
     }
     if getattr(args, "failure_cut", None) is not None:
         learner_overrides["histogram_failure_cut"] = args.failure_cut
@@ -218,6 +271,7 @@ def cli_run(args) -> int:
         supervisor=args.supervisor,
         trials=args.trials,
         eval=args.eval,
+        eval_every=getattr(args, "eval_every", None) or 0,
         load_learner=args.load_learner,
         save_learner=args.save_learner,
         record=args.record,
@@ -225,7 +279,8 @@ def cli_run(args) -> int:
     )
     if not cfg.eval:
         check_supervisor_name(cfg.supervisor)  # before any work
-    session, results = run(cfg)
+    evaluations: list[Evaluation] = []
+    session, results = run(cfg, evaluations=evaluations)
     times = supervisor_times(args.model, seed=args.seed)
     out: Path = args.out
     payload = {
@@ -241,7 +296,17 @@ def cli_run(args) -> int:
             }
             for r in results
         ],
-        "summary": _summary(results),
+        "summary": {**_summary(results), "stall_cuts": session.stalls},
+        "evaluations": [
+            {
+                "after_trial": e.after_trial, "slot": e.result.slot, "outcome": e.result.outcome,
+                "time_s": e.result.time_s,
+                "ratio_to_supervisor": (e.result.time_s / times[e.result.slot]
+                                        if e.result.outcome == "success" and np.isfinite(times.get(e.result.slot, np.nan))
+                                        else None),
+            }
+            for e in evaluations
+        ],
         "supervisor_time_s": {s: _finite_or_none(t) for s, t in times.items()},
         "parameters": session.parameters(),
         "run": {
@@ -251,7 +316,7 @@ def cli_run(args) -> int:
     }
     write_json_atomic(out / "results.json", payload)
     title = f"teleop run: {payload['supervisor']} supervisor, slot {cfg.session.slot}, seed {cfg.session.seed}"
-    plot_learning(results, times, out / "learning.png", title)
+    plot_learning(results, times, out / "learning.png", title, evaluations)
     s = payload["summary"]
     mean_time = "n/a" if s["mean_success_time_s"] is None else f"{s['mean_success_time_s']:.2f} s"
     print(
@@ -259,6 +324,10 @@ def cli_run(args) -> int:
         f"mean time to insert {mean_time}, "
         f"supervisor share {100 * s['mean_supervisor_share']:.0f}%  -> {out / 'results.json'}"
     )
+    if evaluations:
+        last = payload["evaluations"][-1]
+        ratio = "" if last["ratio_to_supervisor"] is None else f" = {last['ratio_to_supervisor']:.2f} of the supervisor's"
+        print(f"actor alone after trial {last['after_trial']}: {last['outcome']} in {last['time_s']:.2f} s{ratio}")
     return 0
 
 

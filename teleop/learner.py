@@ -76,6 +76,9 @@ class LearnerConfig:
     """Optional upper clip of a_A per action dim (length n_actions or 1), or None."""
     trace_cutoff: float = 1e-4
     """Traces below this are set to 0 and no longer visited; 0 keeps them (exact TD(lambda))."""
+    actor_delta_clip: float = 0.0
+    """Beyond the paper: the actor's update uses clip(delta, -c, c) (the critic the real
+    delta), so one large TD error (a failure's charge) cannot throw the actor far; 0 = off."""
 
     def __post_init__(self) -> None:
         # Accept lists/arrays for the tuple fields but store tuples of floats (hashable, frozen).
@@ -84,7 +87,8 @@ class LearnerConfig:
             if value is None and name.startswith("action_"):
                 continue
             object.__setattr__(self, name, _float_tuple(name, value))
-        for name in ("alpha", "beta", "td_scale", "critic_init", "trace_cutoff", "gamma", "lam"):
+        for name in ("alpha", "beta", "td_scale", "critic_init", "trace_cutoff", "gamma", "lam",
+                     "actor_delta_clip"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
                 raise ConfigError(f"learner: {name} must be a number, got {value!r}")
@@ -97,6 +101,8 @@ class LearnerConfig:
         for name in ("gamma", "lam"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"learner: {name} must be in [0, 1], got {getattr(self, name)}")
+        if self.actor_delta_clip < 0:
+            raise ConfigError(f"learner: actor_delta_clip must be >= 0 (0 = off), got {self.actor_delta_clip}")
         if not 0.0 <= self.trace_cutoff < 1.0:
             raise ConfigError(f"learner: trace_cutoff must be in [0, 1), got {self.trace_cutoff}")
         if self.rule not in _RULES:
@@ -330,6 +336,9 @@ class SupervisedActorCritic:
             Eq. 1: w += (alpha / n) [k td_scale delta a_E + (1 - k)(a_S - a_A)]
             Eq. 2: w += (alpha / n) [k td_scale delta a_E + (1 - k) td_scale delta (a_S - a_A)]
 
+        With ``actor_delta_clip`` c > 0 (beyond the paper) the actor's delta is
+        clip(delta, -c, c); the critic always learns from the real delta.
+
         Args:
             s: State the action was taken in, shape ``(D,)``.
             a_actor: a_A that was used, shape ``(n_actions,)``.
@@ -376,14 +385,18 @@ class SupervisedActorCritic:
         # Actor: the gradient of a CMAC output is 1 on its active tiles. The action has
         # a few entries, so plain floats (the same operations, elementwise) beat numpy.
         k = float(k_used)
-        c_explore = k * cfg.td_scale * delta
+        # The actor's delta (beyond the paper, when actor_delta_clip > 0: clipped).
+        d_actor = delta
+        if cfg.actor_delta_clip > 0.0:
+            d_actor = min(max(delta, -cfg.actor_delta_clip), cfg.actor_delta_clip)
+        c_explore = k * cfg.td_scale * d_actor
         grad = [c_explore * x for x in np.asarray(a_explore, dtype=np.float64).tolist()]
         if a_super is not None and k != 1.0:
             err = (np.asarray(a_super, dtype=np.float64) - np.asarray(a_actor, dtype=np.float64)).tolist()
             if cfg.rule == "eq1":
                 c_super = 1.0 - k  # Eq. 1: supervised error, not modulated by delta
             else:
-                c_super = (1.0 - k) * cfg.td_scale * delta  # Eq. 2
+                c_super = (1.0 - k) * cfg.td_scale * d_actor  # Eq. 2
             grad = [g + c_super * x for g, x in zip(grad, err)]
         step = [self._alpha_n * g for g in grad]
         a_idx = idx if self.actor_tiles is self.critic_tiles else self.actor_tiles.active(s)

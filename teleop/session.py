@@ -17,6 +17,7 @@ Each step, for the learner state s = (x, z, held):
 
 from __future__ import annotations
 
+import math
 import threading
 from collections import deque
 from dataclasses import asdict, dataclass, field
@@ -99,6 +100,21 @@ class SessionConfig:
     """Beyond the paper: a failed or timed-out trial cuts the histogram weights of the tiles
     it visited by this fraction (autonomy is taken back where the actor fails); 0 = paper."""
 
+    actor_delta_clip: float = 0.0
+    """Beyond the paper: the actor's update uses clip(δ, −c, c), the critic the real δ, so a
+    failure's large charge in one step cannot throw the actor far off; 0 = paper."""
+    stall_cut: float = 0.0
+    """Beyond the paper: while learning with the histogram, if the gripper moved less than
+    ``stall_distance`` over the last ``stall_window`` s where k(s) >= ``stall_k`` and a
+    supervisor is there, the histogram weights at s lose this fraction at once: the
+    supervisor takes over where the actor is stuck; 0 = paper."""
+    stall_window: float = 2.0
+    """Stall test: the window of gripper positions [s]."""
+    stall_distance: float = 0.01
+    """Stall test: net displacement over the window below which the actor is stuck [m]."""
+    stall_k: float = 0.5
+    """Stall test: only where the histogram's k(s) is at least this."""
+
     def __post_init__(self) -> None:
         if self.slot not in (*SLOTS, "random"):
             raise ConfigError(
@@ -113,8 +129,15 @@ class SessionConfig:
             )
         if self.rule not in ("eq1", "eq2"):
             raise ConfigError(f"rule must be eq1 or eq2, got {self.rule!r}")
-        if len(self.sigma) != 3 or any(s < 0 for s in self.sigma):
+        if len(self.sigma) != 3 or any(not np.isfinite(s) or s < 0 for s in self.sigma):
             raise ConfigError(f"sigma must be three non-negative numbers, got {self.sigma!r}")
+        for name in ("actor_delta_clip", "stall_cut", "stall_window", "stall_distance", "stall_k"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) or value < 0:
+                raise ConfigError(f"{name} must be a number >= 0, got {value!r}")
+        for name in ("stall_cut", "stall_k"):
+            if getattr(self, name) > 1:
+                raise ConfigError(f"{name} must be in [0, 1], got {getattr(self, name)!r}")
 
 
 @dataclass(frozen=True)
@@ -204,6 +227,7 @@ def make_learner(config: SessionConfig, sim_config: SimConfig, rng: np.random.Ge
         td_scale=config.td_scale,
         rule=config.rule,
         critic_init=config.critic_init,
+        actor_delta_clip=config.actor_delta_clip,
         actor_init=(0.0, 0.0, 0.0),
         action_low=(-speed, -speed, 0.0),
         action_high=(speed, speed, 1.0),
@@ -268,6 +292,11 @@ class Session:
 
         self.trial = 0
         self.steps = 0
+        # Gripper positions of the current trial's last stall_window seconds (stall_cut).
+        self._stall_track: deque[tuple[float, float]] = deque(
+            maxlen=max(1, round(config.stall_window / self.sim.config.control_dt)))
+        self.stalls = 0
+        """Times the stall cut took autonomy back (``stall_cut``)."""
         self.results: list[TrialResult] = []
         self.learning_curve: list[tuple[int, float]] = []
         self._last_outcomes: deque[str] = deque(maxlen=10)
@@ -291,6 +320,7 @@ class Session:
         self.learner.begin_trial()
         if self.supervisor is not None:
             self.supervisor.reset(slot)
+        self._stall_track.clear()
         self._trial_steps = 0
         self._trial_k_sum = 0.0
         self._trial_k1 = 0
@@ -363,6 +393,8 @@ class Session:
 
         if self._learning:
             self.gain.observe(s)
+            if self.config.stall_cut > 0 and supervisor_active and self._k_mode == "auto":
+                self._check_stall(s)
         t = obs.time
         next_obs, r, outcome = self.task.step(a)
         self._obs = next_obs
@@ -400,6 +432,26 @@ class Session:
             self._end_trial(outcome)
             self._begin_trial(self._next_slot())
         return record
+
+    def _check_stall(self, s: np.ndarray) -> None:
+        """Beyond the paper (``stall_cut``): take autonomy back where the actor is stuck.
+
+        A gripper that moved less than ``stall_distance`` (net) over the last
+        ``stall_window`` seconds, at a state the histogram hands to the actor (k(s) >=
+        ``stall_k``), is stuck there: every later trial would time out at the same
+        place, because visiting it keeps raising k. Its tiles lose ``stall_cut`` of
+        their weight at once and the supervisor takes over; autonomy grows back at
+        the normal rate.
+        """
+        track = self._stall_track
+        track.append((float(s[0]), float(s[1])))
+        cfg = self.config
+        if len(track) == track.maxlen and self.gain.k(s) >= cfg.stall_k:
+            (x0, z0), (x1, z1) = track[0], track[-1]
+            if math.hypot(x1 - x0, z1 - z0) < cfg.stall_distance:
+                self.gain.cut(s, cfg.stall_cut)
+                self.stalls += 1
+                track.clear()
 
     # -- recording ---------------------------------------------------------------
     # Every log time is the session clock (control steps since the session started

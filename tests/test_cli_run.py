@@ -58,3 +58,36 @@ def test_bad_input_is_one_line_and_nonzero(tmp_path, args, words):
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
     assert words in lines[0]
+
+
+def test_eval_every_reports_the_actor_alone_as_eval_would(tmp_path):
+    out, learner = tmp_path / "out", tmp_path / "l.npz"
+    r = teleop("run", "--trials", "4", "--k", "0", "--seed", "2", "--eval-every", "2", "--out", str(out),
+               "--save-learner", str(learner), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "actor alone after trial 4" in r.stdout
+    evals = json.loads((out / "results.json").read_text())["evaluations"]
+    assert [e["after_trial"] for e in evals] == [2, 4]
+    r = teleop("run", "--eval", "--load-learner", str(learner), "--trials", "1", "--seed", "2",
+               "--out", str(tmp_path / "eval"), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    alone = json.loads((tmp_path / "eval" / "results.json").read_text())["trials"][0]
+    assert (evals[-1]["outcome"], evals[-1]["time_s"]) == (alone["outcome"], alone["time_s"])
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--sigma", "0.01,0.01"], "three numbers"),
+        (["--sigma", "0.01,-1,0"], ">= 0"),
+        (["--stall-cut", "2"], "[0, 1]"),
+        (["--actor-delta-clip", "-5"], ">= 0"),
+        (["--eval-every", "0"], "positive integer"),
+    ],
+)
+def test_bad_learning_flags_are_one_line_and_nonzero(tmp_path, args, words):
+    r = teleop("run", "--trials", "1", "--out", str(tmp_path / "o"), *args, cwd=tmp_path)
+    assert r.returncode != 0
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert words in lines[0]

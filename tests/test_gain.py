@@ -197,3 +197,18 @@ def test_failure_cut_takes_autonomy_back_where_trials_fail() -> None:
     assert cut.k(s) == pytest.approx(0.5 * 0.999 * k0)
     with pytest.raises(ConfigError):
         VisitationGain(tiles, failure_cut=1.5)
+
+
+def test_cut_takes_autonomy_back_at_once_where_asked() -> None:
+    tiles = _ship_tiles()
+    gain = VisitationGain(tiles)
+    s, far = np.array([3.0, -1.0]), np.array([-3.0, 1.5])
+    for _ in range(30):
+        gain.observe(s)
+        gain.observe(far)
+        gain.end_trial()
+    k_far = gain.k(far)
+    gain.cut(s, 1.0)
+    assert gain.k(s) == 0.0 and gain.k(far) == k_far > 0.3  # only the tiles active at s
+    with pytest.raises(ConfigError):
+        gain.cut(s, 2.0)

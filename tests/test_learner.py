@@ -55,6 +55,7 @@ def _run(learner: SupervisedActorCritic, inputs: np.random.Generator, n_steps: i
         ({"action_low": (1.0,), "action_high": (0.0,)}, "action_low < action_high"),
         ({"beta": float("nan")}, "finite"),
         ({"trace_cutoff": 1.0}, "trace_cutoff"),
+        ({"actor_delta_clip": -1.0}, "actor_delta_clip"),
     ],
 )
 def test_config_validation(kwargs: dict, match: str) -> None:
@@ -219,6 +220,23 @@ def test_eq1_k1_moves_along_delta_times_exploration() -> None:
     np.testing.assert_allclose(learner.act(s), 0.1 * 0.5 * delta * a_e)
     delta = learner.update(s, learner.act(s), a_e, a_s, 1.0, -3.0, s, True)
     assert delta < 0
+
+
+def test_actor_delta_clip_bounds_the_actor_step_not_the_critic() -> None:
+    s = np.array([0.5, 0.5, 0.0])
+    a_e = np.array([0.2, -0.1, 0.05])
+    plain, clipped = _learner(td_scale=0.5), _learner(td_scale=0.5, actor_delta_clip=5.0)
+    for learner in (plain, clipped):  # a failure's charge: delta = -450 in one step
+        delta = learner.update(s, learner.act(s), a_e, None, 1.0, -450.0, s, True)
+        assert delta == pytest.approx(-450.0)
+    np.testing.assert_array_equal(plain.value(s), clipped.value(s))  # the critic saw the real delta
+    np.testing.assert_allclose(plain.act(s), 0.1 * 0.5 * -450.0 * a_e)
+    np.testing.assert_allclose(clipped.act(s), 0.1 * 0.5 * -5.0 * a_e)
+    # Inside the clip nothing changes, bit for bit.
+    a, b = _learner(td_scale=0.5), _learner(td_scale=0.5, actor_delta_clip=5.0)
+    for learner in (a, b):
+        learner.update(s, learner.act(s), a_e, None, 1.0, 2.0, s, True)
+    np.testing.assert_array_equal(a.act(s), b.act(s))
 
 
 def test_eq2_pushes_away_from_supervisor_when_delta_negative() -> None:

@@ -171,3 +171,41 @@ def test_a_failure_is_charged_the_rest_of_the_cap_and_a_timeout_bootstraps(monke
     session.step()
     assert calls[-1] == (-1.0, False)
     assert [c[1] for c in calls[:9]] == [False] * 9
+
+
+def _stuck_session(stall_cut: float) -> Session:
+    """A histogram that hands every state to an actor that does not move (πA = 0, no exploration)."""
+    session = scripted_session(slot="upper", k="auto", seed=0, exploration=False, stall_cut=stall_cut)
+    session.gain.weights[:] = 1.0  # k = 1 everywhere
+    return session
+
+
+def test_stall_cut_hands_a_stuck_state_back_to_the_supervisor():
+    paper = _stuck_session(0.0)
+    records = [paper.step() for _ in range(60)]
+    assert all(r.k == 1.0 for r in records) and paper.stalls == 0
+    assert np.hypot(*(records[-1].s[:2] - records[0].s[:2])) < 0.01  # stuck: nobody moves the arm
+
+    cut = _stuck_session(1.0)
+    records = [cut.step() for _ in range(41)]
+    window = round(cut.config.stall_window / cut.sim.config.control_dt)
+    assert all(r.k == 1.0 for r in records[:window]) and cut.stalls == 1  # after 2 s without motion
+    assert cut.gain.k(records[window - 1].s) == 0.0
+    assert records[window].k == 0.0 and records[window].supervisor_active  # the supervisor drives there
+    with pytest.raises(ConfigError):
+        SessionConfig(stall_cut=1.5)
+
+
+def test_the_learner_beats_its_supervisor_with_the_beyond_the_paper_recipe():
+    """Issue goal: within 300 trials the actor alone takes at most 0.85 of the scripted supervisor's time.
+
+    λ = 1, td_scale 0.5, σ 7.5 mm/s, the actor's δ clipped at 5 and the stall cut (README); seed 0.
+    """
+    session = scripted_session(slot="upper", k="auto", seed=0, lam=1.0, td_scale=0.5,
+                               sigma=(0.0075, 0.0075, 0.02), actor_delta_clip=5.0, stall_cut=1.0)
+    trials = [session.run_trial() for _ in range(300)]
+    assert np.mean([t.outcome == "success" for t in trials]) >= 0.95
+    supervisor = scripted_session(slot="upper", k=0.0, seed=0, learning=False, exploration=False).run_trial()
+    alone = evaluate_alone(session)
+    assert alone == "success"
+    assert session.results[-1].time_s <= 0.85 * supervisor.time_s
