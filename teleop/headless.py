@@ -92,12 +92,17 @@ def make_supervisor(name: str, session: Session):
     return supervisors.IntermittentSupervisor(scripted)
 
 
+def _alone(config: SessionConfig) -> SessionConfig:
+    """``config`` for the actor alone (``--eval``): no learning, no exploration, k = 1."""
+    return replace(config, learning=False, exploration=False, k=1.0)
+
+
 def _build_session(cfg: RunConfig, *, recorder=None) -> Session:
     from teleop.learner import SupervisedActorCritic
 
     session_config = cfg.session
     if cfg.eval:
-        session_config = replace(session_config, learning=False, exploration=False, k=1.0)
+        session_config = _alone(session_config)
     learner = None
     if cfg.load_learner is not None:
         if not Path(cfg.load_learner).is_file():
@@ -117,8 +122,7 @@ def evaluate(session: Session, cfg: RunConfig, after_trial: int) -> Evaluation:
     """
     import copy
 
-    config = replace(cfg.session, learning=False, exploration=False, k=1.0)
-    alone = Session(config, learner=copy.deepcopy(session.learner), model_path=cfg.model_path)
+    alone = Session(_alone(cfg.session), learner=copy.deepcopy(session.learner), model_path=cfg.model_path)
     return Evaluation(after_trial, alone.run_trial())
 
 
@@ -218,8 +222,8 @@ def plot_learning(results: list[TrialResult], supervisor_time: dict[str, float],
     k1 = np.array([r.k1_share for r in results])
     fig, (ax0, ax1) = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True, constrained_layout=True)
     ax0.plot(trials, times, ".-", lw=1, ms=3, label="time to insert")
+    top = np.nanmax(times) if np.isfinite(times).any() else 1.0  # where failures are marked
     if fails.any():
-        top = np.nanmax(times) if np.isfinite(times).any() else 1.0
         ax0.plot(trials[fails], np.full(fails.sum(), top * 1.05), "x", color="C3", label="failed trial")
     if evaluations:
         ev_t = np.array([e.after_trial for e in evaluations])
@@ -227,7 +231,6 @@ def plot_learning(results: list[TrialResult], supervisor_time: dict[str, float],
         ev_time = np.array([e.result.time_s for e in evaluations])
         ax0.plot(ev_t[ev_ok], ev_time[ev_ok], "o-", color="k", ms=4, lw=1.2, label="actor alone (evaluation)")
         if (~ev_ok).any():
-            top = np.nanmax(times) if np.isfinite(times).any() else 1.0
             ax0.plot(ev_t[~ev_ok], np.full((~ev_ok).sum(), top * 1.08), "v", color="k",
                      label="actor alone failed")
     slots = sorted({r.slot for r in results})

@@ -28,7 +28,7 @@ import mujoco
 import numpy as np
 
 from teleop.errors import ConfigError
-from teleop.gain import ConstantGain, GainScheduler, VisitationGain
+from teleop.gain import ConstantGain, VisitationGain
 from teleop.learner import LearnerConfig, SupervisedActorCritic
 from teleop.sim import ArmSim, SimConfig, predict
 from teleop.tasks.peg import SLOTS, PegConfig, PegTask
@@ -270,7 +270,7 @@ class Session:
         self.learner = learner if learner is not None else make_learner(
             config, self.sim.config, np.random.default_rng(seeds[2])
         )
-        self.gain: GainScheduler = VisitationGain(
+        self.gain: VisitationGain = VisitationGain(
             self.learner.critic_tiles,
             increment=config.histogram_increment,
             decay=config.histogram_decay,
@@ -347,10 +347,8 @@ class Session:
         if outcome == "success":
             self.learning_curve.append((self.trial, result.time_s))
         if self._learning:
-            if self.config.histogram_failure_cut > 0:
-                self.gain.end_trial(success=outcome not in (*FAILURES, "timeout"))
-            else:
-                self.gain.end_trial()
+            # With histogram_failure_cut = 0 (the paper) success makes no difference.
+            self.gain.end_trial(success=outcome not in (*FAILURES, "timeout"))
         if self.recorder is not None:
             self._record_trial_end(result)
         return result

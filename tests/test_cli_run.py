@@ -49,6 +49,11 @@ def test_run_writes_results_and_figure_and_eval_reuses_the_learner(tmp_path):
         (["--supervisor", "wizard"], "unknown supervisor"),
         (["--load-learner", "bad.xml"], "learner"),
         (["--out", "/proc/forbidden"], "cannot write"),
+        (["--sigma", "0.01,0.01"], "three numbers"),
+        (["--sigma", "0.01,-1,0"], ">= 0"),
+        (["--stall-cut", "2"], "[0, 1]"),
+        (["--actor-delta-clip", "-5"], ">= 0"),
+        (["--eval-every", "0"], "positive integer"),
     ],
 )
 def test_bad_input_is_one_line_and_nonzero(tmp_path, args, words):
@@ -74,20 +79,3 @@ def test_eval_every_reports_the_actor_alone_as_eval_would(tmp_path):
     alone = json.loads((tmp_path / "eval" / "results.json").read_text())["trials"][0]
     assert (evals[-1]["outcome"], evals[-1]["time_s"]) == (alone["outcome"], alone["time_s"])
 
-
-@pytest.mark.parametrize(
-    "args, words",
-    [
-        (["--sigma", "0.01,0.01"], "three numbers"),
-        (["--sigma", "0.01,-1,0"], ">= 0"),
-        (["--stall-cut", "2"], "[0, 1]"),
-        (["--actor-delta-clip", "-5"], ">= 0"),
-        (["--eval-every", "0"], "positive integer"),
-    ],
-)
-def test_bad_learning_flags_are_one_line_and_nonzero(tmp_path, args, words):
-    r = teleop("run", "--trials", "1", "--out", str(tmp_path / "o"), *args, cwd=tmp_path)
-    assert r.returncode != 0
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
-    assert words in lines[0]

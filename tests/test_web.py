@@ -7,7 +7,12 @@ an absolute number; latencies are measured by ``teleop bench web``.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
+import signal
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -401,36 +406,40 @@ def test_bad_input_from_a_browser_is_clamped_or_ignored(make_app, open_viewer) -
     assert 0.0 <= app._settings.k <= 1.0
 
 
-def test_teleop_serve_prints_the_url_and_stops_cleanly_on_ctrl_c(tmp_path) -> None:
-    import os
-    import signal
-    import subprocess
-    import sys
-    import urllib.request
+@contextlib.contextmanager
+def _serve(cwd, *args: str):
+    """``teleop serve --port 0 ARGS`` in a subprocess, read up to its "open http" line.
 
+    Yields (process, the stdout lines read); the process is killed if still running after.
+    """
     proc = subprocess.Popen(
-        [sys.executable, "-m", "teleop.cli", "serve", "--port", "0", "--slot", "middle"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        cwd=tmp_path,
+        [sys.executable, "-m", "teleop.cli", "serve", "--port", "0", *args],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=cwd,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
     try:
-        url = None
         assert proc.stdout is not None
+        lines = []
         for line in proc.stdout:
-            if "teleop: open http://127.0.0.1:" in line:
-                url = line.split()[2]
+            lines.append(line)
+            if "teleop: open http" in line:
                 break
+        yield proc, lines
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def test_teleop_serve_prints_the_url_and_stops_cleanly_on_ctrl_c(tmp_path) -> None:
+    import urllib.request
+
+    with _serve(tmp_path, "--slot", "middle") as (proc, lines):
+        url = lines[-1].split()[2] if lines and "teleop: open http://127.0.0.1:" in lines[-1] else None
         assert url is not None
         with urllib.request.urlopen(url, timeout=10) as r:  # the page is served, on loopback
             assert r.status == 200
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=20)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
     assert proc.returncode == 0, err
     assert "stopped after" in out
     assert "Traceback" not in err
@@ -438,9 +447,6 @@ def test_teleop_serve_prints_the_url_and_stops_cleanly_on_ctrl_c(tmp_path) -> No
 
 
 def test_teleop_serve_rejects_bad_flags_in_one_line() -> None:
-    import subprocess
-    import sys
-
     for argv, words in (
         (["--port", "70000"], "port"),
         (["--slot", "sideways"], "slot"),
@@ -556,11 +562,6 @@ def test_record_toggle_errors_become_notifications(make_app, tmp_path) -> None:
 
 
 def test_teleop_serve_record_writes_a_closed_file_and_rejects_a_bad_dir(tmp_path) -> None:
-    import os
-    import signal
-    import subprocess
-    import sys
-
     from teleop.recording import read_recording
 
     blocker = tmp_path / "file"
@@ -572,24 +573,10 @@ def test_teleop_serve_record_writes_a_closed_file_and_rejects_a_bad_dir(tmp_path
         assert len(r.stderr.strip().splitlines()) == 1 and "teleop: error: --record" in r.stderr
         assert "Traceback" not in r.stderr and "open http" not in r.stdout  # no server started
     target = tmp_path / "new" / "recs"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "teleop.cli", "serve", "--port", "0", "--record", str(target)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
-    try:
-        assert proc.stdout is not None
-        lines = []
-        for line in proc.stdout:
-            lines.append(line)
-            if "teleop: open http" in line:
-                break
+    with _serve(tmp_path, "--record", str(target)) as (proc, lines):
         time.sleep(1.0)  # some control steps
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=20)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
     assert proc.returncode == 0, err
     files = list(target.iterdir())
     assert len(files) == 1 and files[0].name.startswith("session-") and files[0].suffix == ".mcap"
