@@ -4,7 +4,9 @@
      geometry that grasps the peg. Loadable on its own or included by scene.xml. -->
 <mujoco model="planar_arm">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.002" integrator="implicitfast" cone="elliptic" impratio="10"/>
+  <option timestep="0.002" integrator="implicitfast" cone="elliptic" impratio="10">
+    <flag warmstart="disable"/>
+  </option>
 
   <default>
     <default class="arm">

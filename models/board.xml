@@ -14,7 +14,9 @@
      (0.3) and the finger pads grip (1.5). -->
 <mujoco model="peg_board">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.002" integrator="implicitfast" cone="elliptic" impratio="10"/>
+  <option timestep="0.002" integrator="implicitfast" cone="elliptic" impratio="10">
+    <flag warmstart="disable"/>
+  </option>
 
   <default>
     <default class="board">
