@@ -247,7 +247,7 @@ def cli_main(args: argparse.Namespace) -> int:
 
         r = bench_replay()
         print(f"teleop bench replay: scripted session, {int(r['steps'])} steps per run, "
-              "medians of 5 alternating runs (plain, recording)")
+              f"medians of {int(r['repeats'])} alternating runs (plain, recording)")
         print(f"  session step, wall:  plain {r['step_us_plain']:5.0f} us, recording {r['step_us_recording']:5.0f} us,"
               f" ratio {r['recording_ratio']:.3f}x (+{100 * (r['recording_ratio'] - 1):.1f} %;"
               f" fastest runs {r['recording_ratio_best']:.3f}x; pairs {r['recording_ratio_pairs_min']:.2f}"

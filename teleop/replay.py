@@ -1044,19 +1044,21 @@ def _controller_and_physics(model_path: str, sim_config: SimConfig, segs: list[_
     return (full, physics) if same else (math.nan, math.nan)
 
 
-def bench_replay(*, trials: int = 8, repeats: int = 5, seed: int = 0,
+def bench_replay(*, trials: int = 4, repeats: int = 15, verify_trials: int = 8, seed: int = 0,
                  directory: str | Path | None = None) -> dict[str, float]:
     """``teleop bench replay``: what recording costs a session, and how fast ``--verify`` is.
 
     Recording overhead: the same headless session (scripted supervisor, same
     seed, so the very same steps) is run ``repeats`` times without and with
     recording, alternating (against drift of the machine's load); the ratio of
-    the median step times is the overhead. Wall time (the writer thread runs
+    the median step times is the overhead. Many short pairs rather than a few
+    long ones: on a shared machine the speed of the same run drifts by 10-20 %
+    within seconds, which a median over many alternations cancels. Wall time (the writer thread runs
     concurrently) is what a session sees but is noisy on a shared machine;
     process CPU time (both threads) is the steadier measure of the same cost.
     It is split into the control thread's CPU time and the rest (the writer thread).
 
-    Verify speed: re-simulating a recording just made, in one process and in
+    Verify speed: re-simulating a recording of ``verify_trials`` trials, in one process and in
     every core, as simulated seconds per wall second (reading included; medians
     of 3 alternating runs), with the time of reading the file and laying out the
     trials. The model is loaded once per process (``teleop replay --verify`` pays
@@ -1075,19 +1077,20 @@ def bench_replay(*, trials: int = 8, repeats: int = 5, seed: int = 0,
         ``verify_speed_all``, ``verify_resim_speed_all``, ``verify_read_ms``,
         ``verify_speed_cpu`` (re-simulation per CPU second), ``physics_speed_cpu``
         (its physics alone), ``controller_share`` (of the re-simulation's CPU time),
-        ``model_load_ms``, ``jobs``, ``max_deviation``, ``steps`` [µs per step, x real time].
+        ``model_load_ms``, ``jobs``, ``max_deviation``, ``steps`` (per overhead run), ``repeats``
+        [µs per step, x real time].
     """
     from teleop.recording import read_recording
     from teleop.session import Session, SessionConfig
     from teleop.supervisors import ScriptedSupervisor
 
-    def one(path: Path | None) -> tuple[float, float, float, int]:
+    def one(path: Path | None, n_trials: int = trials) -> tuple[float, float, float, int]:
         s = Session(SessionConfig(slot="upper", seed=seed))
         s.set_supervisor(ScriptedSupervisor(s.task.geometry, s.sim.config))
         if path is not None:
             s.start_recording(path)
         w0, c0, th0 = time.perf_counter(), time.process_time(), time.thread_time()
-        for _ in range(trials):
+        for _ in range(n_trials):
             s.run_trial()
         th = time.thread_time() - th0
         if path is not None:
@@ -1099,17 +1102,16 @@ def bench_replay(*, trials: int = 8, repeats: int = 5, seed: int = 0,
 
     plain, recorded = [], []
     with tempfile.TemporaryDirectory(dir=directory) as tmp:
-        files = []
         for rep in range(repeats):
             plain.append(one(None))
-            f = Path(tmp) / f"bench{rep}.mcap"
-            recorded.append(one(f))
-            files.append(f)
+            recorded.append(one(Path(tmp) / f"bench{rep}.mcap"))
+        v_file = Path(tmp) / "verify.mcap"
+        one(v_file, verify_trials)
         v1s, vas = [], []
         for _ in range(3):
-            v1s.append(verify(files[0], jobs=1))
-            vas.append(verify(files[0]))
-        rec = read_recording(files[0], topics=_VERIFY_TOPICS)
+            v1s.append(verify(v_file, jobs=1))
+            vas.append(verify(v_file))
+        rec = read_recording(v_file, topics=_VERIFY_TOPICS)
         mp, sim_config = str(scene_path()), sim_config_of(rec)
         segs, _ = _segments(rec, _worker_sim(mp, sim_config).model.nq)
         split = [_controller_and_physics(mp, sim_config, segs) for _ in range(3)]
@@ -1126,7 +1128,7 @@ def bench_replay(*, trials: int = 8, repeats: int = 5, seed: int = 0,
     sim_s = v1s[0].sim_seconds
     full, physics = med([x[0] for x in split]), med([x[1] for x in split])
     return {
-        "steps": float(plain[0][3]), "step_us_plain": pw, "step_us_recording": rw, "recording_ratio": rw / pw,
+        "steps": float(plain[0][3]), "repeats": float(repeats), "step_us_plain": pw, "step_us_recording": rw, "recording_ratio": rw / pw,
         "recording_ratio_best": best, "recording_ratio_pairs_min": min(pairs),
         "recording_ratio_pairs_max": max(pairs),
         "cpu_us_plain": pc, "cpu_us_recording": rc, "cpu_ratio": rc / pc,

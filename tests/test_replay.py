@@ -436,7 +436,7 @@ def test_playback_in_a_real_browser(tmp_path: Path, open_viewer) -> None:
 
 
 def test_bench_replay_reports_both_ratios(tmp_path: Path) -> None:
-    r = replay.bench_replay(trials=1, repeats=1, directory=tmp_path)
+    r = replay.bench_replay(trials=1, repeats=1, verify_trials=1, directory=tmp_path)
     assert r["max_deviation"] == 0.0 and r["steps"] > 100
     for key in ("recording_ratio", "cpu_ratio", "verify_speed_1", "verify_speed_all", "verify_speed_cpu",
                 "physics_speed_cpu", "writer_us", "verify_read_ms"):
