@@ -151,6 +151,12 @@ class PegBench:
     """Physics steps per second of raw ``mj_step`` on the same model and controls."""
     control_dt: float
     """Control period [s]."""
+    session_pps_median: float = float("nan")
+    """Physics steps per second inside the session, median of the repeats."""
+    raw_pps_median: float = float("nan")
+    """Raw ``mj_step`` physics steps per second, median of the repeats."""
+    repeats: int = 1
+    """Alternating (session, raw) runs measured."""
 
     @property
     def ratio(self) -> float:
@@ -162,14 +168,16 @@ class PegBench:
         return self.session_pps * self.control_dt / self.substeps
 
 
-def bench_peg(control_steps: int = 1500, repeats: int = 3, seed: int = 0) -> PegBench:
+def bench_peg(control_steps: int = 1500, repeats: int = 5, seed: int = 0) -> PegBench:
     """A headless session against raw ``mj_step`` on the same physics.
 
     The session runs with the scripted supervisor, k from the visitation
     histogram, learning and exploration on. The baseline replays the controls the
     session set, from the same start state and with the same trial resets (the
     recorded post-reset states), through bare ``mj_step``: the same physics bit
-    for bit, without the Python around it. The two alternate; best of ``repeats``.
+    for bit, without the Python around it. The two alternate; best of ``repeats``
+    (what the machine can do between interruptions, as ``timeit`` reports), and
+    the medians (what a run typically gets on a shared machine).
     """
     import mujoco
     import numpy as np
@@ -208,24 +216,26 @@ def bench_peg(control_steps: int = 1500, repeats: int = 3, seed: int = 0) -> Peg
             mujoco.mj_step(model, data, n_sub)
         return time.perf_counter() - t0
 
-    best_session, best_raw = float("inf"), float("inf")
+    sessions, raws = [], []
     n_sub = dt = 0
     for _ in range(repeats):
         elapsed, start, ctrls, resets, session = session_run()
         model, n_sub, dt = session.sim.model, session.sim.n_substeps, session.sim.config.control_dt
-        best_session = min(best_session, elapsed)
-        best_raw = min(best_raw, raw_run(model, start, ctrls, resets, n_sub))
+        sessions.append(elapsed)
+        raws.append(raw_run(model, start, ctrls, resets, n_sub))
     physics = control_steps * n_sub
-    return PegBench(control_steps, n_sub, physics / best_session, physics / best_raw, dt)
+    return PegBench(control_steps, n_sub, physics / min(sessions), physics / min(raws), dt,
+                    physics / float(np.median(sessions)), physics / float(np.median(raws)), repeats)
 
 
 def _print_peg(b: PegBench) -> None:
+    med_rt = b.session_pps_median * b.control_dt / b.substeps
     print(f"teleop bench peg: learning session (scripted supervisor, histogram k, exploration) vs raw mj_step,"
-          f" {b.control_steps} control steps x {b.substeps} physics steps, best of 3")
-    print(f"  raw mj_step        {b.raw_pps:10,.0f} physics steps/s")
-    print(f"  session            {b.session_pps:10,.0f} physics steps/s")
-    print(f"  ratio              {b.ratio:10.2f}   (aim >= 0.6)")
-    print(f"  real-time factor   {b.realtime:10.0f}x  (aim >= 100x)")
+          f" {b.control_steps} control steps x {b.substeps} physics steps, best (median) of {b.repeats}")
+    print(f"  raw mj_step        {b.raw_pps:10,.0f} physics steps/s  (median {b.raw_pps_median:,.0f})")
+    print(f"  session            {b.session_pps:10,.0f} physics steps/s  (median {b.session_pps_median:,.0f})")
+    print(f"  ratio              {b.ratio:10.2f}   (median {b.session_pps_median / b.raw_pps_median:.2f})   aim >= 0.6")
+    print(f"  real-time factor   {b.realtime:10.0f}x  (median {med_rt:.0f}x)   aim >= 100x")
 
 
 def cli_main(args: argparse.Namespace) -> int:

@@ -27,7 +27,8 @@ def test_bench_ship_prints_decisions_per_second_and_ratio(capsys: pytest.Capture
 def test_bench_peg_smoke_measures_session_against_raw_mj_step() -> None:
     b = bench.bench_peg(control_steps=60, repeats=1)
     assert b.substeps == 25 and b.control_steps == 60
-    assert b.session_pps > 0 and b.raw_pps > 0
+    assert b.session_pps > 0 and b.raw_pps > 0 and b.repeats == 1
+    assert b.session_pps_median == b.session_pps and b.raw_pps_median == b.raw_pps  # one run: best is median
     # The baseline is the same physics without the Python around it: it cannot be slower
     # by much (timing noise aside), and the session cannot be free.
     assert 0.05 < b.ratio < 1.5
