@@ -38,6 +38,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from teleop.errors import ConfigError
+from teleop.kernels import np_rows_sum, td_update
 from teleop.tiles import TileCoder, TileSpec
 
 __all__ = ["LearnerConfig", "SupervisedActorCritic"]
@@ -204,9 +205,28 @@ class SupervisedActorCritic:
         self._actor_hashed = actor_tiles.memory_size is not None
 
         self._e = np.zeros(critic_tiles.n_features)
-        self._live = np.zeros(0, dtype=np.int64)  # the indices with e != 0, in order of arrival
+        # The indices with e != 0, in order of arrival: _live_buf[:_n_live] (see _live).
+        self._live_buf = np.zeros(critic_tiles.n_features, dtype=np.int64)
+        self._n_live = 0
+        # Unhashed tiles never repeat an index within an active set: the update then
+        # runs compiled (teleop.kernels.td_update, the same operations; its sums
+        # follow NumPy's order up to 128 terms, where NumPy starts to split them).
+        self._compiled = not (self._critic_hashed or self._actor_hashed) and max(
+            critic_tiles.n_tilings, actor_tiles.n_tilings) <= 128
+        self._no_action = np.zeros(self.n_actions)
 
     # -------------------------------------------------------------- access
+    @property
+    def _live(self) -> np.ndarray:
+        """The indices with nonzero traces, in order of arrival (a view)."""
+        return self._live_buf[: self._n_live]
+
+    @_live.setter
+    def _live(self, live: np.ndarray) -> None:
+        n = live.size
+        self._live_buf[:n] = live
+        self._n_live = n
+
     @property
     def critic_weights(self) -> np.ndarray:
         """Critic weights theta, shape ``(critic_tiles.n_features,)`` (a view)."""
@@ -227,13 +247,13 @@ class SupervisedActorCritic:
     @property
     def n_live_traces(self) -> int:
         """Number of nonzero traces (the entries one update touches)."""
-        return int(self._live.size)
+        return self._n_live
 
     # ---------------------------------------------------------- Figure 2
     def begin_trial(self) -> None:
         """Clears the eligibility traces, ``e <- 0`` (start of each trial in Figure 2)."""
         self._e[self._live] = 0.0
-        self._live = np.zeros(0, dtype=np.int64)
+        self._n_live = 0
 
     def value(self, s: ArrayLike) -> float:
         """Critic value ``V(s)``.
@@ -260,7 +280,10 @@ class SupervisedActorCritic:
             a_A, shape ``(n_actions,)``, in the units of the action.
         """
         # take() is w[idx] (the same rows, in order) without fancy indexing's overhead.
-        a = np.add.reduce(self._w.take(self.actor_tiles.active(s), axis=0), axis=0)
+        idx = self.actor_tiles.active(s)
+        if self._compiled:
+            return self._clip(np_rows_sum(self._w, idx))  # the same sum, compiled
+        a = np.add.reduce(self._w.take(idx, axis=0), axis=0)
         return self._clip(a)
 
     def act_batch(self, states: ArrayLike) -> np.ndarray:
@@ -358,6 +381,8 @@ class SupervisedActorCritic:
         idx = self.critic_tiles.active(s)
         theta = self._theta
         # np.add.reduce is ndarray.sum without its Python wrapper (the same pairwise sum).
+        if self._compiled:
+            return self._update_compiled(idx, s, a_actor, a_explore, a_super, k_used, r, s_next, terminal)
         v_next = 0.0 if terminal else float(np.add.reduce(theta[self.critic_tiles.active(s_next)]))
         delta = float(r) + cfg.gamma * v_next - float(np.add.reduce(theta[idx]))
 
@@ -406,6 +431,24 @@ class SupervisedActorCritic:
             rows = self._w.take(a_idx, axis=0)  # what w[a_idx] += step does, with a cheaper gather
             rows += step
             self._w[a_idx] = rows
+        return delta
+
+    def _update_compiled(self, idx: np.ndarray, s: ArrayLike, a_actor: ArrayLike, a_explore: ArrayLike,
+                         a_super: ArrayLike | None, k_used: float, r: float, s_next: ArrayLike,
+                         terminal: bool) -> float:
+        """:meth:`update` on unhashed tiles, in one compiled call (the same operations)."""
+        cfg = self.config
+        idx_next = idx if terminal else self.critic_tiles.active(s_next)  # not read when terminal
+        a_idx = idx if self.actor_tiles is self.critic_tiles else self.actor_tiles.active(s)
+        f64 = np.float64
+        delta, self._n_live = td_update(
+            self._theta, self._e, self._live_buf, self._n_live, idx, idx_next, bool(terminal), float(r),
+            cfg.gamma, self._gl, cfg.trace_cutoff, self._beta_n, self._w, a_idx,
+            np.asarray(a_explore, dtype=f64), a_super is not None,
+            self._no_action if a_super is None else np.asarray(a_super, dtype=f64),
+            np.asarray(a_actor, dtype=f64), float(k_used), cfg.td_scale, cfg.actor_delta_clip,
+            cfg.rule != "eq1", self._alpha_n,
+        )
         return delta
 
     # ------------------------------------------------------------ storage

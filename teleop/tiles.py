@@ -35,6 +35,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from teleop.errors import ConfigError
+from teleop.kernels import tile_indices
 
 __all__ = ["FNV_OFFSET", "FNV_PRIME", "MAX_FEATURES", "TileCoder", "TileSpec", "hash_coords"]
 
@@ -200,6 +201,7 @@ class TileCoder:
         self._strides = strides
         self._base = t * tiles_per_tiling  # (T,) first index of each tiling
         self._strides_f, self._base_f = strides.astype(np.float64), self._base.astype(np.float64)
+        self._compiled = True  # unhashed indices through teleop.kernels.tile_indices (False: NumPy)
         # FNV-1a state after the tiling number, (T,): the t column never changes.
         self._hash_t = (FNV_OFFSET ^ t.astype(np.uint64)) * FNV_PRIME
         self._mem_u64 = np.uint64(self.memory_size or 1)
@@ -305,6 +307,13 @@ class TileCoder:
 
     def _active(self, x: np.ndarray) -> np.ndarray:
         """:meth:`active` of a checked float64 input (D,), computed afresh."""
+        if self.memory_size is None and self._compiled:
+            # The same operations as below, compiled (teleop.kernels.tile_indices).
+            idx = tile_indices(x, self._low, self._high, self._widths, self._offsets, self._strides_f,
+                               self._base_f)
+            if idx.size == 0:
+                raise ValueError(f"tile coder input must be finite, got {x.tolist()}")
+            return idx
         # z_d = (clip(x_d) - low_d) / w_d on plain floats: for a few numbers the same IEEE
         # operations cost less than four numpy calls. (A clip tie may give the other sign
         # of zero, which floor(z + o) with o >= 0 turns into the same integer.)

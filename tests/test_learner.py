@@ -197,6 +197,39 @@ def test_sparse_traces_match_dense_reference() -> None:
 # ----------------------------------------------------------------- actor
 
 
+@pytest.mark.parametrize(
+    "kw",
+    [{}, {"rule": "eq2"}, {"actor_delta_clip": 0.3}, {"trace_cutoff": 0.0, "lam": 0.9}, {"stochastic_k": True},
+     {"action_low": (-0.5, -0.5, 0.0), "action_high": (0.5, 0.5, 1.0)}],
+)
+def test_compiled_update_is_the_numpy_update_bit_for_bit(kw: dict) -> None:
+    # Unhashed tiles take the compiled path (teleop.kernels); the NumPy path stays for
+    # hashed ones. Both must give the same deltas, weights and traces, bit for bit.
+    compiled, numpy_path = _learner(3, **kw), _learner(3, **kw)
+    assert compiled._compiled
+    numpy_path._compiled = False
+    d1 = _run(compiled, np.random.default_rng(9), 600)
+    d2 = _run(numpy_path, np.random.default_rng(9), 600)
+    assert np.array(d1).tobytes() == np.array(d2).tobytes()
+    for a, b in ((compiled._theta, numpy_path._theta), (compiled._w, numpy_path._w), (compiled._e, numpy_path._e),
+                 (compiled._live, numpy_path._live)):
+        assert a.tobytes() == b.tobytes()
+    assert compiled.n_live_traces == numpy_path.n_live_traces > 0
+
+
+def test_compiled_sums_are_numpys_sums() -> None:
+    from teleop.kernels import np_rows_sum, np_sum
+
+    rng = np.random.default_rng(1)
+    for m in (1, 2, 3):
+        for n in (1, 7, 8, 9, 25, 128):  # the learner compiles its update up to 128 tilings
+            w = rng.standard_normal((300, m)) * 10.0 ** rng.uniform(-3, 3, size=(300, 1))
+            idx = rng.choice(300, n, replace=False).astype(np.int64)
+            assert np_rows_sum(w, idx).tobytes() == np.add.reduce(w.take(idx, axis=0), axis=0).tobytes()
+            col = w[:, 0].copy()
+            assert np_sum(col, idx) == np.add.reduce(col[idx])
+
+
 def test_eq1_k0_regresses_onto_supervisor() -> None:
     learner = _learner(alpha=0.1)
     s = np.array([0.3, 0.6, 1.0])

@@ -133,6 +133,23 @@ def test_matches_contract_formula(data: st.DataObject) -> None:
     np.testing.assert_array_equal(tc.active(x), _reference_index(tc, x))
 
 
+@settings(max_examples=150, deadline=None)
+@given(data=st.data())
+def test_compiled_indices_are_the_numpy_indices(data: st.DataObject) -> None:
+    # Unhashed coders compute active tiles in teleop.kernels; the NumPy path must agree
+    # everywhere, on tile edges and outside the box too.
+    tc = data.draw(coders(hashed=False))
+    x = _inside(data.draw, tc, margin=0.3)
+    if data.draw(st.booleans()):  # snap to a tile edge of some tiling
+        d, t = data.draw(st.integers(0, tc.n_dims - 1)), data.draw(st.integers(0, tc.n_tilings - 1))
+        q = math.floor((x[d] - tc.low[d]) / tc.widths[d])
+        x[d] = tc.low[d] + (q - tc._offsets[t, d]) * tc.widths[d]
+    compiled = tc._active(x)
+    tc._compiled = False
+    np.testing.assert_array_equal(compiled, tc._active(x))
+    assert compiled.dtype == np.int64
+
+
 @pytest.mark.parametrize("memory_size", [None, 997])
 def test_active_remembers_the_last_two_inputs(memory_size: int | None) -> None:
     tc = TileCoder([0, 0], [1, 1], [0.1, 0.1], n_tilings=8, memory_size=memory_size)

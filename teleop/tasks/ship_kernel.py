@@ -10,7 +10,7 @@ there, so that the two agree bit for bit (a test checks it):
   ``q_d = floor((clip(x_d) - low_d) / w_d + t / T)``,
   ``index = t * n_0 n_1 + q_0 n_1 + q_1``;
 * a CMAC output is the sum of its 25 active weights in NumPy's pairwise order
-  (eight partial sums, see :func:`_np_sum`), which is what ``theta[idx].sum()``
+  (eight partial sums, see :func:`teleop.kernels.np_sum`), which is what ``theta[idx].sum()``
   computes;
 * Figure 2 with replacing traces and the learner's trace cutoff, Eq. 1 or
   Eq. 2 with ``td_scale`` on delta, step sizes divided by the number of tilings;
@@ -29,6 +29,8 @@ import math
 import numpy as np
 from numba import njit
 
+from teleop.kernels import np_sum as _np_sum
+
 __all__ = ["GAIN_CONSTANT", "GAIN_SCHEDULE", "GAIN_VISITATION", "run_trials"]
 
 GAIN_VISITATION = 0
@@ -39,42 +41,6 @@ GAIN_SCHEDULE = 2
 """k = 0 for the first trials, then k_after (the two-phase baseline)."""
 
 _TWO_PI = 2.0 * math.pi
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _np_sum(w: np.ndarray, idx: np.ndarray) -> float:
-    """``w[idx].sum()`` in NumPy's pairwise order (8 partial sums for 8 <= n <= 128)."""
-    n = idx.shape[0]
-    if n < 8:
-        res = 0.0
-        for i in range(n):
-            res += w[idx[i]]
-        return res
-    r0 = w[idx[0]]
-    r1 = w[idx[1]]
-    r2 = w[idx[2]]
-    r3 = w[idx[3]]
-    r4 = w[idx[4]]
-    r5 = w[idx[5]]
-    r6 = w[idx[6]]
-    r7 = w[idx[7]]
-    i = 8
-    stop = n - (n % 8)
-    while i < stop:
-        r0 += w[idx[i]]
-        r1 += w[idx[i + 1]]
-        r2 += w[idx[i + 2]]
-        r3 += w[idx[i + 3]]
-        r4 += w[idx[i + 4]]
-        r5 += w[idx[i + 5]]
-        r6 += w[idx[i + 6]]
-        r7 += w[idx[i + 7]]
-        i += 8
-    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    while i < n:
-        res += w[idx[i]]
-        i += 1
-    return res
 
 
 @njit(cache=True, nogil=True, inline="always")
