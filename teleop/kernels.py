@@ -5,7 +5,8 @@ compute, with every floating-point operation in the same order, so the results
 are the same bit for bit (tests check it against the NumPy expressions); they
 exist because for 25 tiles and 3 actions the calls' overhead, not the
 arithmetic, is the cost. The ship's compiled loop (:mod:`teleop.tasks.ship_kernel`)
-uses :func:`np_sum` too.
+uses :func:`np_sum` too (numba keys a cached function on its own file only: after
+a change to :func:`np_sum`, delete ``teleop/tasks/__pycache__/ship_kernel*.nb*``).
 """
 
 from __future__ import annotations
