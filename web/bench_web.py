@@ -596,8 +596,12 @@ def bench_web(n_moves: int = 120, seconds: float = 60.0, factory: str = "web.app
     ratio = run.loaded.mean_step_time / run.baseline.mean_step_time if run.baseline.mean_step_time > 0 else float("nan")
     print(f"  ratio: mean control-step time with 4 browsers / without = {ratio:.2f}")
     f_load, f_floor = run.loaded.overrun_fraction, run.floor.overrun_fraction
+    if f_floor > 0:
+        vs = f"{f_load / f_floor:.2f}"
+    else:  # no floor to divide by: say what there is
+        vs = "none late at the floor" if f_load == 0 else "the floor had none late"
     print(f"  ratio: periods late or missed with 4 browsers / empty-step floor at the same time = "
-          f"{f_load / f_floor if f_floor > 0 else float('inf'):.2f} ({100 * f_load:.2f} % vs {100 * f_floor:.2f} %)")
+          f"{vs} ({100 * f_load:.2f} % vs {100 * f_floor:.2f} %)   aim: < 1 % with 4 browsers")
     return 0
 
 
