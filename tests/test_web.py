@@ -531,7 +531,7 @@ def test_record_toggle_in_the_browser_writes_a_file_that_replays_exactly(make_ap
     _record_box(watcher).click()
     wait_until(lambda: app.session.recording is None, timeout=10)
     wait_until(lambda: "Recording saved" in watcher.page.inner_text("body"), timeout=10)  # the notification
-    assert not _record_box(op).is_checked()
+    wait_until(lambda: not _record_box(op).is_checked(), timeout=10)  # each page hears of it on its own
     assert [p for p in target.iterdir()] == [path]
     rec = read_recording(path)
     assert not rec.truncated

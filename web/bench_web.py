@@ -1,14 +1,17 @@
 """``teleop bench web``: latency and real-time behaviour of the browser app, in a real chromium.
 
-What it measures, and with what: Debian's chromium, headless, WebGL in software
-(SwiftShader; ``web.browser.CHROMIUM_ARGS``), a 640x480 viewport, the scene
-without environment map and shadows, everything on loopback. The output says
-so again. Tried for cheaper frames, and left out because on a shared two-core
-machine they gained nothing beyond the noise: a 480x360 viewport (at 320x240
-the panel leaves too little canvas to drag on), ``--use-angle=swiftshader``
-(fewer frames per second), ``--disable-features=RafAlignedMouseInputEvents``,
-hiding the floor grid; ``--disable-frame-rate-limit --disable-gpu-vsync`` makes
-the GPU process draw flat out on a whole core.
+What it measures, and with what: Debian's chromium, headless, WebGL and
+compositing in software (SwiftShader in the GPU process; ``web.browser.CHROMIUM_ARGS``),
+a 640x480 viewport, the scene without environment map and shadows, everything
+on loopback. The output says so again. ``--disable-gpu`` instead (software
+compositing) reads every frame back into the page's main thread and so delays
+pointer events: mouse -> inbox was 88 ms p50 / 113 ms p95 with it, 34 / 67 ms
+without (60 moves each). Tried and left out, gaining nothing beyond the noise on
+a shared two-core machine: a 480x360 viewport (at 320x240 the panel leaves too
+little canvas to drag on), half the device scale factor (frames every 39
+instead of 45 ms), ``--disable-features=RafAlignedMouseInputEvents``, hiding
+the floor grid; ``--disable-frame-rate-limit --disable-gpu-vsync`` makes the
+GPU process draw flat out on a whole core.
 
 1. **Latency** (server and browser in this process, one operator page):
    *mouse -> inbox*: from ``page.mouse.move`` during a gizmo drag to the new

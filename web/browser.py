@@ -24,8 +24,14 @@ OFFLINE_ARGS: tuple[str, ...] = (
     "--disable-sync",
 )
 """Flags that keep Chromium from reaching out to the network."""
-RENDER_ARGS: tuple[str, ...] = ("--disable-gpu",)
-"""Flags for drawing without a GPU."""
+RENDER_ARGS: tuple[str, ...] = ("--use-angle=swiftshader", "--enable-unsafe-swiftshader")
+"""Flags for drawing without a GPU: WebGL and compositing by SwiftShader in the GPU process.
+
+``--disable-gpu`` also draws WebGL in SwiftShader but composites in software, so
+every frame is read back into the page's main thread, which then holds pointer
+events: a mouse move reached the gizmo's handler 71 ms after it was sent (p50),
+against 30 ms with these flags (``teleop bench web`` measures it end to end).
+"""
 CHROMIUM_ARGS: tuple[str, ...] = OFFLINE_ARGS + RENDER_ARGS
 """Command-line flags for a headless, offline, GPU-less Chromium."""
 
