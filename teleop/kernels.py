@@ -5,8 +5,8 @@ compute, with every floating-point operation in the same order, so the results
 are the same bit for bit (tests check it against the NumPy expressions); they
 exist because for 25 tiles and 3 actions the calls' overhead, not the
 arithmetic, is the cost. The ship's compiled loop (:mod:`teleop.tasks.ship_kernel`)
-uses :func:`np_sum` too (numba keys a cached function on its own file only: after
-a change to :func:`np_sum`, delete ``teleop/tasks/__pycache__/ship_kernel*.nb*``).
+uses :func:`np_sum` and :func:`replace_traces` too (numba keys a cached function on its own file only: after
+a change to either, delete ``teleop/tasks/__pycache__/ship_kernel*.nb*``).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["np_rows_sum", "np_sum", "td_update", "tile_indices"]
+__all__ = ["np_rows_sum", "np_sum", "replace_traces", "td_update", "tile_indices"]
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -76,24 +76,16 @@ def np_rows_sum(w: np.ndarray, idx: np.ndarray) -> np.ndarray:
     return out
 
 
-@njit(cache=True, nogil=True)
-def td_update(theta: np.ndarray, e: np.ndarray, live: np.ndarray, n_live: int, idx: np.ndarray,
-              idx_next: np.ndarray, terminal: bool, r: float, gamma: float, gl: float, cutoff: float,
-              beta_n: float, w: np.ndarray, a_idx: np.ndarray, a_explore: np.ndarray, has_super: bool,
-              a_super: np.ndarray, a_actor: np.ndarray, k: float, td_scale: float, delta_clip: float,
-              eq2: bool, alpha_n: float) -> tuple[float, int]:
-    """One update of Figure 2 (critic by TD(lambda) with replacing traces, actor by Eq. 1 or 2).
+@njit(cache=True, nogil=True, inline="always")
+def replace_traces(theta: np.ndarray, e: np.ndarray, live: np.ndarray, n_live: int, idx: np.ndarray,
+                   gl: float, cutoff: float, c: float) -> int:
+    """Replacing traces, then the critic's step: the new number of live traces.
 
-    The same operations as ``SupervisedActorCritic.update`` on unhashed tiles
-    (no index repeats within an active set). ``live[:n_live]`` lists the nonzero
-    traces in order of arrival; it is updated in place and the new count returned.
-
-    Returns:
-        ``(delta, n_live)``.
+    ``e <- gamma lambda e`` on the live traces (those below ``cutoff``, or exactly 0
+    when it is 0, are dropped), ``e[idx] = 1`` (new ones join ``live`` in order),
+    then ``theta += c e`` on the live ones. A trace is nonzero exactly while its
+    index is in ``live[:n_live]``.
     """
-    v_next = 0.0 if terminal else np_sum(theta, idx_next)
-    delta = r + gamma * v_next - np_sum(theta, idx)
-    # Replacing traces: decay the live ones, drop the negligible, set active(s) to 1.
     m = 0
     for j in range(n_live):
         i = live[j]
@@ -112,10 +104,30 @@ def td_update(theta: np.ndarray, e: np.ndarray, live: np.ndarray, n_live: int, i
             live[n_live] = i
             n_live += 1
         e[i] = 1.0
-    c = beta_n * delta
     for j in range(n_live):
         i = live[j]
         theta[i] += c * e[i]
+    return n_live
+
+
+@njit(cache=True, nogil=True)
+def td_update(theta: np.ndarray, e: np.ndarray, live: np.ndarray, n_live: int, idx: np.ndarray,
+              idx_next: np.ndarray, terminal: bool, r: float, gamma: float, gl: float, cutoff: float,
+              beta_n: float, w: np.ndarray, a_idx: np.ndarray, a_explore: np.ndarray, has_super: bool,
+              a_super: np.ndarray, a_actor: np.ndarray, k: float, td_scale: float, delta_clip: float,
+              eq2: bool, alpha_n: float) -> tuple[float, int]:
+    """One update of Figure 2 (critic by TD(lambda) with replacing traces, actor by Eq. 1 or 2).
+
+    The same operations as ``SupervisedActorCritic.update`` on unhashed tiles
+    (no index repeats within an active set). ``live[:n_live]`` lists the nonzero
+    traces in order of arrival; it is updated in place and the new count returned.
+
+    Returns:
+        ``(delta, n_live)``.
+    """
+    v_next = 0.0 if terminal else np_sum(theta, idx_next)
+    delta = r + gamma * v_next - np_sum(theta, idx)
+    n_live = replace_traces(theta, e, live, n_live, idx, gl, cutoff, beta_n * delta)
     # Actor on the tiles active at s; its delta clipped when delta_clip > 0 (as
     # min(max(delta, -c), c) does it).
     d = delta

@@ -30,6 +30,7 @@ import numpy as np
 from numba import njit
 
 from teleop.kernels import np_sum as _np_sum
+from teleop.kernels import replace_traces
 
 __all__ = ["GAIN_CONSTANT", "GAIN_SCHEDULE", "GAIN_VISITATION", "run_trials"]
 
@@ -157,7 +158,6 @@ def run_trials(
     idx = np.empty(n_tilings, dtype=np.int64)
     idx_next = np.empty(n_tilings, dtype=np.int64)
     e = np.zeros(n_feat)
-    in_live = np.zeros(n_feat, dtype=np.bool_)
     live = np.empty(n_feat, dtype=np.int64)
     visited = np.zeros(hist.shape[0], dtype=np.bool_)
     vis_list = np.empty(hist.shape[0], dtype=np.int64)
@@ -244,31 +244,8 @@ def run_trials(
                 _active(x, y, low, high, widths, n_dim, offsets, idx_next)
                 v_next = _np_sum(theta, idx_next)
             delta = r + gamma * v_next - _np_sum(theta, idx)
-            # Replacing traces: decay the live ones, drop the negligible, set active(s) to 1.
-            m = 0
-            for j in range(n_live):
-                i = live[j]
-                dec = e[i] * gamma_lambda
-                keep = dec >= trace_cutoff if trace_cutoff > 0.0 else dec != 0.0
-                if keep:
-                    e[i] = dec
-                    live[m] = i
-                    m += 1
-                else:
-                    e[i] = 0.0
-                    in_live[i] = False
-            n_live = m
-            for j in range(n_tilings):
-                i = idx[j]
-                if not in_live[i]:
-                    in_live[i] = True
-                    live[n_live] = i
-                    n_live += 1
-                e[i] = 1.0
-            step_c = beta_n * delta
-            for j in range(n_live):
-                i = live[j]
-                theta[i] += step_c * e[i]
+            # Replacing traces and the critic's step.
+            n_live = replace_traces(theta, e, live, n_live, idx, gamma_lambda, trace_cutoff, beta_n * delta)
             # Actor: Eq. 1 (or Eq. 2) on the tiles active at s.
             grad = (k_used * td_scale * delta) * a_explore
             if has_super and k_used != 1.0:
@@ -286,7 +263,6 @@ def run_trials(
         for j in range(n_live):
             i = live[j]
             e[i] = 0.0
-            in_live[i] = False
         if gain_mode == 0:
             for i in range(hist.shape[0]):
                 hist[i] *= decay
