@@ -129,13 +129,13 @@ def existing_file(text: str) -> Path:
 def _add_run(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="run a headless peg-insertion session")
     p.add_argument("--supervisor", default="scripted", help="scripted, intermittent, or replay:FILE")
-    p.add_argument("--slot", default="upper", choices=["upper", "middle", "lower", "random"],
-                   help="target slot (hidden from the actor)")
+    p.add_argument("--slot", default=None, choices=["upper", "middle", "lower", "random"],
+                   help="target slot, hidden from the actor (default upper; with replay:FILE the recorded one)")
     p.add_argument("--trials", type=positive_int, default=10, help="trials to run")
     p.add_argument("--k", type=k_value, default=None,
                    help="gain while the supervisor acts: auto (visitation histogram) or a value in [0, 1]; "
                         "default auto, but 0 with --supervisor intermittent (it takes over when it steps in)")
-    p.add_argument("--seed", type=int, default=0, help="master seed")
+    p.add_argument("--seed", type=int, default=None, help="master seed (default 0; with replay:FILE the recorded one)")
     p.add_argument("--eval", action="store_true", help="actor alone: no supervisor, exploration or learning")
     p.add_argument("--eval-every", type=positive_int, default=None, metavar="N",
                    help="every N trials and after the last, run one trial of the actor alone "

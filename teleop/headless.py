@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, Callable
@@ -254,6 +255,26 @@ def plot_learning(results: list[TrialResult], supervisor_time: dict[str, float],
     plt.close(fig)
 
 
+def _start_of(args) -> tuple[str, int]:
+    """``--slot`` and ``--seed``, or where not given: a replayed recording's own, else upper and 0."""
+    slot, seed = getattr(args, "slot", None), getattr(args, "seed", None)
+    name = args.supervisor or ""
+    if (slot is None or seed is None) and name.startswith("replay:") and not args.eval and name[len("replay:"):]:
+        from teleop.replay import recorded_start
+
+        rec_slot, rec_seed = recorded_start(name[len("replay:"):])
+        taken = []
+        if slot is None and rec_slot is not None:
+            slot = rec_slot
+            taken.append(f"slot {slot}")
+        if seed is None and rec_seed is not None:
+            seed = rec_seed
+            taken.append(f"seed {seed}")
+        if taken:
+            print(f"teleop run: {' and '.join(taken)} as recorded in {name[len('replay:'):]}", file=sys.stderr)
+    return (slot or "upper"), (0 if seed is None else seed)
+
+
 def cli_run(args) -> int:
     """``teleop run``: parse-level values in, results.json and learning.png out."""
     k: float | str = args.k
@@ -268,7 +289,8 @@ def cli_run(args) -> int:
     }
     if getattr(args, "failure_cut", None) is not None:
         learner_overrides["histogram_failure_cut"] = args.failure_cut
-    session_config = SessionConfig(slot=args.slot, k=k, seed=args.seed, **learner_overrides)
+    slot, seed = _start_of(args)
+    session_config = SessionConfig(slot=slot, k=k, seed=seed, **learner_overrides)
     cfg = RunConfig(
         session=session_config,
         supervisor=args.supervisor,
@@ -284,7 +306,7 @@ def cli_run(args) -> int:
         check_supervisor_name(cfg.supervisor)  # before any work
     evaluations: list[Evaluation] = []
     session, results = run(cfg, evaluations=evaluations)
-    times = supervisor_times(args.model, seed=args.seed)
+    times = supervisor_times(args.model, seed=seed)
     out: Path = args.out
     payload = {
         "command": "run",

@@ -68,6 +68,7 @@ __all__ = [
     "TrainResult",
     "VerifyResult",
     "bench_replay",
+    "recorded_start",
     "check_model",
     "extract_model",
     "format_summary",
@@ -350,6 +351,23 @@ def _vec(x: Any) -> np.ndarray | None:
 
 def _num(x: Any) -> float:
     return math.nan if x is None else float(x)
+
+
+def recorded_start(path: str | Path) -> tuple[str | None, int | None]:
+    """The target slot of a recording's first trial and the session's seed (None where absent).
+
+    What ``teleop run --supervisor replay:FILE`` starts with unless told otherwise.
+    Reads only the metadata and ``/events``.
+
+    Raises:
+        RecordingError: Not a recording, damaged or incompatible (one line).
+    """
+    from teleop.recording import read_recording
+
+    rec = read_recording(path, topics=("/events",))
+    slot = next((m.data.get("slot") for m in rec.events if m.data.get("kind") == "trial_start"), None)
+    seed = ((rec.metadata.get("parameters") or {}).get("session") or {}).get("seed")
+    return (slot if isinstance(slot, str) else None), (seed if isinstance(seed, int) else None)
 
 
 def load(path: str | Path, model_path: str | Path | None = None, *, check: bool = True) -> RecordedSession:
