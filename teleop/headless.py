@@ -255,33 +255,33 @@ def plot_learning(results: list[TrialResult], supervisor_time: dict[str, float],
     plt.close(fig)
 
 
-def _start_of(args) -> tuple[str, int]:
-    """``--slot`` and ``--seed``, or where not given: a replayed recording's own, else upper and 0."""
-    slot, seed = getattr(args, "slot", None), getattr(args, "seed", None)
+def _recorded_config(args) -> dict[str, Any]:
+    """With ``--supervisor replay:FILE``: the recorded session's parameters, its first
+    trial's slot as ``slot``, for whatever the command line leaves out; else ``{}``."""
     name = args.supervisor or ""
-    if (slot is None or seed is None) and name.startswith("replay:") and not args.eval and name[len("replay:"):]:
-        from teleop.replay import recorded_start
+    path = name[len("replay:"):]
+    if args.eval or not name.startswith("replay:") or not path:
+        return {}
+    from dataclasses import fields
 
-        rec_slot, rec_seed = recorded_start(name[len("replay:"):])
-        taken = []
-        if slot is None and rec_slot is not None:
-            slot = rec_slot
-            taken.append(f"slot {slot}")
-        if seed is None and rec_seed is not None:
-            seed = rec_seed
-            taken.append(f"seed {seed}")
-        if taken:
-            print(f"teleop run: {' and '.join(taken)} as recorded in {name[len('replay:'):]}", file=sys.stderr)
-    return (slot or "upper"), (0 if seed is None else seed)
+    from teleop.replay import recorded_start
+
+    slot, params = recorded_start(path)
+    known = {f.name for f in fields(SessionConfig)}
+    base = {k: (tuple(v) if isinstance(v, list) else v) for k, v in params.items() if k in known}
+    if slot is not None:
+        base["slot"] = slot
+    return base
 
 
 def cli_run(args) -> int:
     """``teleop run``: parse-level values in, results.json and learning.png out."""
+    recorded = _recorded_config(args)
     k: float | str = args.k
     if k is None:
         # An intervention is a takeover (section 2: the supervisor "can set k = 0 whenever
         # it loses confidence"); a blend at the histogram's k would not correct anything.
-        k = 0.0 if args.supervisor == "intermittent" else "auto"
+        k = recorded.get("k", 0.0 if args.supervisor == "intermittent" else "auto")
     learner_overrides = {
         name: getattr(args, name)
         for name in ("lam", "td_scale", "critic_init", "sigma", "actor_delta_clip", "stall_cut")
@@ -289,8 +289,16 @@ def cli_run(args) -> int:
     }
     if getattr(args, "failure_cut", None) is not None:
         learner_overrides["histogram_failure_cut"] = args.failure_cut
-    slot, seed = _start_of(args)
-    session_config = SessionConfig(slot=slot, k=k, seed=seed, **learner_overrides)
+    given = {name: getattr(args, name, None) for name in ("slot", "seed")}
+    given = {name: v for name, v in given.items() if v is not None}
+    if recorded:
+        taken = [f"{name} {recorded[name]}" for name in ("slot", "seed") if name in recorded and name not in given]
+        others = sorted(set(recorded) - {"slot", "seed", "k"} - set(learner_overrides))
+        print(f"teleop run: {', '.join(taken + ['the other session parameters'] if others else taken)}"
+              f" as recorded in {args.supervisor[len('replay:'):]}", file=sys.stderr)
+    config = {"slot": "upper", "seed": 0, **recorded, **given, "k": k, **learner_overrides}
+    session_config = SessionConfig(**config)
+    seed = session_config.seed
     cfg = RunConfig(
         session=session_config,
         supervisor=args.supervisor,

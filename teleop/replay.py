@@ -353,11 +353,12 @@ def _num(x: Any) -> float:
     return math.nan if x is None else float(x)
 
 
-def recorded_start(path: str | Path) -> tuple[str | None, int | None]:
-    """The target slot of a recording's first trial and the session's seed (None where absent).
+def recorded_start(path: str | Path) -> tuple[str | None, dict[str, Any]]:
+    """The target slot of a recording's first trial and its session's parameters.
 
-    What ``teleop run --supervisor replay:FILE`` starts with unless told otherwise.
-    Reads only the metadata and ``/events``.
+    What ``teleop run --supervisor replay:FILE`` starts from unless told otherwise
+    (the slot is None when no trial started; the parameters are empty when the
+    metadata has none). Reads only the metadata and ``/events``.
 
     Raises:
         RecordingError: Not a recording, damaged or incompatible (one line).
@@ -366,8 +367,8 @@ def recorded_start(path: str | Path) -> tuple[str | None, int | None]:
 
     rec = read_recording(path, topics=("/events",))
     slot = next((m.data.get("slot") for m in rec.events if m.data.get("kind") == "trial_start"), None)
-    seed = ((rec.metadata.get("parameters") or {}).get("session") or {}).get("seed")
-    return (slot if isinstance(slot, str) else None), (seed if isinstance(seed, int) else None)
+    params = (rec.metadata.get("parameters") or {}).get("session") or {}
+    return (slot if isinstance(slot, str) else None), (dict(params) if isinstance(params, dict) else {})
 
 
 def load(path: str | Path, model_path: str | Path | None = None, *, check: bool = True) -> RecordedSession:

@@ -37,20 +37,20 @@ def test_run_writes_results_and_figure_and_eval_reuses_the_learner(tmp_path):
     assert ev["eval"] is True and ev["trials"][0]["supervisor_active_share"] == 0.0
 
 
-def test_replayed_supervisor_starts_with_the_recorded_slot_and_seed(tmp_path):
+def test_replayed_supervisor_starts_with_the_recorded_slot_seed_and_parameters(tmp_path):
     # A person's (here: the scripted) session turned into a headless test needs no
-    # --slot or --seed: they come from the recording, and the outcomes repeat.
+    # --slot, --seed or learner flags: they come from the recording, and the outcomes repeat.
     rec = tmp_path / "s.mcap"
-    r = teleop("run", "--trials", "2", "--slot", "lower", "--seed", "4", "--record", str(rec),
+    r = teleop("run", "--trials", "2", "--slot", "lower", "--seed", "4", "--lam", "1", "--record", str(rec),
                "--out", str(tmp_path / "a"), cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     r = teleop("run", "--supervisor", f"replay:{rec}", "--trials", "2", "--out", str(tmp_path / "b"), cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    assert "slot lower and seed 4 as recorded" in r.stderr
+    assert "slot lower, seed 4, the other session parameters as recorded" in r.stderr
     a, b = (json.loads((tmp_path / d / "results.json").read_text()) for d in ("a", "b"))
     assert [(t["slot"], t["outcome"], t["steps"]) for t in b["trials"]] == \
         [(t["slot"], t["outcome"], t["steps"]) for t in a["trials"]] == [("lower", "success", t["steps"]) for t in a["trials"]]
-    assert b["parameters"]["session"]["seed"] == 4
+    assert b["parameters"]["session"]["seed"] == 4 and b["parameters"]["session"]["lam"] == 1.0
 
 
 @pytest.mark.parametrize(
