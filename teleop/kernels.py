@@ -5,8 +5,10 @@ compute, with every floating-point operation in the same order, so the results
 are the same bit for bit (tests check it against the NumPy expressions); they
 exist because for 25 tiles and 3 actions the calls' overhead, not the
 arithmetic, is the cost. The ship's compiled loop (:mod:`teleop.tasks.ship_kernel`)
-uses :func:`np_sum` and :func:`replace_traces` too (numba keys a cached function on its own file only: after
-a change to either, delete ``teleop/tasks/__pycache__/ship_kernel*.nb*``).
+uses :func:`np_sum` and :func:`replace_traces` too. Numba keys a cached function
+on its own file only: after a change to either, delete
+``teleop/tasks/__pycache__/ship_kernel*.nb*`` (a stale cache fails
+``tests/test_ship.py``'s bit-identity test, whose reference uses this file).
 """
 
 from __future__ import annotations
