@@ -527,7 +527,7 @@ def test_record_toggle_in_the_browser_writes_a_file_that_replays_exactly(make_ap
     # Hand-over while recording: an operator_change event, and the new operator stops it.
     app.on_handover(op.client_id, f"browser {watcher.client_id}")
     wait_until(lambda: not _record_box(watcher).is_disabled(), timeout=10)
-    assert _record_box(op).is_disabled()
+    wait_until(lambda: _record_box(op).is_disabled(), timeout=10)  # each page hears of it on its own
     _record_box(watcher).click()
     wait_until(lambda: app.session.recording is None, timeout=10)
     wait_until(lambda: "Recording saved" in watcher.page.inner_text("body"), timeout=10)  # the notification
