@@ -67,12 +67,17 @@ class Evaluation:
     """The evaluation trial (its own session, trial 1)."""
 
 
+def _replay_file(name: str) -> str | None:
+    """The FILE of a ``replay:FILE`` supervisor name ('' if empty), else None."""
+    return name[len("replay:"):] if name.startswith("replay:") else None
+
+
 def check_supervisor_name(name: str) -> str:
     """Returns ``name`` if it names a supervisor, else a ConfigError listing the valid ones."""
     if name in ("scripted", "intermittent", "none"):
         return name
-    if name.startswith("replay:"):
-        if not name[len("replay:"):]:
+    if _replay_file(name) is not None:
+        if not _replay_file(name):
             raise ConfigError("--supervisor replay:FILE needs a file, e.g. replay:session.mcap")
         return name
     raise ConfigError(f"unknown supervisor {name!r}; valid: {', '.join(SUPERVISORS)}")
@@ -85,8 +90,9 @@ def make_supervisor(name: str, session: Session):
     check_supervisor_name(name)
     if name == "none":
         return None
-    if name.startswith("replay:"):
-        return supervisors.ReplayedSupervisor.from_file(name[len("replay:"):])
+    path = _replay_file(name)
+    if path is not None:
+        return supervisors.ReplayedSupervisor.from_file(path)
     scripted = supervisors.ScriptedSupervisor(session.task.geometry, session.sim.config)
     if name == "scripted":
         return scripted
@@ -258,9 +264,8 @@ def plot_learning(results: list[TrialResult], supervisor_time: dict[str, float],
 def _recorded_config(args) -> dict[str, Any]:
     """With ``--supervisor replay:FILE``: the recorded session's parameters, its first
     trial's slot as ``slot``, for whatever the command line leaves out; else ``{}``."""
-    name = args.supervisor or ""
-    path = name[len("replay:"):]
-    if args.eval or not name.startswith("replay:") or not path:
+    path = _replay_file(args.supervisor or "")
+    if args.eval or not path:
         return {}
     from dataclasses import fields
 
@@ -289,13 +294,12 @@ def cli_run(args) -> int:
     }
     if getattr(args, "failure_cut", None) is not None:
         learner_overrides["histogram_failure_cut"] = args.failure_cut
-    given = {name: getattr(args, name, None) for name in ("slot", "seed")}
-    given = {name: v for name, v in given.items() if v is not None}
+    given = {name: getattr(args, name) for name in ("slot", "seed") if getattr(args, name, None) is not None}
     if recorded:
         taken = [f"{name} {recorded[name]}" for name in ("slot", "seed") if name in recorded and name not in given]
         others = sorted(set(recorded) - {"slot", "seed", "k"} - set(learner_overrides))
         print(f"teleop run: {', '.join(taken + ['the other session parameters'] if others else taken)}"
-              f" as recorded in {args.supervisor[len('replay:'):]}", file=sys.stderr)
+              f" as recorded in {_replay_file(args.supervisor)}", file=sys.stderr)
     config = {"slot": "upper", "seed": 0, **recorded, **given, "k": k, **learner_overrides}
     session_config = SessionConfig(**config)
     seed = session_config.seed

@@ -379,10 +379,11 @@ class SupervisedActorCritic:
         # act() encoded s already, and s_next is the next step's s: TileCoder.active
         # remembers its last two inputs, so a control step encodes each state once.
         idx = self.critic_tiles.active(s)
+        a_idx = idx if self.actor_tiles is self.critic_tiles else self.actor_tiles.active(s)
+        if self._compiled:
+            return self._update_compiled(idx, a_idx, a_actor, a_explore, a_super, k_used, r, s_next, terminal)
         theta = self._theta
         # np.add.reduce is ndarray.sum without its Python wrapper (the same pairwise sum).
-        if self._compiled:
-            return self._update_compiled(idx, s, a_actor, a_explore, a_super, k_used, r, s_next, terminal)
         v_next = 0.0 if terminal else float(np.add.reduce(theta[self.critic_tiles.active(s_next)]))
         delta = float(r) + cfg.gamma * v_next - float(np.add.reduce(theta[idx]))
 
@@ -424,7 +425,6 @@ class SupervisedActorCritic:
                 c_super = (1.0 - k) * cfg.td_scale * d_actor  # Eq. 2
             grad = [g + c_super * x for g, x in zip(grad, err)]
         step = [self._alpha_n * g for g in grad]
-        a_idx = idx if self.actor_tiles is self.critic_tiles else self.actor_tiles.active(s)
         if self._actor_hashed:
             np.add.at(self._w, a_idx, step)
         else:
@@ -433,13 +433,12 @@ class SupervisedActorCritic:
             self._w[a_idx] = rows
         return delta
 
-    def _update_compiled(self, idx: np.ndarray, s: ArrayLike, a_actor: ArrayLike, a_explore: ArrayLike,
+    def _update_compiled(self, idx: np.ndarray, a_idx: np.ndarray, a_actor: ArrayLike, a_explore: ArrayLike,
                          a_super: ArrayLike | None, k_used: float, r: float, s_next: ArrayLike,
                          terminal: bool) -> float:
         """:meth:`update` on unhashed tiles, in one compiled call (the same operations)."""
         cfg = self.config
         idx_next = idx if terminal else self.critic_tiles.active(s_next)  # not read when terminal
-        a_idx = idx if self.actor_tiles is self.critic_tiles else self.actor_tiles.active(s)
         f64 = np.float64
         delta, self._n_live = td_update(
             self._theta, self._e, self._live_buf, self._n_live, idx, idx_next, bool(terminal), float(r),

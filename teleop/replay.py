@@ -575,15 +575,21 @@ def _worker_sim(model_path: str, sim_config: SimConfig) -> ArmSim:
     return sim
 
 
-def _resimulate(model_path: str, sim_config: SimConfig, seg: _Segment) -> tuple[float, int]:
-    """Re-simulate one segment; returns (max deviation, index of it in the segment)."""
-    sim = _worker_sim(model_path, sim_config)
+def _start_segment(sim: ArmSim, seg: _Segment) -> None:
+    """Put ``sim`` in the recorded start state of ``seg`` (physics and controller)."""
     m, d = sim.model, sim.data
     mujoco.mj_setState(m, d, seg.state, _STATE_SPEC)
     # The live session ran mj_forward on this state too (ArmSim.reset, or
     # Session.start_recording): the controller reads the derived kinematics.
     mujoco.mj_forward(m, d)
     sim.set_controller_state(seg.controller)
+
+
+def _resimulate(model_path: str, sim_config: SimConfig, seg: _Segment) -> tuple[float, int]:
+    """Re-simulate one segment; returns (max deviation, index of it in the segment)."""
+    sim = _worker_sim(model_path, sim_config)
+    m, d = sim.model, sim.data
+    _start_segment(sim, seg)
     n = len(seg.actions)
     out = np.empty((n, m.nq))
     step = sim.step
@@ -1040,9 +1046,7 @@ def _controller_and_physics(model_path: str, sim_config: SimConfig, segs: list[_
     ctrls, ends = [], []
     c0 = time.process_time()
     for seg in segs:
-        mujoco.mj_setState(m, d, seg.state, _STATE_SPEC)
-        mujoco.mj_forward(m, d)
-        sim.set_controller_state(seg.controller)
+        _start_segment(sim, seg)
         ctrl = np.empty((len(seg.actions), m.nu))
         for i, a in enumerate(seg.actions):
             sim.step(a)

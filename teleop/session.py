@@ -392,7 +392,7 @@ class Session:
         if self._learning:
             self.gain.observe(s)
             if self.config.stall_cut > 0 and supervisor_active and self._k_mode == "auto":
-                self._check_stall(s)
+                self._check_stall(s, k)
         t = obs.time
         next_obs, r, outcome = self.task.step(a)
         self._obs = next_obs
@@ -431,7 +431,7 @@ class Session:
             self._begin_trial(self._next_slot())
         return record
 
-    def _check_stall(self, s: np.ndarray) -> None:
+    def _check_stall(self, s: np.ndarray, k: float) -> None:
         """Beyond the paper (``stall_cut``): take autonomy back where the actor is stuck.
 
         A gripper that moved less than ``stall_distance`` (net) over the last
@@ -439,12 +439,12 @@ class Session:
         ``stall_k``), is stuck there: every later trial would time out at the same
         place, because visiting it keeps raising k. Its tiles lose ``stall_cut`` of
         their weight at once and the supervisor takes over; autonomy grows back at
-        the normal rate.
+        the normal rate. ``k`` is the histogram's k(s) of this step.
         """
         track = self._stall_track
         track.append((float(s[0]), float(s[1])))
         cfg = self.config
-        if len(track) == track.maxlen and self.gain.k(s) >= cfg.stall_k:
+        if len(track) == track.maxlen and k >= cfg.stall_k:
             (x0, z0), (x1, z1) = track[0], track[-1]
             if math.hypot(x1 - x0, z1 - z0) < cfg.stall_distance:
                 self.gain.cut(s, cfg.stall_cut)

@@ -643,6 +643,11 @@ class TeleopApp:
     def _grip_label(closed: bool) -> str:
         return "Open gripper  [G]" if closed else "Close gripper  [G]"
 
+    def _slider_disabled(self, cid: int) -> bool:
+        """The k slider moves k only for the operator, and only when k comes from it
+        (otherwise it would seem broken). Caller holds ``self._lock``."""
+        return not (cid == self._operator and self._settings.k_mode == "slider")
+
     def _set_operator_locked(self, cid: int) -> None:
         """Give control to browser ``cid`` (caller holds ``self._lock``)."""
         old = self._operator
@@ -663,8 +668,7 @@ class TeleopApp:
             others = tuple(f"browser {i}" for i in ids if i != cid)
             for h in panel.inputs:
                 h.disabled = not is_op
-            # The slider only moves k when k comes from it: otherwise it would seem broken.
-            hd["k"].disabled = not (is_op and self._settings.k_mode == "slider")
+            hd["k"].disabled = self._slider_disabled(cid)
             if hd["handover_to"].options != (others or ("-",)):
                 hd["handover_to"].options = others or ("-",)
             # Nobody to hand over to: say so rather than offer a button that does nothing.
@@ -931,7 +935,7 @@ class TeleopApp:
                 hd = panel.handles
                 hd["grip"].label = self._grip_label(s.grip)
                 hd["k"].value = s.k
-                hd["k"].disabled = not (panel.client.client_id == self._operator and s.k_mode == "slider")
+                hd["k"].disabled = self._slider_disabled(panel.client.client_id)
                 hd["k_mode"].value = _key_for(_K_MODES, s.k_mode)
                 hd["slot"].value = s.slot
                 hd["released"].value = _key_for(_RELEASED, s.when_released)

@@ -59,7 +59,6 @@ from web.runner import realtime_threads
 __all__ = ["BROWSER_NICE", "LATENCY_VIEWPORT", "LOAD_VIEWPORT", "LatencyResult", "LoadResult", "LoadRun",
            "bench_web", "measure_latency", "measure_load"]
 
-_OFFLINE_FLAGS = OFFLINE_ARGS
 BROWSER_NICE = 10
 """Nice value of the browsers in the real-time measurement: in real use they run on
 other machines, here they share the server's two cores."""
@@ -611,7 +610,7 @@ def bench_web(n_moves: int = 120, seconds: float = 60.0, factory: str = "web.app
 def _describe_browser(viewport: tuple[int, int], *, nice: int | None) -> str:
     from web.browser import CHROMIUM_ARGS
 
-    flags = " ".join(a for a in CHROMIUM_ARGS if a not in _OFFLINE_FLAGS)
+    flags = " ".join(a for a in CHROMIUM_ARGS if a not in OFFLINE_ARGS)
     return (f"headless Debian chromium, software WebGL, {viewport[0]}x{viewport[1]} viewport, "
             f"environment map and shadows off, flags: {flags or '-'}"
             + (f", nice {nice:+d} (in real use the browsers run on other machines)" if nice is not None else ""))
