@@ -54,7 +54,7 @@ def _add_ship(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--trials", type=positive_int, default=1000, help="RL trials per run")
     p.add_argument("--seed", type=int, default=0, help="master seed")
     p.add_argument("--cases", default="sac,two_phase,rl_alone,eq2", help="comma-separated cases")
-    p.add_argument("--out", type=out_dir, default=Path("out/ship"), help="output directory")
+    p.add_argument("--out", type=out_dir, default="out/ship", help="output directory")
     p.add_argument(
         "--td-scale",
         type=float,
@@ -155,7 +155,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                    help="beyond the paper: the actor learns from clip(δ, -C, C), the critic from δ (default 0: off)")
     p.add_argument("--stall-cut", type=unit_float, default=None, metavar="C",
                    help="beyond the paper: where the actor stalls 2 s at k >= 0.5, cut its autonomy by C (default 0)")
-    p.add_argument("--out", type=out_dir, default=Path("out/run"), help="output directory")
+    p.add_argument("--out", type=out_dir, default="out/run", help="output directory")
     p.set_defaults(func=_cmd_run)
 
 

@@ -15,6 +15,14 @@ def teleop(*args, cwd):
     )
 
 
+def test_run_without_out_creates_the_default_directory(tmp_path):
+    # argparse applies an option's type to a string default only: the default must be one.
+    r = teleop("run", "--trials", "1", "--k", "0", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert json.loads((tmp_path / "out" / "run" / "results.json").read_text())["trials"][0]["outcome"] == "success"
+    assert (tmp_path / "out" / "run" / "learning.png").stat().st_size > 0
+
+
 def test_run_writes_results_and_figure_and_eval_reuses_the_learner(tmp_path):
     out = tmp_path / "out"
     learner = tmp_path / "learner.npz"
