@@ -16,6 +16,7 @@ from typing import Any, Callable
 import numpy as np
 
 from teleop.errors import ConfigError, TeleopError
+from teleop.paths import write_together
 from teleop.session import Session, SessionConfig, TrialResult
 from teleop.tasks.peg import SLOTS
 
@@ -164,7 +165,7 @@ def run(cfg: RunConfig, *, progress: bool = True, on_trial: Callable[[TrialResul
                     if evaluations is not None:
                         evaluations.append(e)
                     text += f"  alone {e.result.outcome} {e.result.time_s:.1f}s"
-                bar.set_postfix_str(text)
+                bar.set_postfix_str(text, refresh=False)  # drawn by update(): counter and text agree
                 bar.update(1)
         finally:
             bar.close()
@@ -351,9 +352,9 @@ def cli_run(args) -> int:
             "record": cfg.record, "model": cfg.model_path,
         },
     }
-    write_json_atomic(out / "results.json", payload)
     title = f"teleop run: {payload['supervisor']} supervisor, slot {cfg.session.slot}, seed {cfg.session.seed}"
-    plot_learning(results, times, out / "learning.png", title, evaluations)
+    write_together(out, {"results.json": lambda p: write_json_atomic(p, payload),
+                         "learning.png": lambda p: plot_learning(results, times, p, title, evaluations)})
     s = payload["summary"]
     mean_time = "n/a" if s["mean_success_time_s"] is None else f"{s['mean_success_time_s']:.2f} s"
     print(

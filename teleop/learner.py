@@ -29,6 +29,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
+import os
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -477,10 +478,19 @@ class SupervisedActorCritic:
             traces=self._e,
             live=self._live,
         )
-        try:
-            Path(path).write_bytes(buf.getvalue())
+        path = Path(path)
+        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+        try:  # through a temporary file: a crash or Ctrl-C never leaves half a learner
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with open(tmp, "wb") as f:
+                f.write(buf.getvalue())
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
         except OSError as exc:
             raise ConfigError(f"cannot write learner file {str(path)!r}: {exc.strerror or exc}") from None
+        finally:
+            tmp.unlink(missing_ok=True)
 
     @classmethod
     def load(cls, path: str | Path, rng: np.random.Generator | None = None) -> SupervisedActorCritic:
@@ -498,13 +508,22 @@ class SupervisedActorCritic:
             ConfigError: If the file is missing, not a learner file or inconsistent.
         """
         where = f"learner file {str(path)!r}"
+        names = ("meta", "critic_weights", "actor_weights", "traces", "live")
         try:
+            with open(path, "rb") as f:
+                head = f.read(4)
+            if head != b"PK\x03\x04":  # np.load would try unpickling anything that is not .npy or .npz
+                raise ConfigError(f"{where} is not a teleop learner file (not an .npz archive)")
             with np.load(path, allow_pickle=False) as z:
-                arrays = {k: z[k] for k in ("meta", "critic_weights", "actor_weights", "traces", "live")}
+                missing = [k for k in names if k not in z.files]
+                if missing:
+                    raise ConfigError(f"{where} is an .npz archive but not a teleop learner file "
+                                      f"(no {', '.join(missing)})")
+                arrays = {k: z[k] for k in names}
         except FileNotFoundError:
             raise ConfigError(f"{where} does not exist") from None
-        except KeyError as exc:
-            raise ConfigError(f"{where} is not a teleop learner file (missing {exc})") from None
+        except IsADirectoryError:
+            raise ConfigError(f"{where} is a directory, not a saved learner") from None
         except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
             raise ConfigError(f"{where} is not a readable .npz file: {exc}") from None
         try:

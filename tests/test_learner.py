@@ -402,8 +402,11 @@ def test_load_errors(tmp_path: Path) -> None:
         SupervisedActorCritic.load(tmp_path / "missing.npz")
     junk = tmp_path / "junk.npz"
     junk.write_bytes(b"not a zip file")
-    with pytest.raises(ConfigError, match="not a readable"):
+    # Not "pickled data ... allow_pickle" (numpy's guess for anything that is not .npy or .npz).
+    with pytest.raises(ConfigError, match=r"not a teleop learner file \(not an \.npz archive\)"):
         SupervisedActorCritic.load(junk)
+    with pytest.raises(ConfigError, match="is a directory"):
+        SupervisedActorCritic.load(tmp_path)
     truncated = tmp_path / "truncated.npz"
     _learner().save(truncated)
     truncated.write_bytes(truncated.read_bytes()[:200])
@@ -411,8 +414,18 @@ def test_load_errors(tmp_path: Path) -> None:
         SupervisedActorCritic.load(truncated)
     other = tmp_path / "other.npz"
     np.savez(other, x=np.zeros(3))
-    with pytest.raises(ConfigError, match="not a teleop learner file"):
+    with pytest.raises(ConfigError, match=r"not a teleop learner file \(no meta, critic_weights, "):
         SupervisedActorCritic.load(other)
+
+
+def test_save_replaces_the_file_whole_and_creates_its_folder(tmp_path: Path) -> None:
+    path = tmp_path / "new" / "folder" / "learner.npz"
+    _learner(seed=1).save(path)
+    path.write_bytes(b"an older file")
+    learner = _learner(seed=2)
+    learner.save(path)
+    assert SupervisedActorCritic.load(path).rng.bit_generator.state == learner.rng.bit_generator.state
+    assert sorted(p.name for p in path.parent.iterdir()) == ["learner.npz"]  # no temporary left
 
 
 def test_load_refuses_traces_that_disagree_with_the_live_list(tmp_path: Path) -> None:

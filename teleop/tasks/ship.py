@@ -41,6 +41,7 @@ from typing import Any, Callable, Literal, Sequence
 import numpy as np
 
 from teleop.errors import ConfigError
+from teleop.paths import write_together
 from teleop.tasks import ship_kernel, zermelo
 
 __all__ = [
@@ -753,7 +754,7 @@ def plot_figure3(res: ExperimentResult, path: Path) -> None:
     ax1.set_xlabel("trial (reinforcement-learning trials)")
     ax1.set_ylabel(f"time to goal [s] (a failure counts {cfg.max_steps * cfg.dt:.0f} s)")
     ax1.set_ylim(400, 1500)
-    ax1.set_xlim(1, res.trials)
+    ax1.set_xlim(1, max(res.trials, 2))  # one trial: an axis of width 0 warns
     ax1.set_title("time to goal (line: mean; band: 10th-90th percentile over runs)")
     ax1.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
@@ -776,8 +777,8 @@ def cli_main(args: argparse.Namespace) -> int:
     with tqdm(total=total, desc="ship", unit="trial", file=sys.stderr, leave=False) as bar:
         res = run_experiment(config, cases, args.runs, args.trials, args.seed, progress=bar.update)
     out = Path(args.out)
-    (out / "results.json").write_text(json.dumps(results_dict(res), indent=1) + "\n")
-    plot_figure3(res, out / "fig3.png")
+    payload = json.dumps(results_dict(res), indent=1) + "\n"
+    write_together(out, {"results.json": lambda p: p.write_text(payload), "fig3.png": lambda p: plot_figure3(res, p)})
     print(f"optimal {res.optimal.time_s:.1f} s, supervisor {res.supervisor_time_s:.0f} s")
     for name, runs in res.cases.items():
         s = _summary(runs)
