@@ -23,6 +23,7 @@ from __future__ import annotations
 import inspect
 import logging
 import math
+import socket
 import threading
 import time
 from contextlib import nullcontext
@@ -150,6 +151,31 @@ class _SessionLike(Protocol):
     def start_recording(self, path: Any) -> Path: ...
     def stop_recording(self) -> Path | None: ...
     def record_event(self, kind: str, **fields: Any) -> None: ...
+
+
+def check_host(host: str, port: int) -> None:
+    """Raises ConfigError unless a server could listen on ``host`` (a local address or name).
+
+    viser retries a failed bind on the next port forever, and lets a port out of
+    range kill its thread, so both would hang the command instead of failing.
+    Whether the port itself is free is left to viser (it takes the next free one).
+    """
+    if not 0 <= port <= 65535:
+        raise ConfigError(f"port must be in 0..65535, got {port}")
+    try:
+        infos = socket.getaddrinfo(host or None, 0, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except (socket.gaierror, UnicodeError) as exc:
+        raise ConfigError(f"cannot serve on host {host!r}: {getattr(exc, 'strerror', None) or exc}") from None
+    error: OSError | None = None
+    for family, kind, proto, _, addr in infos:
+        try:
+            with socket.socket(family, kind, proto) as probe:
+                probe.bind(addr)  # port 0: any free one; only the address is tested
+            return
+        except OSError as exc:
+            error = exc
+    raise ConfigError(f"cannot serve on host {host!r}: {error.strerror if error else 'no address'} "
+                      "(not an address of this machine?)")
 
 
 def frame_camera(server: viser.ViserServer, plane_y: float, *, distance: float = 1.0) -> None:
@@ -347,6 +373,7 @@ class TeleopApp:
         self.priority_raised = request_priority(config.nice) if config.nice is not None else False
         # viser's event loop thread starts here and inherits the real-time class
         # (as do the pool threads it starts later); this thread is put back after.
+        check_host(config.host, config.port)
         with realtime_threads(config.server_priority) if config.server_priority else nullcontext(False) as rt:
             self.server = viser.ViserServer(host=config.host, port=config.port, verbose=config.verbose)
         self.server_realtime = bool(rt)
@@ -1156,6 +1183,7 @@ def serve(
             raise RecordingError(f"--record: cannot record into {str(record)!r}: {exc}") from exc
         out(f"teleop: recording to {path}")
     try:
+        check_host(host, port)
         if host not in _LOOPBACK:
             out(f"warning: serving on {host!r}: anyone who can reach this machine can steer the arm")
         app = TeleopApp(session, mouse, cfg, record_dir=record)

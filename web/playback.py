@@ -31,7 +31,7 @@ from teleop.errors import ConfigError
 from teleop.replay import RecordedSession, load, recorded_bars
 from teleop.sim import load_model
 from teleop.paths import scene_path
-from web.app import bar_segments, frame_camera
+from web.app import _restore_signals, _stop_on_signals, bar_segments, check_host, frame_camera
 
 __all__ = ["PlaybackApp", "SPEEDS", "cli_main", "serve"]
 
@@ -79,6 +79,7 @@ class PlaybackApp:
         self.renders = 0
         """Frames drawn so far (for tests and the status line)."""
 
+        check_host(host, port)
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.server.gui.configure_theme(control_width="medium", show_share_button=False, brand_color=(40, 90, 170))
         self.server.gui.set_panel_label("teleop replay")
@@ -303,16 +304,18 @@ def serve(path: str | Path, *, model_path: str | Path | None = None, host: str =
     """
     rs = load(path, model_path)
     app = PlaybackApp(rs, model_path=model_path, host=host, port=port)
-    app.start()
-    shown = "127.0.0.1" if host in ("", "0.0.0.0") else host
-    out(f"teleop: replaying {rs.recording.path} ({app.n} steps) at http://{shown}:{app.port} (Ctrl-C stops)")
+    previous = _stop_on_signals()  # SIGTERM too, as for teleop serve
     try:
+        app.start()
+        shown = "127.0.0.1" if host in ("", "0.0.0.0") else host
+        out(f"teleop: replaying {rs.recording.path} ({app.n} steps) at http://{shown}:{app.port} (Ctrl-C stops)")
         while until is None or not until():
             time.sleep(0.5)
     except KeyboardInterrupt:
-        pass
+        out("teleop: stopped")
     finally:
         app.stop()
+        _restore_signals(previous)
     return 0
 
 
