@@ -193,18 +193,29 @@ def extract_model(path: str | Path, directory: str | Path) -> Path:
     if not names:
         raise RecordingError(f"{str(rec.path)!r} holds no MJCF files")
     out = Path(directory)
-    for name in names:
+    if out.exists() and not out.is_dir():
+        raise RecordingError(f"--extract-model: {str(out)!r} is a file; give a folder (new or empty)")
+    targets = []
+    for name in names:  # every check before the first file is written: a refusal leaves nothing behind
         target = (out / name).resolve()
         if not target.is_relative_to(out.resolve()):
             raise RecordingError(f"{str(rec.path)!r} names a model file outside its folder: {name!r}")
-        try:
+        if target.exists():
+            raise RecordingError(f"{str(target)!r} exists already; extract into an empty folder")
+        targets.append(target)
+    written: list[Path] = []
+    try:
+        for name, target in zip(names, targets):
             target.parent.mkdir(parents=True, exist_ok=True)
             with open(target, "xb") as f:
+                written.append(target)
                 f.write(rec.attachments[name])
-        except FileExistsError:
-            raise RecordingError(f"{str(target)!r} exists already; extract into an empty folder") from None
-        except OSError as exc:
-            raise RecordingError(f"cannot write {str(target)!r}: {exc.strerror or exc}") from None
+    except OSError as exc:
+        for t in written:
+            t.unlink(missing_ok=True)
+        why = "exists already; extract into an empty folder" if isinstance(exc, FileExistsError) \
+            else f"cannot be written: {exc.strerror or exc}"
+        raise RecordingError(f"{str(exc.filename or out)!r} {why}") from None
     return out / names[0]
 
 
@@ -867,6 +878,8 @@ class TrainResult:
     """Share of the transitions with a supervisor action and k < 1."""
     epochs: int
     """Passes over the recordings."""
+    cut_off: tuple[str, ...] = ()
+    """Files that were cut off (a crash): used up to their last flush."""
 
 
 def _learner_for(rs: RecordedSession, seed: int | None) -> SupervisedActorCritic:
@@ -917,9 +930,13 @@ def train(paths: Sequence[str | Path], save: str | Path, *, model_path: str | Pa
                 learner.update(st.s, a_actor, st.a_explore, st.a_super, st.k, st.r, s_next, terminal)
                 n += 1
                 supervised += st.a_super is not None and st.k < 1.0
+    if n == 0:
+        raise RecordingError(f"{', '.join(repr(str(p)) for p in paths)}: no complete control step to learn "
+                             "from (cut off before the first flush?); no learner written")
     learner.save(save)
     return TrainResult(recordings=len(sessions), transitions=n, trials=trials,
-                       supervised_share=supervised / n if n else 0.0, epochs=epochs)
+                       supervised_share=supervised / n, epochs=epochs,
+                       cut_off=tuple(str(rs.recording.path) for rs in sessions if rs.recording.truncated))
 
 
 # ====================================================================== playback data

@@ -25,7 +25,7 @@ from typing import Callable, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike
 
-from teleop.errors import ConfigError
+from teleop.errors import ConfigError, RecordingError
 from teleop.sim import SimConfig
 from teleop.tasks.peg import Observation, PegGeometry, check_slot
 
@@ -637,6 +637,12 @@ class ReplayedSupervisor:
             changes.setdefault(st.trial, []).append(st.changes)
             slots.setdefault(st.trial, st.slot)
         order = sorted(by_trial)
+        if not order:
+            raise RecordingError(f"{str(path)!r} holds no recorded trial to replay as a supervisor"
+                                 + (" (cut off before its first flush)" if rs.recording.truncated else ""))
+        if rs.recording.truncated:
+            _log.warning("replayed supervisor from %s: the file was cut off (crash or partial copy); "
+                         "its last trial ends where the recording does", path)
         resets = [rs.trial_ends.get(t, {}).get("outcome") == "reset" for t in order]
         return cls([by_trial[t] for t in order], [slots[t] for t in order],
                    changes=[changes[t] for t in order], initial_settings=settings, resets=resets,

@@ -196,6 +196,24 @@ def test_a_cut_file_still_verifies_its_prefix(tmp_path: Path, capsys: pytest.Cap
     assert r.truncated and r.max_deviation == 0.0 and r.compared > 50
     code, out, err = _cli(capsys, "replay", str(p), "--verify", "--jobs", "1")
     assert code == 1 and out == "" and "cut off" in err and "deviation| = 0 " in err
+    # Training on it uses its prefix, and says so.
+    code, out, err = _cli(capsys, "train", str(p), "--save-learner", str(tmp_path / "l.npz"))
+    assert code == 0 and "updates" in out and err.startswith("warning: ") and "cut off" in err
+    SupervisedActorCritic.load(tmp_path / "l.npz")
+
+
+def test_a_recording_cut_before_its_first_step_is_refused(recorded: Path, tmp_path: Path,
+                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    with open(recorded, "rb") as f:
+        first_chunk = min(c.chunk_start_offset for c in make_reader(f).get_summary().chunk_indexes)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(recorded.read_bytes()[:first_chunk + 10])  # metadata and model, no step
+    learner = tmp_path / "l.npz"
+    code, out, err = _cli(capsys, "train", str(cut), "--save-learner", str(learner))
+    assert code == 2 and "no complete control step" in err and not learner.exists()
+    code, out, err = _cli(capsys, "run", "--supervisor", f"replay:{cut}", "--trials", "1",
+                          "--out", str(tmp_path / "o"))
+    assert code == 2 and "holds no recorded trial to replay" in err and not (tmp_path / "o").exists()
 
 
 def test_recording_of_another_model_verifies_with_that_model(other_model: tuple[Path, Path]) -> None:
@@ -210,6 +228,15 @@ def test_recording_of_another_model_verifies_with_that_model(other_model: tuple[
     assert main(["replay", str(path), "--verify", "--model", str(out / "scene.xml"), "--jobs", "1"]) == 0
     with pytest.raises(RecordingError, match="exists already"):
         replay.extract_model(path, out)
+    # A folder holding one of the files: refused before anything is written.
+    partial = scene.parent / "partial"
+    partial.mkdir()
+    (partial / "board.xml").write_text("mine")
+    with pytest.raises(RecordingError, match="board.xml' exists already"):
+        replay.extract_model(path, partial)
+    assert [p.name for p in partial.iterdir()] == ["board.xml"] and (partial / "board.xml").read_text() == "mine"
+    with pytest.raises(RecordingError, match="is a file; give a folder"):
+        replay.extract_model(path, partial / "board.xml")
     assert replay.model_sha256(replay.model_files(scene)) != replay.model_sha256(replay.model_files())
 
 
