@@ -16,6 +16,7 @@ import argparse
 import time
 from dataclasses import dataclass
 
+from teleop.errors import ConfigError
 from teleop.tasks import ship
 
 __all__ = ["PegBench", "ShipBench", "bench_peg", "bench_ship", "cli_main"]
@@ -249,6 +250,11 @@ def cli_main(args: argparse.Namespace) -> int:
         _print_peg(bench_peg())
         return 0
     if which == "web":
+        import importlib.util
+
+        if importlib.util.find_spec("playwright") is None:
+            raise ConfigError("bench web drives a real chromium through playwright, which is not installed: "
+                              "pip install -e '.[test]' (and Debian's chromium: apt-get install chromium)")
         from web.bench_web import bench_web
 
         return bench_web()

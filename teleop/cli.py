@@ -8,7 +8,10 @@ cause are one line on stderr and exit status 2.
 from __future__ import annotations
 
 import argparse
+import os
+import re
 import sys
+import tempfile
 from pathlib import Path
 from typing import Sequence
 
@@ -18,33 +21,100 @@ __all__ = ["main"]
 
 
 class _Parser(argparse.ArgumentParser):
-    """An ArgumentParser whose errors are one line, not a usage block."""
+    """An ArgumentParser whose errors are one line, not a usage block.
+
+    A value such as ``-1e3`` or ``-1,0,0`` is a value, not an option: argparse's own
+    test for negative numbers knows only ``-1`` and ``-1.5``.
+    """
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        # (private in argparse, but read at parse time in every version we support)
+        self._negative_number_matcher = _NEGATIVE_VALUE
 
     def error(self, message: str) -> None:  # noqa: D401 - argparse API
-        raise ConfigError(f"{self.prog}: {message}")
+        raise ConfigError(f"{self.prog}: {message} (see '{self.prog} --help')")
+
+
+_NEGATIVE_VALUE = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?(,.*)?$")
+"""A token that starts with a minus and a number: ``-1``, ``-.5``, ``-1e3``, ``-1,0,0``."""
 
 
 def positive_int(text: str) -> int:
     """argparse type: an integer >= 1."""
+    return _int_in(text, 1, None, "a positive integer")
+
+
+def _int_in(text: str, lo: int, hi: int | None, what: str) -> int:
+    """An integer in [lo, hi] (hi None: no upper bound), or ArgumentTypeError naming ``what``."""
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+    if value < lo or (hi is not None and value > hi):
+        raise argparse.ArgumentTypeError(f"expected {what}, got {value}")
     return value
 
 
-def out_dir(text: str) -> Path:
-    """argparse type: a directory that exists or can be created, and is writable."""
-    path = Path(text)
+def seed_int(text: str) -> int:
+    """argparse type: an integer >= 0 (a seed)."""
+    return _int_in(text, 0, None, "an integer >= 0")
+
+
+def port_int(text: str) -> int:
+    """argparse type: a TCP port, 0..65535 (0: any free port)."""
+    return _int_in(text, 0, 65535, "a port number 0..65535")
+
+
+def _creatable(path: Path, text: str) -> None:
+    """Raises ArgumentTypeError unless ``path`` could be created: its nearest existing
+    ancestor is a writable directory. Creates nothing."""
+    parent = path.absolute().parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise argparse.ArgumentTypeError(f"cannot write to {text!r}: {str(parent)!r} is not a directory")
+    _probe(parent, text)
+
+
+def _probe(folder: Path, text: str) -> None:
+    """Raises ArgumentTypeError unless a file can be created in ``folder`` (tried, then removed).
+
+    A real attempt: permission bits say nothing for root, or for /proc.
+    """
     try:
-        path.mkdir(parents=True, exist_ok=True)
-        probe = path / ".teleop-write-test"
-        probe.write_bytes(b"")
-        probe.unlink()
+        fd, name = tempfile.mkstemp(prefix=".teleop-write-test-", dir=folder)
+        os.close(fd)
+        os.unlink(name)
     except OSError as exc:
         raise argparse.ArgumentTypeError(f"cannot write to {text!r}: {exc.strerror or exc}") from None
+
+
+def out_dir(text: str) -> Path:
+    """argparse type: a directory that exists and is writable, or can be created.
+
+    Creates nothing (a command that fails later leaves no empty folder); the
+    command creates it when it writes its results.
+    """
+    path = Path(text)
+    if path.exists():
+        if not path.is_dir():
+            raise argparse.ArgumentTypeError(f"cannot write to {text!r}: it is a file, not a directory")
+        _probe(path, text)
+    else:
+        _creatable(path, text)
+    return path
+
+
+def new_file(text: str) -> Path:
+    """argparse type: a file that can be written (replaced if it exists), checked before any work."""
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} is a directory; give a file name")
+    if path.exists():
+        _probe(path.absolute().parent, text)  # it is replaced through a new file next to it
+    else:
+        _creatable(path, text)
     return path
 
 
@@ -52,7 +122,7 @@ def _add_ship(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("ship", help="reproduce the ship-steering experiment (section 3.1, Figure 3)")
     p.add_argument("--runs", type=positive_int, default=10, help="independent runs per case")
     p.add_argument("--trials", type=positive_int, default=1000, help="RL trials per run")
-    p.add_argument("--seed", type=int, default=0, help="master seed")
+    p.add_argument("--seed", type=seed_int, default=0, help="master seed")
     p.add_argument("--cases", default="sac,two_phase,rl_alone,eq2", help="comma-separated cases")
     p.add_argument("--out", type=out_dir, default="out/ship", help="output directory")
     p.add_argument(
@@ -121,6 +191,8 @@ def sigma_triple(text: str) -> tuple[float, float, float]:
 def existing_file(text: str) -> Path:
     """argparse type: a path to an existing file."""
     path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} is a directory, not a file")
     if not path.is_file():
         raise argparse.ArgumentTypeError(f"no such file: {text}")
     return path
@@ -128,21 +200,22 @@ def existing_file(text: str) -> Path:
 
 def _add_run(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="run a headless peg-insertion session")
-    p.add_argument("--supervisor", default="scripted", help="scripted, intermittent, or replay:FILE")
+    p.add_argument("--supervisor", default="scripted", help="scripted, intermittent, none, or replay:FILE")
     p.add_argument("--slot", default=None, choices=["upper", "middle", "lower", "random"],
                    help="target slot, hidden from the actor (default upper; with replay:FILE the recorded one)")
     p.add_argument("--trials", type=positive_int, default=10, help="trials to run")
     p.add_argument("--k", type=k_value, default=None,
                    help="gain while the supervisor acts: auto (visitation histogram) or a value in [0, 1]; "
                         "default auto, but 0 with --supervisor intermittent (it takes over when it steps in)")
-    p.add_argument("--seed", type=int, default=None, help="master seed (default 0; with replay:FILE the recorded one)")
+    p.add_argument("--seed", type=seed_int, default=None, help="master seed (default 0; with replay:FILE the recorded one)")
     p.add_argument("--eval", action="store_true", help="actor alone: no supervisor, exploration or learning")
     p.add_argument("--eval-every", type=positive_int, default=None, metavar="N",
                    help="every N trials and after the last, run one trial of the actor alone "
                         "(as --eval would, on a copy) and report it: the autonomous actor's curve")
     p.add_argument("--load-learner", type=existing_file, default=None, metavar="F", help="start from a saved learner")
-    p.add_argument("--save-learner", type=Path, default=None, metavar="F", help="save the learner at the end")
-    p.add_argument("--record", type=Path, default=None, metavar="FILE", help="record the session to an .mcap file")
+    p.add_argument("--save-learner", type=new_file, default=None, metavar="F", help="save the learner at the end")
+    p.add_argument("--record", type=Path, default=None, metavar="FILE",
+                   help="record the session to a new .mcap file (an existing folder: a session-YYYYmmdd-HHMMSS.mcap in it)")
     p.add_argument("--model", type=existing_file, default=None, metavar="XML", help="an MJCF scene other than the built-in one")
     p.add_argument("--lam", type=unit_float, default=None, help="eligibility-trace decay λ (default 0.7, section 3)")
     p.add_argument("--td-scale", type=nonneg_float, default=None, help="footnote 3: scale on δ in the actor update (default 0.05)")
@@ -168,10 +241,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _add_serve(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("serve", help="teleoperate the arm from a browser (viser)")
     p.add_argument("--host", default="127.0.0.1", help="interface to bind (default: loopback only)")
-    p.add_argument("--port", type=int, default=8080, help="TCP port, 0..65535 (0 = any free port)")
+    p.add_argument("--port", type=port_int, default=8080, help="TCP port, 0..65535 (0 = any free port)")
     p.add_argument("--slot", choices=["upper", "middle", "lower"], default="upper", help="initial target slot")
-    p.add_argument("--load-learner", metavar="F", default=None, help="start from a saved learner (.npz)")
-    p.add_argument("--seed", type=int, default=0, help="master seed")
+    p.add_argument("--load-learner", type=existing_file, metavar="F", default=None, help="start from a saved learner (.npz)")
+    p.add_argument("--seed", type=seed_int, default=0, help="master seed")
     p.add_argument("--record", metavar="DIR", default=None,
                    help="record the session from the start into DIR (created if missing; one "
                         "session-YYYYmmdd-HHMMSS.mcap, closed on Ctrl-C); also the UI record toggle's directory")
@@ -208,7 +281,7 @@ def _add_replay(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--jobs", type=positive_int, default=None, metavar="N",
                    help="processes for --verify (default: every core)")
     p.add_argument("--host", default="127.0.0.1", help="--serve: interface to bind (default: loopback only)")
-    p.add_argument("--port", type=int, default=8080, help="--serve: TCP port (0 = any free port)")
+    p.add_argument("--port", type=port_int, default=8080, help="--serve: TCP port (0 = any free port)")
     p.set_defaults(func=_cmd_replay)
 
 
@@ -241,7 +314,9 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
 
 def _add_inspect(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("inspect", help="summarise a recording: duration, trials, outcomes, supervisor share, metadata")
+    p = sub.add_parser("inspect", help="summarise a recording: duration, trials, outcomes, supervisor share, metadata",
+                       description="Summarise a recording. Exit 0; 1 if the file was cut off (the summary covers "
+                                   "what it recovered); 2 if it is unusable.")
     p.add_argument("file", type=Path, help="a recorded session (.mcap)")
     p.add_argument("--model", type=existing_file, default=None, metavar="XML",
                    help="the MJCF scene it was recorded with, if not the built-in one")
@@ -269,9 +344,9 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
 def _add_train(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="pass recorded sessions through a fresh learner and save it")
     p.add_argument("files", type=Path, nargs="+", metavar="FILE", help="recorded sessions (.mcap)")
-    p.add_argument("--save-learner", type=Path, required=True, metavar="F", help="where to save the learner (.npz)")
+    p.add_argument("--save-learner", type=new_file, required=True, metavar="F", help="where to save the learner (.npz)")
     p.add_argument("--epochs", type=positive_int, default=1, help="passes over the recordings")
-    p.add_argument("--seed", type=int, default=None, help="seed of the fresh learner (default: the recording's)")
+    p.add_argument("--seed", type=seed_int, default=None, help="seed of the fresh learner (default: the recording's)")
     p.add_argument("--model", type=existing_file, default=None, metavar="XML",
                    help="the MJCF scene they were recorded with, if not the built-in one")
     p.set_defaults(func=_cmd_train)
@@ -281,6 +356,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from teleop import replay
 
     r = replay.train(args.files, args.save_learner, model_path=args.model, epochs=args.epochs, seed=args.seed)
+    for name in r.cut_off:
+        print(f"warning: {name} was cut off (crash or partial copy); trained on it up to its last flush",
+              file=sys.stderr)
     print(
         f"trained a fresh learner on {r.recordings} recording(s): {r.trials} trials, {r.transitions} updates "
         f"over {r.epochs} epoch(s), {100 * r.supervised_share:.0f}% supervised -> {args.save_learner}"

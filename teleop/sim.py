@@ -208,12 +208,16 @@ def _clip(x: float, lo: float, hi: float) -> float:
     return x if x < hi else hi
 
 
-def _id(model: mujoco.MjModel, kind: mujoco.mjtObj, name: str, plural: str, count: int) -> int:
-    """The id of a named element, or a ModelError listing the names there are."""
+def _id(model: mujoco.MjModel, kind: mujoco.mjtObj, name: str, plural: str, count: int,
+        path: Path | None = None) -> int:
+    """The id of a named element, or a ModelError naming the file and listing the names there are."""
     i = mujoco.mj_name2id(model, kind, name)
     if i < 0:
         names = [mujoco.mj_id2name(model, kind, j) for j in range(count)]
-        raise ModelError(f"model has no {plural[:-1]} {name!r}; available {plural}: {names}")
+        singular = {"bodies": "body"}.get(plural, plural[:-1])
+        where = f"model {str(path)!r}" if path is not None else "model"
+        raise ModelError(f"{where} is not a peg-insertion scene: it has no {singular} {name!r} "
+                         f"(its {plural}: {names})")
     return i
 
 
@@ -253,29 +257,29 @@ class ArmSim:
         self.n_substeps = int(round(ratio))
         self.data = mujoco.MjData(m)
 
-        obj = mujoco.mjtObj
-        self._site = _id(m, obj.mjOBJ_SITE, "gripper", "sites", m.nsite)
-        joints = [_id(m, obj.mjOBJ_JOINT, n, "joints", m.njnt) for n in _ARM_JOINTS]
-        fingers = [_id(m, obj.mjOBJ_JOINT, n, "joints", m.njnt) for n in _FINGER_JOINTS]
+        obj, mp = mujoco.mjtObj, self.model_path
+        self._site = _id(m, obj.mjOBJ_SITE, "gripper", "sites", m.nsite, mp)
+        joints = [_id(m, obj.mjOBJ_JOINT, n, "joints", m.njnt, mp) for n in _ARM_JOINTS]
+        fingers = [_id(m, obj.mjOBJ_JOINT, n, "joints", m.njnt, mp) for n in _FINGER_JOINTS]
         self._arm_qadr = np.array([m.jnt_qposadr[j] for j in joints])
         self._arm_dof = np.array([m.jnt_dofadr[j] for j in joints])
         self._arm_range = np.array([m.jnt_range[j] for j in joints])
         self._finger_qadr = np.array([m.jnt_qposadr[j] for j in fingers])
-        acts = [_id(m, obj.mjOBJ_ACTUATOR, n, "actuators", m.nu) for n in _ARM_JOINTS]
+        acts = [_id(m, obj.mjOBJ_ACTUATOR, n, "actuators", m.nu, mp) for n in _ARM_JOINTS]
         self._arm_act = np.array(acts)
-        self._finger_act = np.array([_id(m, obj.mjOBJ_ACTUATOR, n, "actuators", m.nu) for n in _FINGER_JOINTS])
+        self._finger_act = np.array([_id(m, obj.mjOBJ_ACTUATOR, n, "actuators", m.nu, mp) for n in _FINGER_JOINTS])
         # Position servos lag a moving target by kv/kp seconds (their damping acts
         # on the joint speed); leading the target by that much removes the lag.
         self._lead = np.array([m.actuator_biasprm[a, 2] / m.actuator_biasprm[a, 1] for a in acts])
-        self._peg_body = _id(m, obj.mjOBJ_BODY, "peg", "bodies", m.nbody)
-        peg_joint = _id(m, obj.mjOBJ_JOINT, "peg", "joints", m.njnt)
+        self._peg_body = _id(m, obj.mjOBJ_BODY, "peg", "bodies", m.nbody, mp)
+        peg_joint = _id(m, obj.mjOBJ_JOINT, "peg", "joints", m.njnt, mp)
         self._peg_qadr = int(m.jnt_qposadr[peg_joint])
-        self._peg_geom = _id(m, obj.mjOBJ_GEOM, "peg", "geoms", m.ngeom)
+        self._peg_geom = _id(m, obj.mjOBJ_GEOM, "peg", "geoms", m.ngeom, mp)
         self._pads = (
-            _id(m, obj.mjOBJ_GEOM, "left_pad", "geoms", m.ngeom),
-            _id(m, obj.mjOBJ_GEOM, "right_pad", "geoms", m.ngeom),
+            _id(m, obj.mjOBJ_GEOM, "left_pad", "geoms", m.ngeom, mp),
+            _id(m, obj.mjOBJ_GEOM, "right_pad", "geoms", m.ngeom, mp),
         )
-        self._home = _id(m, obj.mjOBJ_KEY, "home", "keys", m.nkey)
+        self._home = _id(m, obj.mjOBJ_KEY, "home", "keys", m.nkey, mp)
 
         # mj_jacSite fills the two halves of one buffer; one take() of flat indices then
         # picks the planar rows (x and z of the position Jacobian, y of the rotation one)

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -78,15 +80,50 @@ def test_replayed_supervisor_starts_with_the_recorded_slot_seed_and_parameters(t
         (["--stall-cut", "2"], "[0, 1]"),
         (["--actor-delta-clip", "-5"], ">= 0"),
         (["--eval-every", "0"], "positive integer"),
+        (["--seed", "-1"], "integer >= 0"),
+        (["--save-learner", "/proc/forbidden.npz"], "cannot write to '/proc/forbidden.npz'"),
+        (["--save-learner", "."], "is a directory"),
+        (["--load-learner", "."], "is a directory"),
+        (["--load-learner", "notes.txt"], "not a teleop learner file (not an .npz archive)"),
+        (["--model", "tiny.xml"], "tiny.xml' is not a peg-insertion scene: it has no site 'gripper'"),
+        (["--critic-init", "-1e400"], "expected a finite number, got -1e400"),  # a value, not an option
     ],
 )
 def test_bad_input_is_one_line_and_nonzero(tmp_path, args, words):
     (tmp_path / "bad.xml").write_text("<mujoco><worldbody><geom type='sphere' size='x'/></worldbody></mujoco>")
+    (tmp_path / "tiny.xml").write_text("<mujoco><worldbody><geom type='sphere' size='0.1'/></worldbody></mujoco>")
+    (tmp_path / "notes.txt").write_text("not a learner\n")
     r = teleop("run", "--trials", "1", "--out", str(tmp_path / "o"), *args, cwd=tmp_path)
     assert r.returncode != 0
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
     assert words in lines[0]
+    assert "%|" not in r.stderr  # refused before the first trial, not after the run
+    assert not (tmp_path / "o").exists()  # and no empty output folder left behind
+
+
+def test_negative_values_in_any_notation_are_values(tmp_path):
+    r = teleop("run", "--trials", "1", "--k", "0", "--critic-init", "-1.5e2", "--out", str(tmp_path / "o"), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert json.loads((tmp_path / "o" / "results.json").read_text())["parameters"]["session"]["critic_init"] == -150.0
+    r = teleop("run", "--trials", "1", "--sigma", "-1,0,0", cwd=tmp_path)
+    assert r.returncode == 2 and "expected a number >= 0, got -1" in r.stderr  # not "expected one argument"
+
+
+def test_results_and_figure_are_replaced_together(tmp_path):
+    """A run's results.json and learning.png are one set: an interrupted run leaves the old pair."""
+    out = tmp_path / "o"
+    r = teleop("run", "--trials", "1", "--k", "0", "--seed", "1", "--out", str(out), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert set(before) == {"results.json", "learning.png"}
+    proc = subprocess.Popen([sys.executable, "-m", "teleop.cli", "run", "--trials", "2000", "--seed", "2",
+                             "--out", str(out)], cwd=tmp_path, stderr=subprocess.PIPE, text=True)
+    time.sleep(4.0)  # past the start, long before the end of 2000 trials
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
 
 
 def test_eval_every_reports_the_actor_alone_as_eval_would(tmp_path):
@@ -103,3 +140,44 @@ def test_eval_every_reports_the_actor_alone_as_eval_would(tmp_path):
     alone = json.loads((tmp_path / "eval" / "results.json").read_text())["trials"][0]
     assert (evals[-1]["outcome"], evals[-1]["time_s"]) == (alone["outcome"], alone["time_s"])
 
+
+
+def test_write_together_keeps_the_old_set_when_one_file_fails(tmp_path):
+    from teleop.paths import write_together
+
+    (tmp_path / "results.json").write_text("old results")
+    (tmp_path / "fig.png").write_text("old figure")
+
+    def broken(path):
+        path.write_text("half a fig")
+        raise OSError("disk full")
+
+    with pytest.raises(OSError, match="disk full"):
+        write_together(tmp_path, {"results.json": lambda p: p.write_text("new results"), "fig.png": broken})
+    assert {p.name: p.read_text() for p in tmp_path.iterdir()} == {"results.json": "old results", "fig.png": "old figure"}
+    write_together(tmp_path / "new", {"results.json": lambda p: p.write_text("new"), "fig.png": lambda p: p.write_text("f")})
+    assert {p.name: p.read_text() for p in (tmp_path / "new").iterdir()} == {"results.json": "new", "fig.png": "f"}
+
+
+@pytest.mark.parametrize("args, words", [
+    (["serve", "--host", "999.1.1.1", "--port", "0"], "cannot serve on host '999.1.1.1'"),
+    (["serve", "--host", "192.0.2.1", "--port", "0"], "not an address of this machine"),  # TEST-NET-1
+    (["serve", "--port", "99999"], "port number 0..65535, got 99999"),
+    (["replay", "missing.mcap", "--serve", "--port", "-1"], "port number 0..65535, got -1"),
+])
+def test_a_server_that_cannot_listen_fails_at_once(tmp_path, args, words):
+    # viser retries a failed bind on the next port forever: this would hang, not fail.
+    r = teleop(*args, cwd=tmp_path)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert words in r.stderr.strip().splitlines()[-1]
+
+
+def test_bench_web_without_playwright_says_what_to_install(monkeypatch, capsys):
+    import importlib.util
+
+    from teleop.cli import main
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "playwright" else real(name, *a))
+    assert main(["bench", "web"]) == 2
+    assert "pip install -e '.[test]'" in capsys.readouterr().err
