@@ -14,6 +14,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -584,3 +585,21 @@ def test_teleop_serve_record_writes_a_closed_file_and_rejects_a_bad_dir(tmp_path
     assert f"recording saved to {files[0]}" in out
     rec = read_recording(files[0])
     assert not rec.truncated and len(rec.steps) > 0  # footer written on SIGTERM
+
+
+def test_the_benchmarks_renderer_gives_webgl(tmp_path) -> None:
+    """``fastest_render_args`` picks llvmpipe only where it works, else SwiftShader: never a browser without WebGL."""
+    script = (
+        "from playwright.sync_api import sync_playwright\n"
+        "from web.browser import fastest_render_args, launch, webgl_renderer\n"
+        "with sync_playwright() as pw:\n"
+        "    args, name = fastest_render_args(pw)\n"
+        "    b = launch(pw, args)\n"
+        "    print(name, '|', webgl_renderer(b.new_page()))\n"
+        "    b.close()\n"
+    )
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120,
+                       cwd=Path(__file__).resolve().parents[1])
+    assert r.returncode == 0, r.stderr
+    name, got = r.stdout.strip().split(" | ")
+    assert got != "None" and ("llvmpipe" in got if "llvmpipe" in name else "SwiftShader" in got), r.stdout

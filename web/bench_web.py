@@ -1,9 +1,12 @@
 """``teleop bench web``: latency and real-time behaviour of the browser app, in a real chromium.
 
 What it measures, and with what: Debian's chromium, headless, WebGL and
-compositing in software (SwiftShader in the GPU process; ``web.browser.CHROMIUM_ARGS``),
+compositing in software in the GPU process, by Mesa's llvmpipe where Mesa is
+installed (``web.browser.LLVMPIPE_ARGS``; about twice as fast as SwiftShader
+here: end to end p50 69-73 against 81-90 ms, p95 95-102 against 132-139 ms,
+alternating runs of 100 moves), else by SwiftShader (``web.browser.CHROMIUM_ARGS``);
 a 640x480 viewport, the scene without environment map and shadows, everything
-on loopback. The output says so again. ``--disable-gpu`` instead (software
+on loopback. The output says which. ``--disable-gpu`` instead (software
 compositing) reads every frame back into the page's main thread and so delays
 pointer events: mouse -> inbox was 88 ms p50 / 113 ms p95 with it, 34 / 67 ms
 without (60 moves each). Tried and left out, gaining nothing beyond the noise on
@@ -475,6 +478,7 @@ def measure_load(
     config: dict[str, Any] | None = None,
     browser_nice: int | None = BROWSER_NICE,
     viewport: tuple[int, int] = LOAD_VIEWPORT,
+    browser_args: tuple[str, ...] | None = None,
 ) -> LoadRun:
     """Real-time behaviour with no browser, then one dragging operator plus ``watchers``.
 
@@ -494,6 +498,7 @@ def measure_load(
             processes when run as root). In real use the browsers run on other
             machines; here they share the server's CPUs.
         viewport: Browser viewport (width, height) [px].
+        browser_args: Chromium flags (``web.browser.CHROMIUM_ARGS`` when None).
     """
     from playwright.sync_api import sync_playwright
 
@@ -504,7 +509,7 @@ def measure_load(
         time.sleep(baseline_seconds)
         b = server.mark()
         with sync_playwright() as pw:
-            browser = launch(pw, nice=browser_nice)
+            browser = launch(pw, browser_args, nice=browser_nice)
             op = _open(browser, server.port, viewport)
             time.sleep(1.0)
             others = [_open(browser, server.port, viewport) for _ in range(watchers)]
@@ -560,9 +565,15 @@ def bench_web(n_moves: int = 120, seconds: float = 60.0, factory: str = "web.app
     """Run both measurements and print them; returns the exit status (0)."""
     from web.app import WebConfig
 
+    from playwright.sync_api import sync_playwright
+
+    from web.browser import fastest_render_args
+
+    with sync_playwright() as pw:
+        args, renderer = fastest_render_args(pw)
     print("teleop bench web: latency (real chromium, loopback, one operator) ...", flush=True)
-    print(f"  configuration: {_describe_browser(LATENCY_VIEWPORT, nice=None)}", flush=True)
-    lat = measure_latency(n_moves, factory=factory)
+    print(f"  configuration: {_describe_browser(LATENCY_VIEWPORT, args, renderer, nice=None)}", flush=True)
+    lat = measure_latency(n_moves, factory=factory, browser_args=args)
     ms = lambda x, q: 1000 * _pct(x, q)  # noqa: E731
     for label, x in (("mouse move -> inbox target", lat.mouse_to_inbox),
                      ("mouse move -> control step", lat.mouse_to_step),
@@ -578,8 +589,8 @@ def bench_web(n_moves: int = 120, seconds: float = 60.0, factory: str = "web.app
     print(f"teleop bench web: real time, {seconds:.0f} s with one dragging operator and 3 watchers ...", flush=True)
     print(f"  configuration: server control thread SCHED_RR {cfg.realtime_priority}, its other threads "
           f"SCHED_RR {cfg.server_priority}, nice {cfg.nice} (when privileged); "
-          f"browsers: {_describe_browser(LOAD_VIEWPORT, nice=BROWSER_NICE)}", flush=True)
-    run = measure_load(seconds, factory=factory)
+          f"browsers: {_describe_browser(LOAD_VIEWPORT, args, renderer, nice=BROWSER_NICE)}", flush=True)
+    run = measure_load(seconds, factory=factory, browser_args=args)
     for name, r in (("no browser ", run.baseline), ("4 browsers ", run.loaded), ("empty step ", run.floor)):
         print(
             f"  {name} {r.steps:5d} steps in {r.seconds:5.1f} s: {r.overruns} late, "
@@ -607,10 +618,8 @@ def bench_web(n_moves: int = 120, seconds: float = 60.0, factory: str = "web.app
     return 0
 
 
-def _describe_browser(viewport: tuple[int, int], *, nice: int | None) -> str:
-    from web.browser import CHROMIUM_ARGS
-
-    flags = " ".join(a for a in CHROMIUM_ARGS if a not in OFFLINE_ARGS)
-    return (f"headless Debian chromium, software WebGL, {viewport[0]}x{viewport[1]} viewport, "
+def _describe_browser(viewport: tuple[int, int], args: tuple[str, ...], renderer: str, *, nice: int | None) -> str:
+    flags = " ".join(a for a in args if a not in OFFLINE_ARGS)
+    return (f"headless Debian chromium, software WebGL by {renderer}, {viewport[0]}x{viewport[1]} viewport, "
             f"environment map and shadows off, flags: {flags or '-'}"
             + (f", nice {nice:+d} (in real use the browsers run on other machines)" if nice is not None else ""))

@@ -13,7 +13,8 @@ import shlex
 import shutil
 import tempfile
 
-__all__ = ["CHROMIUM_ARGS", "OFFLINE_ARGS", "RENDER_ARGS", "chromium_path", "launch"]
+__all__ = ["CHROMIUM_ARGS", "LLVMPIPE_ARGS", "OFFLINE_ARGS", "RENDER_ARGS", "chromium_path", "fastest_render_args",
+           "launch", "webgl_renderer"]
 
 OFFLINE_ARGS: tuple[str, ...] = (
     "--no-sandbox",
@@ -34,6 +35,15 @@ against 30 ms with these flags (``teleop bench web`` measures it end to end).
 """
 CHROMIUM_ARGS: tuple[str, ...] = OFFLINE_ARGS + RENDER_ARGS
 """Command-line flags for a headless, offline, GPU-less Chromium."""
+LLVMPIPE_ARGS: tuple[str, ...] = ("--use-gl=angle", "--use-angle=gl-egl", "--ozone-platform=headless",
+                                  "--ignore-gpu-blocklist")
+"""Flags for WebGL by Mesa's llvmpipe (OpenGL ES through EGL without a display) instead of SwiftShader.
+
+Where Mesa is installed (Debian's ``libgl1-mesa-dri`` and ``libegl1``), llvmpipe
+draws the app's scene in about half SwiftShader's time on the same two cores, so
+the page shows a new pose sooner: nearer to what a browser with a GPU does. Without
+Mesa, Chromium starts with no WebGL at all; :func:`fastest_render_args` checks.
+"""
 
 
 def chromium_path() -> str:
@@ -73,3 +83,33 @@ def launch(playwright, args: tuple[str, ...] | None = None, *, nice: int | None 
     exe = chromium_path() if nice is None else _niced_executable(nice)
     return playwright.chromium.launch(executable_path=exe, headless=True,
                                       args=list(CHROMIUM_ARGS if args is None else args))
+
+
+_RENDERER_JS = """() => { const gl = document.createElement('canvas').getContext('webgl2');
+  if (!gl) return null; const e = gl.getExtension('WEBGL_debug_renderer_info');
+  return e ? gl.getParameter(e.UNMASKED_RENDERER_WEBGL) : gl.getParameter(gl.RENDERER); }"""
+
+
+def webgl_renderer(page) -> str | None:
+    """The WebGL 2 renderer a page gets (e.g. ``ANGLE (..., llvmpipe ...)``), or None without WebGL."""
+    return page.evaluate(_RENDERER_JS)
+
+
+def fastest_render_args(playwright) -> tuple[tuple[str, ...], str]:
+    """The fastest software WebGL this machine offers: (Chromium flags, renderer name).
+
+    Mesa's llvmpipe if a Chromium started with :data:`LLVMPIPE_ARGS` gets it,
+    else SwiftShader (:data:`CHROMIUM_ARGS`).
+    """
+    args = OFFLINE_ARGS + LLVMPIPE_ARGS
+    try:
+        browser = launch(playwright, args)
+        try:
+            renderer = webgl_renderer(browser.new_page())
+        finally:
+            browser.close()
+    except Exception:  # noqa: BLE001 - any failure to start means: not this renderer
+        renderer = None
+    if renderer and "llvmpipe" in renderer:
+        return args, renderer
+    return CHROMIUM_ARGS, "SwiftShader"
