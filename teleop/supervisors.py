@@ -538,10 +538,14 @@ class MouseSupervisor:
             return self._grip >= 0.5
 
     def reset(self, slot: str | None = None) -> None:
-        """A new trial: any drag in progress ends (the arm is back at home)."""
+        """A new trial: any drag in progress ends and the grip command is open (the arm is
+        back at home with its fingers open; a closed command would close them at the
+        next drag)."""
         with self._lock:
             self._dragging = False
             self._target = None
+            self._grip = 0.0
+            self._grip_until = -np.inf
 
     def act(self, observation: Observation) -> np.ndarray | None:
         """aS toward the drag target (speed-limited), or None when not supervising."""

@@ -102,3 +102,14 @@ def test_threads_hammering_the_inbox(mouse):
 def test_bad_construction():
     with pytest.raises(ConfigError):
         MouseSupervisor(max_speed=0.0, workspace=WORKSPACE)
+
+
+def test_a_new_trial_opens_the_grip_command(mouse, clock):
+    # The arm starts each trial with its fingers open: a closed command carried over
+    # would close them at the first drag of the next trial.
+    assert mouse.toggle_grip() is True and mouse.grip
+    mouse.reset("upper")
+    assert not mouse.grip and mouse.act(obs()) is None  # no grip press left running either
+    mouse.begin_drag(1)
+    mouse.set_target([0.5, 0.3], client_id=1)
+    assert mouse.act(obs())[2] == 0.0

@@ -389,6 +389,15 @@ def test_bad_input_from_a_browser_is_clamped_or_ignored(make_app, open_viewer) -
     time.sleep(0.3)
     k = app.session.status().k
     assert math.isfinite(k) and 0.0 <= k <= 1.0
+    # The box shows the k in force again after a rejected value, not what was typed.
+    handle = app._panels[v.client_id].handles["k"]
+    wait_until(lambda: handle.value == app._settings.k == app.session.k_slider, timeout=5)
+    # With k from the learned schedule the slider is disabled, and its number box moves nothing.
+    app.on_k(v.client_id, 0.25)
+    app.on_k_mode(v.client_id, "learned (visitation)")
+    app.on_k(v.client_id, 0.75)
+    assert app.session.k_slider == app._settings.k == 0.25 and handle.value == 0.25 and handle.disabled
+    app.on_k_mode(v.client_id, "slider")
     # The same code paths, called directly, with values no widget could produce.
     for value in (float("nan"), float("inf"), None, "x", 1e9):
         app.on_k(v.client_id, value)

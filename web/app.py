@@ -786,6 +786,13 @@ class TeleopApp:
         if v is None:
             self.rejected_inputs += 1
             _log.warning("ignored a k that is not a finite number: %r", value)
+            self._sync_panels(None)  # the box shows the k in force again, not what was typed
+            return
+        with self._lock:
+            learned = self._settings.k_mode != "slider"
+        if learned:  # the slider is disabled then; its number box must not move it either
+            _log.info("ignored a k slider value %r while k comes from the learned schedule", v)
+            self._sync_panels(None)
             return
         if not 0.0 <= v <= 1.0:
             _log.info("k %r clamped to [0, 1]", v)
@@ -844,10 +851,9 @@ class TeleopApp:
 
     def on_grip_toggle(self, client_id: int) -> None:
         """Open or close the gripper."""
+        closed = self.mouse.toggle_grip()  # a new trial opens it again (MouseSupervisor.reset)
         with self._lock:
-            self._settings.grip = not self._settings.grip
-            closed = self._settings.grip
-        self.mouse.set_grip(closed)
+            self._settings.grip = closed
         self._sync_panels(None)
 
     def on_reset(self, client_id: int) -> None:
@@ -865,7 +871,7 @@ class TeleopApp:
                 self.session.save_learner(Path(path))
             else:
                 self.session.load_learner(Path(path))
-            title, body, colour = f"Learner {kind}d", path, "green"
+            title, body, colour = f"Learner {'saved' if kind == 'save' else 'loaded'}", path, "green"
         except (TeleopError, OSError, ValueError) as exc:
             _log.warning("learner %s failed: %s", kind, exc)
             title, body, colour = f"Could not {kind} the learner", str(exc), "red"
@@ -916,6 +922,8 @@ class TeleopApp:
         """The operator edited the directory (used at the next start)."""
         with self._lock:
             self.record_dir = directory
+            for panel in self._panels.values():  # the watchers see it too (the source holds it already)
+                panel.handles["record_dir"].value = directory
 
     @staticmethod
     def _recording_text(path: Path | None) -> str:
@@ -1082,18 +1090,24 @@ class TeleopApp:
         k = _finite_float(getattr(st, "k", float("nan")))
         share = _finite_float(getattr(st, "supervisor_share", float("nan")))
         outcomes = getattr(st, "outcomes", None) or getattr(st, "last_outcomes", ()) or ()
+        grip = bool(getattr(self.mouse, "grip", False))
         with self._lock:
             mode = "slider" if self._settings.k_mode == "slider" else "learned schedule"
             slot = self._settings.slot
             released = self._settings.when_released
             k_slider = self._settings.k
+            regrip = grip != self._settings.grip  # a new trial opened the grip command
+            self._settings.grip = grip
+        if regrip:
+            self._sync_panels(None)
         if active:
             k_why = mode
         elif released == "actor":
             k_why = "nobody drags: the actor drives alone"
         else:
             k_why = "nobody drags: holding still"
-        sup = "**active** (dragging)" if active else "inactive"
+        sup = ("**active** (dragging)" if getattr(self.mouse, "dragging", True)
+               else "**active** (grip press: hold here)") if active else "inactive"
         lines = [
             f"**Trial {trial}** · {t:.1f} s · target **{slot}**" if t is not None else f"**Trial {trial}**",
             (f"k in force: **{k:.2f}** ({k_why})" if k is not None else f"k in force: ? ({k_why})")
