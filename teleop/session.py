@@ -379,7 +379,10 @@ class Session:
         supervisor_active = a_super is not None
 
         if supervisor_active:
-            k = self._slider_gain.k(s) if self._k_mode == "slider" else self.gain.k(s)
+            # A supervisor may take over for a step (a grip press: k = 0); else the settings say.
+            k = getattr(self.supervisor, "k_override", None)
+            if k is None:
+                k = self._slider_gain.k(s) if self._k_mode == "slider" else self.gain.k(s)
             a, k_used = self.learner.composite(a_actor, a_explore, a_super, k)
         elif self._when_released == "actor":
             a, k_used = self.learner.composite(a_actor, a_explore, None, 1.0)

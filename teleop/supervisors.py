@@ -449,6 +449,7 @@ class MouseSupervisor:
         self._grip = 0.0
         self._client: int | None = None
         self._grip_until = -np.inf
+        self._press = False
         self.rejected = 0  # count of ignored bad inputs, for the status panel
 
     # -- writers (any thread) ------------------------------------------------
@@ -547,13 +548,29 @@ class MouseSupervisor:
             self._grip = 0.0
             self._grip_until = -np.inf
 
+    @property
+    def k_override(self) -> float | None:
+        """0.0 while the last :meth:`act` was a grip press outside a drag, else None.
+
+        A press is a takeover: the person asks for the fingers to close (or open)
+        here and now, which a blend at k > 0 would not do (at k = 0.8 the grip
+        command reaches 0.2 of the way and the fingers stay open). The session
+        uses this k instead of the slider's or the schedule's for that step, as
+        the intermittent supervisor's interventions use k = 0 (section 2: the
+        supervisor "can set k = 0 whenever it loses confidence").
+        """
+        with self._lock:
+            return 0.0 if self._press else None
+
     def act(self, observation: Observation) -> np.ndarray | None:
         """aS toward the drag target (speed-limited), or None when not supervising."""
         with self._lock:
+            self._press = False
             if not self._active_locked():
                 return None
             grip = self._grip
             if not self._dragging_locked() or self._target is None:
+                self._press = True
                 return np.array([0.0, 0.0, grip])  # a grip press: hold here
             target = self._target.copy()
         v = self._gain * (target - np.asarray(observation.gripper_xz, dtype=float))
@@ -605,8 +622,15 @@ class ReplayedSupervisor:
         resets: list[bool] | None = None,
         metadata: dict | None = None,
         source: str = "recording",
+        ks: list[list[float]] | None = None,
     ) -> None:
         self.trials = trials
+        self.ks = ks
+        """Per trial, per step, the recorded k (None: not known); see :attr:`k_override`."""
+        self.k_override: float | None = None
+        """0.0 at a step whose recorded k was 0 while supervising (a takeover, such as a
+        grip press, whatever the settings said), else None: the session then computes
+        k from its settings as the recording did."""
         self.slots = slots if slots is not None else [None] * len(trials)
         self.changes = changes if changes is not None else [[()] * len(t) for t in trials]
         self.initial_settings = dict(initial_settings or {})
@@ -633,11 +657,13 @@ class ReplayedSupervisor:
         by_trial: dict[int, list[np.ndarray | None]] = {}
         changes: dict[int, list[tuple]] = {}
         slots: dict[int, str | None] = {}
+        ks: dict[int, list[float]] = {}
         for st in rs.steps:
             if st.trial not in rs.trial_starts:
                 settings.update(st.changes)  # joined mid-trial: skipped, its settings carry on
                 continue
             by_trial.setdefault(st.trial, []).append(st.a_super)
+            ks.setdefault(st.trial, []).append(st.k)
             changes.setdefault(st.trial, []).append(st.changes)
             slots.setdefault(st.trial, st.slot)
         order = sorted(by_trial)
@@ -650,7 +676,7 @@ class ReplayedSupervisor:
         resets = [rs.trial_ends.get(t, {}).get("outcome") == "reset" for t in order]
         return cls([by_trial[t] for t in order], [slots[t] for t in order],
                    changes=[changes[t] for t in order], initial_settings=settings, resets=resets,
-                   metadata=rs.metadata, source=str(path))
+                   metadata=rs.metadata, source=str(path), ks=[ks[t] for t in order])
 
     @property
     def trial_index(self) -> int:
@@ -704,6 +730,7 @@ class ReplayedSupervisor:
         Called inside the control step before k, exploration and learning are
         read, so settings changed at this recorded step take effect in it.
         """
+        self.k_override = None
         if not 0 <= self._trial < len(self.trials):
             return None
         actions = self.trials[self._trial]
@@ -715,4 +742,6 @@ class ReplayedSupervisor:
         if i == len(actions) - 1 and self.resets[self._trial] and self._session is not None:
             self._session.reset_trial()  # ended by hand after this step, as recorded
         a = actions[i]
+        if a is not None and self.ks is not None and self.ks[self._trial][i] == 0.0:
+            self.k_override = 0.0  # equal to the settings' k where that was 0 too: exact either way
         return None if a is None else a.copy()

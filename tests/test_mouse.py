@@ -113,3 +113,24 @@ def test_a_new_trial_opens_the_grip_command(mouse, clock):
     mouse.begin_drag(1)
     mouse.set_target([0.5, 0.3], client_id=1)
     assert mouse.act(obs())[2] == 0.0
+
+
+def test_a_grip_press_takes_over_a_blend_would_not_close_the_fingers(clock):
+    """At k = 0.8 a blended grip command of 1 reaches 0.2 (< 0.5): the fingers would stay open."""
+    from teleop.session import Session, SessionConfig
+
+    s = Session(SessionConfig(slot="upper", seed=0, k=0.8, exploration=False))
+    m = MouseSupervisor(max_speed=s.sim.config.max_speed, workspace=s.sim.config.workspace,
+                        clock=lambda: clock[0])
+    s.set_supervisor(m)
+    m.set_grip(True)  # outside a drag: hold here and close
+    rec = s.step()
+    assert m.k_override == 0.0 and rec.k == 0.0 and rec.a[2] == 1.0 and rec.supervisor_active
+    m.begin_drag(1)
+    m.set_target(s.sim.gripper_xz() + [0.05, 0.0], client_id=1)
+    rec = s.step()  # dragging: the blend at the slider's k again
+    assert m.k_override is None and rec.k == 0.8
+    m.end_drag(1)
+    clock[0] += 1.0
+    rec = s.step()
+    assert m.k_override is None and not rec.supervisor_active

@@ -296,13 +296,17 @@ def test_a_browser_session_becomes_a_headless_regression_test(tmp_path: Path) ->
     while len(s.results) < 3:
         obs = s.task.observe()
         _, a = waypoint_action(obs, s.task.geometry, s.sim.config)
-        if rng.random() < 0.9:  # the person drags where the scripted supervisor would go
+        i = s.steps
+        if i % 50 in range(45, 50):  # lets go and presses G (same grip): hold here, a takeover
+            mouse.end_drag(1)
+            if i % 50 == 45:
+                mouse.set_grip(mouse.grip)
+        elif rng.random() < 0.9:  # the person drags where the scripted supervisor would go
             mouse.set_target(obs.gripper_xz + a[:2] / 4.0, client_id=1)
             if mouse.grip != (a[2] >= 0.5):
                 mouse.set_grip(a[2] >= 0.5)
         else:
             mouse.end_drag(1)  # lets go for a moment: the actor drives
-        i = s.steps
         if i == 40:
             s.set_k_mode("slider")
             s.set_k(0.3)
@@ -318,6 +322,10 @@ def test_a_browser_session_becomes_a_headless_regression_test(tmp_path: Path) ->
     s.stop_recording()
     original = s.results
     assert [r.outcome for r in original][1] == "reset" and {r.slot for r in original} >= {"lower", "middle"}
+    # Grip presses outside a drag took over (k = 0 at slider 0.3): the replay must repeat that too.
+    presses = [st for st in replay.load(path).steps
+               if st.a_super is not None and st.a_super[0] == st.a_super[1] == 0.0 and st.k == 0.0]
+    assert len(presses) >= 3
     _, again = run(RunConfig(session=SessionConfig(slot="lower", seed=8), supervisor=f"replay:{path}",
                              trials=3), progress=False)
     assert again == original
