@@ -558,9 +558,10 @@ def test_record_toggle_errors_become_notifications(make_app, tmp_path) -> None:
     app = make_app()  # no browser: the handler the toggle calls
     blocker = tmp_path / "file"
     blocker.write_text("")
-    for bad in (str(blocker / "sub"), "   "):
+    for bad in (str(blocker / "sub"), "   ", str(blocker)):
         app.on_record(0, True, bad)
         assert app.session.recording is None
+    assert blocker.read_text() == ""  # a file given as the directory is left alone
     app.on_record(0, True, str(tmp_path))
     path = app.session.recording
     assert path is not None and path.parent == tmp_path

@@ -530,6 +530,7 @@ class TeleopApp:
             scales={"x": {"time": False}, "y": {"auto": True}},
             title="Learning curve",
             aspect=1.6,
+            padding=(14, 12, 0, 0),  # top, right, bottom, left [px]: room for the top y label under the title
             order=1000,
             visible=False,  # shown from the first insertion on; an empty chart is just a box
         )
@@ -898,6 +899,8 @@ class TeleopApp:
                     d = Path(directory.strip()).expanduser()
                     if not directory.strip():
                         raise ConfigError("give a directory for the recording, e.g. recordings")
+                    if d.exists() and not d.is_dir():
+                        raise ConfigError(f"{str(d)!r} is a file; give a directory for the recording")
                     try:
                         d.mkdir(parents=True, exist_ok=True)
                     except OSError as exc:
