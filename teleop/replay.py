@@ -1035,6 +1035,9 @@ def format_summary(path: str | Path, model_path: str | Path | None = None) -> tu
     lines.append(f"  model sha256  {s['model_sha256']} (matches)")
     seeds = md.get("seeds") or {}
     lines.append(f"  seed          {seeds.get('master', '?')}")
+    if md.get("settings"):  # what the person had set when recording began (the session params are its start)
+        lines.append("  settings      " + ", ".join(f"{k}={v}" for k, v in md["settings"].items())
+                     + "  (in force when recording began)")
     params = md.get("parameters") or {}
     for group in ("session", "sim", "task"):
         vals = params.get(group) or {}

@@ -257,6 +257,7 @@ def test_inspect_prints_a_summary(recorded: Path, capsys: pytest.CaptureFixture[
     assert "2 finished: success 2" in out
     assert "100.0 % of steps active (ScriptedSupervisor)" in out
     assert "duration" in out and "seed          2" in out and "mujoco" in out and "scene.xml" in out
+    assert "settings      " in out and "k_mode=auto" in out and "(in force when recording began)" in out
 
 
 # -- a recorded person becomes a supervisor -----------------------------------------------
