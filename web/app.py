@@ -1103,22 +1103,23 @@ class TeleopApp:
             self._settings.grip = grip
         if regrip:
             self._sync_panels(None)
+        # One short line each, so the panel below does not jump as the numbers change.
         if active:
-            k_why = mode
+            k_why = "slider" if mode == "slider" else "learned"
         elif released == "actor":
-            k_why = "nobody drags: the actor drives alone"
+            k_why = "released: actor drives"
         else:
-            k_why = "nobody drags: holding still"
+            k_why = "released: hold still"
         sup = ("**active** (dragging)" if getattr(self.mouse, "dragging", True)
-               else "**active** (grip press: hold here)") if active else "inactive"
+               else "**active** (grip press)") if active else "inactive"
         lines = [
             f"**Trial {trial}** · {t:.1f} s · target **{slot}**" if t is not None else f"**Trial {trial}**",
             (f"k in force: **{k:.2f}** ({k_why})" if k is not None else f"k in force: ? ({k_why})")
-            + (f" · slider {k_slider:.2f}" if mode == "slider" else ""),
-            f"Supervisor: {sup}" + (f" · supervised {100 * share:.0f} % of this trial" if share is not None else ""),
-            "Last outcomes: " + (", ".join(str(o) for o in list(outcomes)[-5:]) or "—"),
-            f"Real time: {100 * loop.overrun_fraction:.1f} % of control periods late or missed"
-            f" ({loop.overruns} late of {loop.steps} steps)",
+            + (f" · slider {k_slider:.2f}" if mode == "slider" and not active else ""),
+            f"Supervisor: {sup}",
+            f"Supervised: {100 * share:.0f} % of this trial" if share is not None else "Supervised: —",
+            "Last outcomes: " + (", ".join(str(o) for o in list(outcomes)[-3:]) or "—"),
+            f"Real time: {100 * loop.overrun_fraction:.1f} % late ({loop.missed_periods} of {loop.periods} periods)",
         ]
         if loop.error:
             lines.append(f"**Control loop stopped:** {loop.error}")
