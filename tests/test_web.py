@@ -118,6 +118,9 @@ def test_web_config_rejects_bad_values() -> None:
         WebConfig(render_hz=float("nan"))
     with pytest.raises(ConfigError, match="realtime_priority"):
         WebConfig(realtime_priority=120)
+    for grace in (-1.0, float("nan"), 600.0):
+        with pytest.raises(ConfigError, match="operator_grace"):
+            WebConfig(operator_grace=grace)
 
 
 # -- in the browser ----------------------------------------------------------------
@@ -347,8 +350,25 @@ def test_closing_the_operator_page_mid_drag_releases_the_supervisor(make_app, op
     v.page.close()
     wait_until(lambda: not app.mouse.active, timeout=10)
     print(f"released {1000 * (time.monotonic() - t0):.0f} ms after the page closed")
-    # The remaining browser becomes the operator.
-    wait_until(lambda: app.operator_id == other.client_id, timeout=5)
+    # The remaining browser becomes the operator, once the role has waited for a reload.
+    assert app.operator_id is None
+    wait_until(lambda: "waiting in case it reloads" in other.page.inner_text("body"), timeout=5)
+    wait_until(lambda: app.operator_id == other.client_id, timeout=app.config.operator_grace + 5)
+
+
+@pytest.mark.browser
+def test_the_operator_reloading_its_page_keeps_the_role(make_app, open_viewer) -> None:
+    app = make_app()
+    op = _operator(app, open_viewer)
+    watcher = open_viewer(app.server)
+    wait_until(lambda: "Watching" in watcher.page.inner_text("body"), timeout=10)
+    before = set(app.server.get_clients())
+    op.page.reload()  # a new client to viser
+    wait_until(lambda: set(app.server.get_clients()) - before, timeout=30)
+    new = max(set(app.server.get_clients()) - before)
+    assert app.operator_id == new
+    wait_until(lambda: "You are the operator" in op.page.inner_text("body"), timeout=20)
+    assert "Watching" in watcher.page.inner_text("body")
 
 
 @pytest.mark.browser

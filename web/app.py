@@ -83,6 +83,11 @@ class WebConfig:
     hold_limit: float = 30.0
     """A drag held without any pointer motion for this long is no longer kept alive,
     so a lost "end" (a tab that lost the pointer) cannot steer forever [s]."""
+    operator_grace: float = 4.0
+    """When the operator's page goes away while others watch, the role waits this
+    long for a new page (the operator reloading: viser sees a new client) before
+    the longest-watching browser gets it [s]; 0 hands it over at once. The drag
+    is released at once either way."""
     bar_half_length: float = 0.018
     """Half the length of one predictor bar, perpendicular to the path [m]."""
     gizmo_scale: float = 0.12
@@ -109,6 +114,8 @@ class WebConfig:
     def __post_init__(self) -> None:
         if not (0 <= self.port <= 65535):
             raise ConfigError(f"port must be in 0..65535, got {self.port}")
+        if not (math.isfinite(self.operator_grace) and 0 <= self.operator_grace <= 60):
+            raise ConfigError(f"operator_grace must be in [0, 60] s, got {self.operator_grace!r}")
         if not (math.isfinite(self.hold_limit) and self.hold_limit > 0):
             raise ConfigError(f"hold_limit must be a positive number of seconds, got {self.hold_limit!r}")
         for name in ("render_hz", "bars_hz", "status_hz", "keepalive_hz"):
@@ -354,6 +361,8 @@ class TeleopApp:
         self._lock = threading.RLock()  # panels, operator, settings
         self._panels: dict[int, _Panel] = {}
         self._operator: int | None = None
+        self._vacated: int | None = None
+        """The operator that left, while its role waits for a reload (``WebConfig.operator_grace``)."""
         self._settings = self._initial_settings()
         self.rejected_inputs = 0
         """Bad values from browsers that were ignored (NaN, inf, wrong type)."""
@@ -558,12 +567,29 @@ class TeleopApp:
                 panel.dragging = False
             if self._operator == cid:
                 self._operator = None
-                if self._panels:
+                if self._panels and self.config.operator_grace > 0:
+                    # Perhaps a reload: the next page to connect takes the role (_on_connect
+                    # gives it to a newcomer while nobody holds it); else a watcher does.
+                    self._vacated = cid
+                    timer = threading.Timer(self.config.operator_grace, self._end_vacancy, args=(cid,))
+                    timer.daemon = True
+                    timer.start()
+                elif self._panels:
                     self._set_operator_locked(min(self._panels))
                 else:
                     self.session.record_event("operator_change", client_id=None, previous=cid)
             self._apply_roles_locked()
         _log.info("browser %d disconnected (operator: %s)", cid, self._operator)
+
+    def _end_vacancy(self, previous: int) -> None:
+        """The grace period after the operator left is over: the longest-watching browser takes over."""
+        with self._lock:
+            if self._operator is None and self._vacated == previous and not self._stop.is_set():
+                self._vacated = None
+                if self._panels:
+                    self._set_operator_locked(min(self._panels))
+                else:
+                    self.session.record_event("operator_change", client_id=None, previous=previous)
 
     def _build_panel(self, client: viser.ClientHandle) -> _Panel:
         gui = client.gui
@@ -713,7 +739,12 @@ class TeleopApp:
                 if panel.gizmo is None:
                     panel.gizmo = self._add_gizmo(panel)
             else:
-                who = "nobody" if self._operator is None else f"browser {self._operator}"
+                if self._operator is not None:
+                    who = f"browser {self._operator}"
+                elif self._vacated is not None:
+                    who = f"nobody for a moment (browser {self._vacated} left; waiting in case it reloads)"
+                else:
+                    who = "nobody"
                 hd["role"].content = f"*Watching* (you are browser {cid}) — the operator is {who}."
                 if panel.gizmo is not None:
                     panel.dragging = False
