@@ -15,6 +15,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -292,6 +293,15 @@ def test_a_watching_browser_cannot_command(make_app, open_viewer) -> None:
     assert not app.mouse.grip
 
 
+def _operator_and_watcher(make_app, open_viewer) -> tuple[Any, Viewer, Viewer]:
+    """A fresh app with an operator page and a second page that shows it is watching."""
+    app = make_app()
+    op = _operator(app, open_viewer)
+    watcher = open_viewer(app.server)
+    wait_until(lambda: "Watching" in watcher.page.inner_text("body"), timeout=10)
+    return app, op, watcher
+
+
 def _dropdown(v: Viewer, label: str):
     """The input of the dropdown labelled ``label`` (its label's nearest container with an input)."""
     return v.page.get_by_text(label, exact=True).locator("xpath=ancestor::*[.//input][1]").locator("input").first
@@ -299,10 +309,7 @@ def _dropdown(v: Viewer, label: str):
 
 @pytest.mark.browser
 def test_the_operator_hands_over_control_in_the_page(make_app, open_viewer) -> None:
-    app = make_app()
-    op = _operator(app, open_viewer)
-    watcher = open_viewer(app.server)
-    wait_until(lambda: "Watching" in watcher.page.inner_text("body"), timeout=10)
+    app, op, watcher = _operator_and_watcher(make_app, open_viewer)
     assert f"browser {watcher.client_id}" in watcher.page.inner_text("body")  # it can tell its number
     # As a person does it: open the Operator folder, pick the watcher, press the button.
     op.page.get_by_text("Operator", exact=True).click()
@@ -358,10 +365,7 @@ def test_closing_the_operator_page_mid_drag_releases_the_supervisor(make_app, op
 
 @pytest.mark.browser
 def test_the_operator_reloading_its_page_keeps_the_role(make_app, open_viewer) -> None:
-    app = make_app()
-    op = _operator(app, open_viewer)
-    watcher = open_viewer(app.server)
-    wait_until(lambda: "Watching" in watcher.page.inner_text("body"), timeout=10)
+    app, op, watcher = _operator_and_watcher(make_app, open_viewer)
     before = set(app.server.get_clients())
     op.page.reload()  # a new client to viser
     wait_until(lambda: set(app.server.get_clients()) - before, timeout=30)
