@@ -539,9 +539,10 @@ class MouseSupervisor:
             return self._grip >= 0.5
 
     def reset(self, slot: str | None = None) -> None:
-        """A new trial: any drag in progress ends and the grip command is open (the arm is
+        """A new trial: the drag in progress ends and the grip command is open (the arm is
         back at home with its fingers open; a closed command would close them at the
-        next drag)."""
+        next drag). A person still holding the mouse steers again from their next
+        move, toward where the pointer is."""
         with self._lock:
             self._dragging = False
             self._target = None
