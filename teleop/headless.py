@@ -7,15 +7,14 @@ then writes ``results.json`` and ``learning.png``.
 from __future__ import annotations
 
 import json
-import os
 import sys
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 
-from teleop.errors import ConfigError, TeleopError
+from teleop.errors import ConfigError
 from teleop.paths import write_together
 from teleop.session import Session, SessionConfig, TrialResult
 from teleop.tasks.peg import SLOTS
@@ -25,7 +24,7 @@ __all__ = [
     "make_supervisor",
     "run",
     "supervisor_times",
-    "write_json_atomic",
+    "write_json",
     "plot_learning",
 ]
 
@@ -191,14 +190,11 @@ def supervisor_times(model_path: Path | None = None, seed: int = 0) -> dict[str,
     return times
 
 
-def write_json_atomic(path: Path, payload: dict[str, Any]) -> None:
-    """Write JSON through a temporary file and a rename, so a crash leaves no half file."""
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with open(tmp, "w") as f:
+def write_json(path: Path, payload: dict[str, Any]) -> None:
+    """Write ``payload`` as JSON (NumPy numbers as numbers, no NaN); through
+    :func:`teleop.paths.write_together` for a file that must never be half-written."""
+    with open(path, "w") as f:
         json.dump(payload, f, indent=1, allow_nan=False, default=_json_default)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def _json_default(obj: Any) -> Any:
@@ -353,7 +349,7 @@ def cli_run(args) -> int:
         },
     }
     title = f"teleop run: {payload['supervisor']} supervisor, slot {cfg.session.slot}, seed {cfg.session.seed}"
-    write_together(out, {"results.json": lambda p: write_json_atomic(p, payload),
+    write_together(out, {"results.json": lambda p: write_json(p, payload),
                          "learning.png": lambda p: plot_learning(results, times, p, title, evaluations)})
     s = payload["summary"]
     mean_time = "n/a" if s["mean_success_time_s"] is None else f"{s['mean_success_time_s']:.2f} s"

@@ -29,7 +29,6 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
-import os
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,6 +39,7 @@ from numpy.typing import ArrayLike
 
 from teleop.errors import ConfigError
 from teleop.kernels import np_rows_sum, td_update
+from teleop.paths import write_together
 from teleop.tiles import TileCoder, TileSpec
 
 __all__ = ["LearnerConfig", "SupervisedActorCritic"]
@@ -479,18 +479,11 @@ class SupervisedActorCritic:
             live=self._live,
         )
         path = Path(path)
-        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+        data = buf.getvalue()
         try:  # through a temporary file: a crash or Ctrl-C never leaves half a learner
-            path.parent.mkdir(parents=True, exist_ok=True)
-            with open(tmp, "wb") as f:
-                f.write(buf.getvalue())
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
+            write_together(path.parent, {path.name: lambda p: p.write_bytes(data)})
         except OSError as exc:
             raise ConfigError(f"cannot write learner file {str(path)!r}: {exc.strerror or exc}") from None
-        finally:
-            tmp.unlink(missing_ok=True)
 
     @classmethod
     def load(cls, path: str | Path, rng: np.random.Generator | None = None) -> SupervisedActorCritic:

@@ -41,8 +41,8 @@ from teleop.tasks.peg import SLOTS
 from web.runner import LoopStats, RealTimeLoop, realtime_threads, request_priority, request_realtime
 
 __all__ = [
-    "DEFAULT_RECORD_DIR", "SLOTS", "TeleopApp", "WebConfig", "bar_segments", "cli_main", "make_session", "serve",
-    "frame_camera",
+    "DEFAULT_RECORD_DIR", "SLOTS", "TeleopApp", "WebConfig", "bar_segments", "check_host", "cli_main", "frame_camera",
+    "ignore_signals", "make_session", "restore_signals", "serve", "stop_on_signals",
 ]
 
 _log = logging.getLogger(__name__)
@@ -310,7 +310,6 @@ class _Settings:
     when_released: str = "actor"
     learning: bool = True
     exploration: bool = True
-    grip: bool = False
 
 
 @dataclass
@@ -362,6 +361,8 @@ class TeleopApp:
         self._panels: dict[int, _Panel] = {}
         self._operator: int | None = None
         self._vacated: int | None = None
+        self._shown_grip = False
+        """The grip command the panels' buttons show (the command itself is ``mouse.grip``)."""
         """The operator that left, while its role waits for a reload (``WebConfig.operator_grace``)."""
         self._settings = self._initial_settings()
         self.rejected_inputs = 0
@@ -598,7 +599,7 @@ class TeleopApp:
         hd = p.handles
         hd["role"] = gui.add_markdown("", order=1)
         with gui.add_folder("Supervise", order=10):
-            hd["grip"] = gui.add_button(self._grip_label(s.grip), hint="Toggle the gripper (hotkey G)")
+            hd["grip"] = gui.add_button(self._grip_label(self.mouse.grip), hint="Toggle the gripper (hotkey G)")
             hd["released"] = gui.add_dropdown(
                 "When released",
                 tuple(_RELEASED),
@@ -883,9 +884,7 @@ class TeleopApp:
 
     def on_grip_toggle(self, client_id: int) -> None:
         """Open or close the gripper."""
-        closed = self.mouse.toggle_grip()  # a new trial opens it again (MouseSupervisor.reset)
-        with self._lock:
-            self._settings.grip = closed
+        self.mouse.toggle_grip()  # a new trial opens it again (MouseSupervisor.reset)
         self._sync_panels(None)
 
     def on_reset(self, client_id: int) -> None:
@@ -998,11 +997,13 @@ class TeleopApp:
         The panel an input came from already holds the value (viser stores it
         before the callback runs), so assigning it again sends nothing.
         """
+        grip = self.mouse.grip
         with self._lock:
             s = self._settings
+            self._shown_grip = grip
             for panel in self._panels.values():
                 hd = panel.handles
-                hd["grip"].label = self._grip_label(s.grip)
+                hd["grip"].label = self._grip_label(grip)
                 hd["k"].value = s.k
                 hd["k"].disabled = self._slider_disabled(panel.client.client_id)
                 hd["k_mode"].value = _key_for(_K_MODES, s.k_mode)
@@ -1124,14 +1125,12 @@ class TeleopApp:
         k = _finite_float(getattr(st, "k", float("nan")))
         share = _finite_float(getattr(st, "supervisor_share", float("nan")))
         outcomes = getattr(st, "outcomes", None) or getattr(st, "last_outcomes", ()) or ()
-        grip = bool(getattr(self.mouse, "grip", False))
         with self._lock:
             mode = "slider" if self._settings.k_mode == "slider" else "learned schedule"
             slot = self._settings.slot
             released = self._settings.when_released
             k_slider = self._settings.k
-            regrip = grip != self._settings.grip  # a new trial opened the grip command
-            self._settings.grip = grip
+            regrip = self.mouse.grip != self._shown_grip  # a new trial opened the grip command
         if regrip:
             self._sync_panels(None)
         # One short line each, so the panel below does not jump as the numbers change.
@@ -1141,8 +1140,7 @@ class TeleopApp:
             k_why = "released: actor drives"
         else:
             k_why = "released: hold still"
-        sup = ("**active** (dragging)" if getattr(self.mouse, "dragging", True)
-               else "**active** (grip press)") if active else "inactive"
+        sup = ("**active** (dragging)" if self.mouse.dragging else "**active** (grip press)") if active else "inactive"
         lines = [
             f"**Trial {trial}** · {t:.1f} s · target **{slot}**" if t is not None else f"**Trial {trial}**",
             (f"k in force: **{k:.2f}** ({k_why})" if k is not None else f"k in force: ? ({k_why})")
@@ -1239,7 +1237,7 @@ def serve(
     except BaseException:
         session.stop_recording()
         raise
-    previous = _stop_on_signals()
+    previous = stop_on_signals()
     try:
         app.start()
         out(f"teleop: open {app.url} in a browser (Ctrl-C stops)")
@@ -1252,7 +1250,7 @@ def serve(
     except KeyboardInterrupt:
         pass
     finally:
-        _ignore_signals()  # a second Ctrl-C must not cut the recording's footer off
+        ignore_signals()  # a second Ctrl-C must not cut the recording's footer off
         try:
             st = app.stats()
             app.stop()  # the control loop ends first: the file ends after a whole step
@@ -1267,21 +1265,21 @@ def serve(
                 f"{100 * st.overrun_fraction:.2f} % of control periods were late or missed"
             )
         finally:
-            _restore_signals(previous)
+            restore_signals(previous)
     return 0
 
 
 _SIGNALS = ("SIGINT", "SIGTERM")
 
 
-def _stop_on_signals() -> dict[int, Any]:
+def stop_on_signals() -> dict[int, Any]:
     """Ctrl-C and SIGTERM both end :func:`serve` through its ``KeyboardInterrupt`` path.
 
     SIGINT is re-armed explicitly because a process started in the background
     of a non-interactive shell inherits it ignored.
 
     Returns:
-        The handlers replaced, for :func:`_restore_signals` (empty off the main thread).
+        The handlers replaced, for :func:`restore_signals` (empty off the main thread).
     """
     import signal
 
@@ -1298,7 +1296,7 @@ def _stop_on_signals() -> dict[int, Any]:
     return previous
 
 
-def _ignore_signals() -> None:
+def ignore_signals() -> None:
     """Ignore Ctrl-C and SIGTERM while :func:`serve` shuts down (main thread only)."""
     import signal
 
@@ -1307,8 +1305,8 @@ def _ignore_signals() -> None:
             signal.signal(getattr(signal, name), signal.SIG_IGN)
 
 
-def _restore_signals(previous: dict[int, Any]) -> None:
-    """Put back the handlers :func:`_stop_on_signals` replaced."""
+def restore_signals(previous: dict[int, Any]) -> None:
+    """Put back the handlers :func:`stop_on_signals` replaced."""
     import signal
 
     for num, handler in previous.items():

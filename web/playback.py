@@ -31,7 +31,7 @@ from teleop.errors import ConfigError
 from teleop.replay import RecordedSession, load, recorded_bars
 from teleop.sim import load_model
 from teleop.paths import scene_path
-from web.app import _restore_signals, _stop_on_signals, bar_segments, check_host, frame_camera
+from web.app import bar_segments, check_host, frame_camera, restore_signals, stop_on_signals
 
 __all__ = ["PlaybackApp", "SPEEDS", "cli_main", "serve"]
 
@@ -304,7 +304,7 @@ def serve(path: str | Path, *, model_path: str | Path | None = None, host: str =
     """
     rs = load(path, model_path)
     app = PlaybackApp(rs, model_path=model_path, host=host, port=port)
-    previous = _stop_on_signals()  # SIGTERM too, as for teleop serve
+    previous = stop_on_signals()  # SIGTERM too, as for teleop serve
     try:
         app.start()
         shown = "127.0.0.1" if host in ("", "0.0.0.0") else host
@@ -315,7 +315,7 @@ def serve(path: str | Path, *, model_path: str | Path | None = None, host: str =
         out("teleop: stopped")
     finally:
         app.stop()
-        _restore_signals(previous)
+        restore_signals(previous)
     return 0
 
 

@@ -766,9 +766,7 @@ def cli_main(args: argparse.Namespace) -> int:
     """``teleop ship``: runs the cases, writes results.json and fig3.png to ``--out``."""
     from tqdm import tqdm
 
-    cases = parse_cases(args.cases)
-    if args.seed < 0:
-        raise ConfigError(f"ship: --seed must be >= 0, got {args.seed}")
+    cases = parse_cases(args.cases)  # the seed is checked by the parser and by run_experiment
     td_scale = getattr(args, "td_scale", None)
     if td_scale is not None and not (math.isfinite(td_scale) and td_scale >= 0.0):
         raise ConfigError(f"ship: --td-scale must be a finite number >= 0, got {td_scale}")
