@@ -602,6 +602,21 @@ class Session:
             self.step()
         return self.results[-1]
 
+    def warm_up(self) -> None:
+        """Run the learner's compiled code once, on a copy, before real-time stepping.
+
+        numba compiles a kernel at its first call (about 2 s after a fresh install,
+        when its cache is empty); inside the first control step that made a quarter
+        of a new server's first seconds late. The copy keeps this session untouched.
+        """
+        import copy
+
+        with self.lock:
+            s = self.task.observe().s
+            learner = copy.deepcopy(self.learner)
+        a = learner.act(s)
+        learner.update(s, a, np.zeros_like(a), a, 0.5, 0.0, s, False)
+
     # -- views -------------------------------------------------------------------
     def predict(self, horizon: int | None = None) -> np.ndarray:
         """Bars: where the actor alone would take the gripper, (H, 2) [m].

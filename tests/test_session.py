@@ -209,3 +209,16 @@ def test_the_learner_beats_its_supervisor_with_the_beyond_the_paper_recipe():
     alone = evaluate_alone(session)
     assert alone == "success"
     assert session.results[-1].time_s <= 0.85 * supervisor.time_s
+
+
+def test_warm_up_leaves_the_session_as_it_was():
+    """teleop serve compiles the learner's kernels before real time starts; the session must not notice."""
+    runs = []
+    for warm in (False, True):
+        s = Session(SessionConfig(slot="upper", seed=3, k="auto"))
+        s.set_supervisor(ScriptedSupervisor(s.task.geometry, s.sim.config))
+        if warm:
+            s.warm_up()
+        r = s.run_trial()
+        runs.append((r, s.learner.critic_weights.tobytes(), s.learner.actor_weights.tobytes()))
+    assert runs[0] == runs[1]

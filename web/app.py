@@ -419,6 +419,9 @@ class TeleopApp:
 
     def start(self) -> None:
         """Start the control loop and the render thread."""
+        warm_up = getattr(self.session, "warm_up", None)
+        if warm_up is not None:  # compile before the first real-time step, not in it
+            warm_up()
         self.loop.start()
         t = threading.Thread(target=self._render_loop, name="teleop-render", daemon=True)
         t.start()
