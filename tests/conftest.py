@@ -159,13 +159,12 @@ def make_app() -> Iterator[Callable[..., Any]]:
     """Factory: a started :class:`web.app.TeleopApp` on a free loopback port, fast to draw."""
     apps: list[Any] = []
 
-    def _make(**session_kwargs: Any) -> Any:
+    def _make(web: dict[str, Any] | None = None, **session_kwargs: Any) -> Any:
         from web import app as webapp
 
         session, mouse = webapp.make_session(**session_kwargs)
-        a = webapp.TeleopApp(
-            session, mouse, webapp.WebConfig(host="127.0.0.1", port=0, env_map=False, shadows=False, nice=None)
-        )
+        config = webapp.WebConfig(host="127.0.0.1", port=0, env_map=False, shadows=False, nice=None, **(web or {}))
+        a = webapp.TeleopApp(session, mouse, config)
         apps.append(a)
         a.start()
         return a

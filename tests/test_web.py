@@ -293,9 +293,9 @@ def test_a_watching_browser_cannot_command(make_app, open_viewer) -> None:
     assert not app.mouse.grip
 
 
-def _operator_and_watcher(make_app, open_viewer) -> tuple[Any, Viewer, Viewer]:
-    """A fresh app with an operator page and a second page that shows it is watching."""
-    app = make_app()
+def _operator_and_watcher(make_app, open_viewer, **web: Any) -> tuple[Any, Viewer, Viewer]:
+    """A fresh app (``web``: WebConfig fields) with an operator page and a second page that watches."""
+    app = make_app(web=web)
     op = _operator(app, open_viewer)
     watcher = open_viewer(app.server)
     wait_until(lambda: "Watching" in watcher.page.inner_text("body"), timeout=10)
@@ -345,7 +345,7 @@ def test_the_operator_hands_over_control_in_the_page(make_app, open_viewer) -> N
 @pytest.mark.browser
 def test_closing_the_operator_page_mid_drag_releases_the_supervisor(make_app, open_viewer) -> None:
     # A long staleness window: only the disconnect itself can release the drag.
-    app = make_app(mouse_kwargs={"stale_after": 60.0})
+    app = make_app(web={"operator_grace": 5.0}, mouse_kwargs={"stale_after": 60.0})
     v = _operator(app, open_viewer)
     app.on_when_released(v.client_id, "hold still")
     other = open_viewer(app.server)
@@ -365,11 +365,14 @@ def test_closing_the_operator_page_mid_drag_releases_the_supervisor(make_app, op
 
 @pytest.mark.browser
 def test_the_operator_reloading_its_page_keeps_the_role(make_app, open_viewer) -> None:
-    app, op, watcher = _operator_and_watcher(make_app, open_viewer)
+    # The longest grace: how long a page takes to load is not what this test is about
+    # (with a grace of 0 it fails: the watcher gets the role at once).
+    app, op, watcher = _operator_and_watcher(make_app, open_viewer, operator_grace=60.0)
     before = set(app.server.get_clients())
     op.page.reload()  # a new client to viser
     wait_until(lambda: set(app.server.get_clients()) - before, timeout=30)
     new = max(set(app.server.get_clients()) - before)
+    wait_until(lambda: app.operator_id is not None, timeout=10)  # its panel is being built
     assert app.operator_id == new
     wait_until(lambda: "You are the operator" in op.page.inner_text("body"), timeout=20)
     assert "Watching" in watcher.page.inner_text("body")

@@ -83,11 +83,13 @@ class WebConfig:
     hold_limit: float = 30.0
     """A drag held without any pointer motion for this long is no longer kept alive,
     so a lost "end" (a tab that lost the pointer) cannot steer forever [s]."""
-    operator_grace: float = 4.0
+    operator_grace: float = 10.0
     """When the operator's page goes away while others watch, the role waits this
     long for a new page (the operator reloading: viser sees a new client) before
     the longest-watching browser gets it [s]; 0 hands it over at once. The drag
-    is released at once either way."""
+    is released at once either way. A reload's new page connected 1.7–3.8 s after
+    the old one left here, with software WebGL and tests running beside it; a busy
+    machine takes longer."""
     bar_half_length: float = 0.018
     """Half the length of one predictor bar, perpendicular to the path [m]."""
     gizmo_scale: float = 0.12
@@ -361,9 +363,9 @@ class TeleopApp:
         self._panels: dict[int, _Panel] = {}
         self._operator: int | None = None
         self._vacated: int | None = None
+        """The operator that left, while its role waits for a reload (``WebConfig.operator_grace``)."""
         self._shown_grip = False
         """The grip command the panels' buttons show (the command itself is ``mouse.grip``)."""
-        """The operator that left, while its role waits for a reload (``WebConfig.operator_grace``)."""
         self._settings = self._initial_settings()
         self.rejected_inputs = 0
         """Bad values from browsers that were ignored (NaN, inf, wrong type)."""
