@@ -576,13 +576,15 @@ class _Segment:
 _WORKER_SIM: dict[tuple[str, str], ArmSim] = {}
 
 
-def _worker_sim(model_path: str, sim_config: SimConfig) -> ArmSim:
+def _worker_sim(model_path: str, sim_config: SimConfig, visual: bool = False) -> ArmSim:
+    """This process's simulator for re-simulation, loaded once; without what only draws
+    unless ``visual`` (the same physics, ~5 % faster: ``load_model``)."""
     from teleop.sim import ArmSim
 
-    key = (model_path, repr(sim_config))
+    key = (model_path, repr(sim_config), visual)
     sim = _WORKER_SIM.get(key)
     if sim is None:
-        sim = _WORKER_SIM[key] = ArmSim(model_path, sim_config)
+        sim = _WORKER_SIM[key] = ArmSim(model_path, sim_config, visual=visual)
     return sim
 
 
@@ -596,9 +598,9 @@ def _start_segment(sim: ArmSim, seg: _Segment) -> None:
     sim.set_controller_state(seg.controller)
 
 
-def _resimulate(model_path: str, sim_config: SimConfig, seg: _Segment) -> tuple[float, int]:
+def _resimulate(model_path: str, sim_config: SimConfig, seg: _Segment, visual: bool = False) -> tuple[float, int]:
     """Re-simulate one segment; returns (max deviation, index of it in the segment)."""
-    sim = _worker_sim(model_path, sim_config)
+    sim = _worker_sim(model_path, sim_config, visual)
     m, d = sim.model, sim.data
     _start_segment(sim, seg)
     n = len(seg.actions)
@@ -828,6 +830,12 @@ def verify(path: str | Path, model_path: str | Path | None = None, *, jobs: int 
     results: list[tuple[float, int]] = [(0.0, -1)] * len(segs)
     for i, r in zip(order, done):
         results[i] = r
+    # That ran without the geoms that only draw. Their absence changes nothing in
+    # MuJoCo's physics, but a deviation reported must never be its doing: a trial
+    # that deviates runs again on the model with everything.
+    for i, (dev, _) in enumerate(results):
+        if dev != 0:  # NaN too
+            results[i] = _resimulate(mp, sim_config, segs[i], visual=True)
     t2 = time.perf_counter()
     worst, worst_step = 0.0, None
     for seg, (dev, j) in zip(segs, results):
@@ -1161,7 +1169,7 @@ def bench_replay(*, trials: int = 4, repeats: int = 15, verify_trials: int = 8, 
         from teleop.sim import ArmSim
 
         t0 = time.perf_counter()
-        ArmSim(mp, sim_config)  # what a fresh process pays once; the medians above do not
+        ArmSim(mp, sim_config, visual=False)  # what a fresh process pays once; the medians above do not
         model_ms = 1e3 * (time.perf_counter() - t0)
     med = lambda xs: float(np.median(xs))  # noqa: E731
     pw, rw = med([x[0] for x in plain]), med([x[0] for x in recorded])

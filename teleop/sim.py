@@ -86,11 +86,16 @@ class StepInfo:
 _STABLE = StepInfo(False, None)
 
 
-def load_model(path: str | Path) -> mujoco.MjModel:
+def load_model(path: str | Path, *, visual: bool = True) -> mujoco.MjModel:
     """Loads an MJCF file.
 
     Args:
         path: The MJCF file.
+        visual: False compiles it with MuJoCo's ``discardvisual``: without the
+            geoms that never collide and nothing refers to (and the materials),
+            which take no part in the dynamics. The physics is the same bit for
+            bit and ~5 % cheaper (25 of the built-in scene's 45 geoms go), but
+            there is less to draw.
 
     Returns:
         The compiled model.
@@ -102,7 +107,11 @@ def load_model(path: str | Path) -> mujoco.MjModel:
     if not path.is_file():
         raise ModelError(f"model file not found: {str(path)!r}")
     try:
-        return mujoco.MjModel.from_xml_path(str(path))
+        if visual:
+            return mujoco.MjModel.from_xml_path(str(path))
+        spec = mujoco.MjSpec.from_file(str(path))
+        spec.compiler.discardvisual = True
+        return spec.compile()
     except ValueError as exc:
         first = " ".join(str(exc).split())  # MuJoCo's message spans lines
         raise ModelError(f"cannot load model {str(path)!r}: {first}") from None
@@ -231,12 +240,15 @@ class ArmSim:
         n_substeps: Physics steps per control step.
     """
 
-    def __init__(self, model_path: str | Path | None = None, config: SimConfig = SimConfig()) -> None:
+    def __init__(self, model_path: str | Path | None = None, config: SimConfig = SimConfig(), *,
+                 visual: bool = True) -> None:
         """Loads the model and checks that it has every named element the controller needs.
 
         Args:
             model_path: MJCF scene; None for the built-in ``models/scene.xml``.
             config: Controller configuration.
+            visual: False leaves out what only draws (:func:`load_model`): the same
+                physics, a little faster, for re-simulation where nothing is drawn.
 
         Raises:
             ModelError: The file is missing, does not parse, or lacks a named element.
@@ -244,7 +256,7 @@ class ArmSim:
         """
         self.config = config
         self.model_path = Path(model_path) if model_path is not None else scene_path()
-        self.model = load_model(self.model_path)
+        self.model = load_model(self.model_path, visual=visual)
         m = self.model
         if config.physics_dt is not None:
             m.opt.timestep = config.physics_dt

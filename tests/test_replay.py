@@ -109,6 +109,48 @@ def test_verify_reports_a_deviation(tmp_path: Path) -> None:
     assert not r.exact
 
 
+def test_the_model_without_visuals_has_the_same_physics_bit_for_bit(recorded: Path) -> None:
+    """What --verify simulates on: every qpos of two trials (grasp, carry, insertion)
+    is the same as on the full model, although 25 of its 45 geoms are gone."""
+    from teleop.sim import ArmSim
+
+    cfg = replay.sim_config_of(read_recording(recorded))
+    full, bare = ArmSim(None, cfg), ArmSim(None, cfg, visual=False)
+    assert (full.model.ngeom, bare.model.ngeom, bare.model.nmat) == (45, 20, 0)
+    segs, _ = replay._segments(read_recording(recorded, topics=replay._VERIFY_TOPICS), full.model.nq)
+    held = 0
+    for seg in segs:
+        replay._start_segment(full, seg)
+        replay._start_segment(bare, seg)
+        for a in seg.actions:
+            full.step(a)
+            bare.step(a)
+            assert np.array_equal(full.data.qpos, bare.data.qpos)
+            assert np.array_equal(full.data.qvel, bare.data.qvel)
+            held += full.held()
+    assert held > 20  # the peg was in the gripper: contacts took part
+
+
+def test_a_deviation_of_the_model_without_visuals_is_checked_on_the_full_one(
+        recorded: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """--verify simulates without the geoms that only draw; should that ever deviate, the
+    trial runs again on the model as recorded, and only that one's deviation is reported."""
+    from teleop.sim import ArmSim
+
+    cfg = replay.sim_config_of(read_recording(recorded))
+    mp = str(replay.scene_path())
+
+    def nudged(visual: bool) -> ArmSim:
+        sim = ArmSim(mp, cfg, visual=visual)
+        sim.model.opt.gravity[2] *= 1 + 1e-9  # a world that differs a little
+        return sim
+
+    monkeypatch.setattr(replay, "_WORKER_SIM", {(mp, repr(cfg), False): nudged(False)})
+    assert replay.verify(recorded, jobs=1).max_deviation == 0.0  # the full model's run
+    replay._WORKER_SIM[(mp, repr(cfg), True)] = nudged(True)
+    assert replay.verify(recorded, jobs=1).max_deviation > 0.0  # both differ: reported
+
+
 def test_cli_verify_prints_one_line_and_exits_0(recorded: Path) -> None:
     proc = subprocess.run([sys.executable, "-m", "teleop.cli", "replay", str(recorded), "--verify"],
                           capture_output=True, text=True, timeout=120)
