@@ -263,7 +263,7 @@ def cli_main(args: argparse.Namespace) -> int:
 
         r = bench_replay()
         print(f"teleop bench replay: scripted session, {int(r['steps'])} steps per run, "
-              f"medians of {int(r['repeats'])} alternating runs (plain, recording)")
+              f"medians of {int(r['repeats'])} alternating runs (plain, recording); --verify: medians of 5")
         print(f"  session step, wall:  plain {r['step_us_plain']:5.0f} us, recording {r['step_us_recording']:5.0f} us,"
               f" ratio {r['recording_ratio']:.3f}x (+{100 * (r['recording_ratio'] - 1):.1f} %;"
               f" fastest runs {r['recording_ratio_best']:.3f}x; pairs {r['recording_ratio_pairs_min']:.2f}"
@@ -271,10 +271,12 @@ def cli_main(args: argparse.Namespace) -> int:
         print(f"  session step, CPU:   plain {r['cpu_us_plain']:5.0f} us, recording {r['cpu_us_recording']:5.0f} us,"
               f" ratio {r['cpu_ratio']:.3f}x (+{100 * (r['cpu_ratio'] - 1):.1f} %): control thread"
               f" {r['control_us_recording'] - r['control_us_plain']:+.0f} us, writer thread {r['writer_us']:.0f} us")
-        print(f"  --verify, 1 process:  {r['verify_speed_1']:5.0f}x real time (sim-s per wall-s, reading included)")
-        print(f"  --verify, {int(r['jobs'])} processes: {r['verify_speed_all']:5.0f}x real time "
-              f"(re-simulation alone {r['verify_resim_speed_all']:.0f}x; reading {r['verify_read_ms']:.0f} ms;"
-              f" a fresh process first loads the model, {r['model_load_ms']:.0f} ms)   target >= 200x")
+        print(f"  --verify, 1 process:  {r['verify_speed_1']:5.0f}x real time, fastest run"
+              f" {r['verify_speed_1_best']:.0f}x (sim-s per wall-s, reading included)")
+        print(f"  --verify, {int(r['jobs'])} processes: {r['verify_speed_all']:5.0f}x real time, fastest run"
+              f" {r['verify_speed_all_best']:.0f}x (re-simulation alone {r['verify_resim_speed_all']:.0f}x;"
+              f" reading {r['verify_read_ms']:.0f} ms; a fresh process first loads the model,"
+              f" {r['model_load_ms']:.0f} ms)   target >= 200x")
         print(f"  one core, per CPU-s:  re-simulation {r['verify_speed_cpu']:.0f}x, its physics alone "
               f"{r['physics_speed_cpu']:.0f}x (the controller is {100 * r['controller_share']:.0f} % of it)")
         print(f"  max |qpos deviation|: {r['max_deviation']:.3g}")

@@ -1095,8 +1095,8 @@ def _controller_and_physics(model_path: str, sim_config: SimConfig, segs: list[_
     return (full, physics) if same else (math.nan, math.nan)
 
 
-def bench_replay(*, trials: int = 4, repeats: int = 15, verify_trials: int = 8, seed: int = 0,
-                 directory: str | Path | None = None) -> dict[str, float]:
+def bench_replay(*, trials: int = 4, repeats: int = 15, verify_trials: int = 8, verify_repeats: int = 5,
+                 seed: int = 0, directory: str | Path | None = None) -> dict[str, float]:
     """``teleop bench replay``: what recording costs a session, and how fast ``--verify`` is.
 
     Recording overhead: the same headless session (scripted supervisor, same
@@ -1110,13 +1110,14 @@ def bench_replay(*, trials: int = 4, repeats: int = 15, verify_trials: int = 8, 
     It is split into the control thread's CPU time and the rest (the writer thread).
 
     Verify speed: re-simulating a recording of ``verify_trials`` trials, in one process and in
-    every core, as simulated seconds per wall second (reading included; medians
-    of 3 alternating runs), with the time of reading the file and laying out the
-    trials. The model is loaded once per process (``teleop replay --verify`` pays
+    every core, as simulated seconds per wall second (reading included; the median
+    and the fastest of ``verify_repeats`` alternating runs: the fastest is what the
+    software does when others leave the machine alone), with the time of reading
+    the file and laying out the trials. The model is loaded once per process (``teleop replay --verify`` pays
     that too; the medians do not, it is reported apart). Then, in this process,
     the CPU time of the re-simulation alone and of its physics alone (``mj_step``
-    on the same controls, without the controller): the speed of one free core,
-    and the ceiling that physics sets.
+    on the same controls, without the controller), fastest of 3: the speed of one
+    free core, and the ceiling that physics sets.
 
     Returns:
         ``step_us_plain``/``step_us_recording``/``recording_ratio`` (wall; the ratio of
@@ -1125,7 +1126,7 @@ def bench_replay(*, trials: int = 4, repeats: int = 15, verify_trials: int = 8, 
         ``cpu_us_plain``/``cpu_us_recording``/``cpu_ratio`` (process CPU),
         ``control_us_plain``/``control_us_recording`` (control-thread CPU),
         ``writer_us`` (the rest of the process CPU, per step), ``verify_speed_1``,
-        ``verify_speed_all``, ``verify_resim_speed_all``, ``verify_read_ms``,
+        ``verify_speed_all`` (and their fastest, ``_best``), ``verify_resim_speed_all``, ``verify_read_ms``,
         ``verify_speed_cpu`` (re-simulation per CPU second), ``physics_speed_cpu``
         (its physics alone), ``controller_share`` (of the re-simulation's CPU time),
         ``model_load_ms``, ``jobs``, ``max_deviation``, ``steps`` (per overhead run), ``repeats``
@@ -1159,7 +1160,7 @@ def bench_replay(*, trials: int = 4, repeats: int = 15, verify_trials: int = 8, 
         v_file = Path(tmp) / "verify.mcap"
         one(v_file, verify_trials)
         v1s, vas = [], []
-        for _ in range(3):
+        for _ in range(verify_repeats):
             v1s.append(verify(v_file, jobs=1))
             vas.append(verify(v_file))
         rec = read_recording(v_file, topics=_VERIFY_TOPICS)
@@ -1177,7 +1178,9 @@ def bench_replay(*, trials: int = 4, repeats: int = 15, verify_trials: int = 8, 
     best = min(x[0] for x in recorded) / min(x[0] for x in plain)
     pairs = [r[0] / p[0] for p, r in zip(plain, recorded)]  # each recording run over the plain run before it
     sim_s = v1s[0].sim_seconds
-    full, physics = med([x[0] for x in split]), med([x[1] for x in split])
+    # The fastest of the three: on a shared machine a median of a few sub-second CPU
+    # times still carries others' load (the controller's share came out negative).
+    full, physics = min(x[0] for x in split), min(x[1] for x in split)
     return {
         "steps": float(plain[0][3]), "repeats": float(repeats), "step_us_plain": pw, "step_us_recording": rw, "recording_ratio": rw / pw,
         "recording_ratio_best": best, "recording_ratio_pairs_min": min(pairs),
@@ -1186,6 +1189,7 @@ def bench_replay(*, trials: int = 4, repeats: int = 15, verify_trials: int = 8, 
         "control_us_plain": med([x[2] for x in plain]), "control_us_recording": med([x[2] for x in recorded]),
         "writer_us": med([x[1] - x[2] for x in recorded]),
         "verify_speed_1": med([v.speed for v in v1s]), "verify_speed_all": med([v.speed for v in vas]),
+        "verify_speed_1_best": max(v.speed for v in v1s), "verify_speed_all_best": max(v.speed for v in vas),
         "jobs": float(vas[0].jobs),
         "verify_resim_speed_all": med([v.sim_seconds / v.resim_seconds for v in vas]),
         "verify_read_ms": med([1e3 * (v.wall_seconds - v.resim_seconds) for v in v1s + vas]),

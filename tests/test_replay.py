@@ -490,10 +490,12 @@ def test_playback_in_a_real_browser(tmp_path: Path, open_viewer) -> None:
         wait_until(lambda: app.index == app.n - 1, timeout=20)
         wait_until(lambda: "trial 1 ends: success" in page.inner_text("body"), timeout=20)  # events so far
         back = 30 + 5
-        for _ in range(back):
+        for i in range(1, back + 1):
+            # One step per press. Presses sent faster than the page redraws the slider can
+            # land on its old value (seen with the machine loaded): wait for each.
             page.keyboard.press("ArrowLeft")
+            wait_until(lambda i=i: app.index == app.n - 1 - i, timeout=20)
         target = app.n - 1 - back
-        wait_until(lambda: app.index == target, timeout=20)
         assert expected(target)[0] > expected(0)[0] + 0.05  # carried to the board: a distinct state
         wait_until(lambda: shows(target), timeout=20)
         wait_until(lambda: f"Step {target + 1} / {app.n}" in page.inner_text("body"), timeout=20)
@@ -514,11 +516,12 @@ def test_playback_in_a_real_browser(tmp_path: Path, open_viewer) -> None:
 
 
 def test_bench_replay_reports_both_ratios(tmp_path: Path) -> None:
-    r = replay.bench_replay(trials=1, repeats=1, verify_trials=1, directory=tmp_path)
+    r = replay.bench_replay(trials=1, repeats=1, verify_trials=1, verify_repeats=2, directory=tmp_path)
     assert r["max_deviation"] == 0.0 and r["steps"] > 100
     for key in ("recording_ratio", "cpu_ratio", "verify_speed_1", "verify_speed_all", "verify_speed_cpu",
                 "physics_speed_cpu", "writer_us", "verify_read_ms"):
         assert math.isfinite(r[key]) and r[key] > 0, key
+    assert r["verify_speed_all_best"] >= r["verify_speed_all"] and r["verify_speed_1_best"] >= r["verify_speed_1"]
     # NaN would mean the physics-only pass did not simulate the same trajectory; the
     # value itself is a difference of two short CPU times, noisy on a busy machine.
     assert math.isfinite(r["controller_share"]) and r["controller_share"] < 1.0
