@@ -189,7 +189,8 @@ def bench_peg(control_steps: int = 1500, repeats: int = 5, seed: int = 0) -> Peg
     spec = mujoco.mjtState.mjSTATE_INTEGRATION
 
     def session_run() -> tuple[float, np.ndarray, np.ndarray, dict[int, np.ndarray], Session]:
-        session = Session(SessionConfig(slot="random", k="auto", seed=seed))
+        # As `teleop run` builds it: without what only draws (the same physics).
+        session = Session(SessionConfig(slot="random", k="auto", seed=seed), visual=False)
         session.set_supervisor(ScriptedSupervisor(session.task.geometry, session.sim.config))
         for _ in range(200):  # warm caches and the learner's tables
             session.step()

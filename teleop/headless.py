@@ -115,7 +115,8 @@ def _build_session(cfg: RunConfig, *, recorder=None) -> Session:
         if not Path(cfg.load_learner).is_file():
             raise ConfigError(f"--load-learner: no such file: {cfg.load_learner}")
         learner = SupervisedActorCritic.load(cfg.load_learner)
-    session = Session(session_config, learner=learner, model_path=cfg.model_path, recorder=recorder)
+    # Headless: nobody draws, so the model leaves out what only draws (the same physics).
+    session = Session(session_config, learner=learner, model_path=cfg.model_path, recorder=recorder, visual=False)
     if not cfg.eval:
         session.set_supervisor(make_supervisor(cfg.supervisor, session))
     return session
@@ -129,7 +130,8 @@ def evaluate(session: Session, cfg: RunConfig, after_trial: int) -> Evaluation:
     """
     import copy
 
-    alone = Session(_alone(cfg.session), learner=copy.deepcopy(session.learner), model_path=cfg.model_path)
+    alone = Session(_alone(cfg.session), learner=copy.deepcopy(session.learner), model_path=cfg.model_path,
+                    visual=False)
     return Evaluation(after_trial, alone.run_trial())
 
 

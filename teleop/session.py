@@ -247,6 +247,8 @@ class Session:
         model_path: An MJCF scene other than the built-in one.
         sim_config: Controller settings.
         recorder: Where to record every step, or None.
+        visual: False compiles the model without what only draws (``load_model``):
+            the same physics bit for bit, ~5 % faster, for sessions nobody watches.
     """
 
     def __init__(
@@ -259,11 +261,12 @@ class Session:
         sim_config: SimConfig | None = None,
         task_config: PegConfig | None = None,
         recorder: Recorder | None = None,
+        visual: bool = True,
     ) -> None:
         self.config = config
         seeds = np.random.SeedSequence(config.seed).spawn(3)
         self._slot_rng = np.random.default_rng(seeds[0])
-        self.sim = ArmSim(model_path, sim_config or SimConfig())
+        self.sim = ArmSim(model_path, sim_config or SimConfig(), visual=visual)
         self.task = PegTask(
             self.sim, self._first_slot(), task_config or PegConfig(), rng=np.random.default_rng(seeds[1])
         )
