@@ -40,6 +40,11 @@ _NEGATIVE_VALUE = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?(,.*)?$")
 """A token that starts with a minus and a number: ``-1``, ``-.5``, ``-1e3``, ``-1,0,0``."""
 
 
+def plural(n: int, one: str, many: str | None = None) -> str:
+    """``"1 trial"``, ``"3 trials"``."""
+    return f"{n} {one if n == 1 else (many or one + 's')}"
+
+
 def positive_int(text: str) -> int:
     """argparse type: an integer >= 1."""
     return _int_in(text, 1, None, "a positive integer")
@@ -115,6 +120,26 @@ def new_file(text: str) -> Path:
         _probe(path.absolute().parent, text)  # it is replaced through a new file next to it
     else:
         _creatable(path, text)
+    return path
+
+
+def record_target(text: str) -> Path:
+    """argparse type: a new recording file, or an existing folder to put one in."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("give a file name (or a folder) for the recording")
+    return Path(text)
+
+
+def learner_file(text: str) -> Path:
+    """argparse type: where to save a learner: a new file, or an older learner it replaces
+    (never a recording or any other file), checked before any work."""
+    from teleop.learner import check_replaceable
+
+    path = new_file(text)
+    try:
+        check_replaceable(path)
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
     return path
 
 
@@ -203,7 +228,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--supervisor", default="scripted", help="scripted, intermittent, none, or replay:FILE")
     p.add_argument("--slot", default=None, choices=["upper", "middle", "lower", "random"],
                    help="target slot, hidden from the actor (default upper; with replay:FILE the recorded one)")
-    p.add_argument("--trials", type=positive_int, default=10, help="trials to run")
+    p.add_argument("--trials", type=positive_int, default=None,
+                   help="trials to run (default 10; with replay:FILE the recorded ones)")
     p.add_argument("--k", type=k_value, default=None,
                    help="gain while the supervisor acts: auto (visitation histogram) or a value in [0, 1]; "
                         "default auto, but 0 with --supervisor intermittent (it takes over when it steps in)")
@@ -213,8 +239,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                    help="every N trials and after the last, run one trial of the actor alone "
                         "(as --eval would, on a copy) and report it: the autonomous actor's curve")
     p.add_argument("--load-learner", type=existing_file, default=None, metavar="F", help="start from a saved learner")
-    p.add_argument("--save-learner", type=new_file, default=None, metavar="F", help="save the learner at the end")
-    p.add_argument("--record", type=Path, default=None, metavar="FILE",
+    p.add_argument("--save-learner", type=learner_file, default=None, metavar="F", help="save the learner at the end")
+    p.add_argument("--record", type=record_target, default=None, metavar="FILE",
                    help="record the session to a new .mcap file (an existing folder: a session-YYYYmmdd-HHMMSS.mcap in it)")
     p.add_argument("--model", type=existing_file, default=None, metavar="XML", help="an MJCF scene other than the built-in one")
     p.add_argument("--lam", type=unit_float, default=None, help="eligibility-trace decay λ (default 0.7, section 3)")
@@ -245,7 +271,7 @@ def _add_serve(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--slot", choices=["upper", "middle", "lower"], default="upper", help="initial target slot")
     p.add_argument("--load-learner", type=existing_file, metavar="F", default=None, help="start from a saved learner (.npz)")
     p.add_argument("--seed", type=seed_int, default=0, help="master seed")
-    p.add_argument("--record", metavar="DIR", default=None,
+    p.add_argument("--record", type=record_target, metavar="DIR", default=None,
                    help="record the session from the start into DIR (created if missing; one "
                         "session-YYYYmmdd-HHMMSS.mcap, closed on Ctrl-C); also the UI record toggle's directory")
     p.set_defaults(func=_cmd_serve)
@@ -280,12 +306,20 @@ def _add_replay(sub: argparse._SubParsersAction) -> None:
                    help="the MJCF scene it was recorded with, if not the built-in one")
     p.add_argument("--jobs", type=positive_int, default=None, metavar="N",
                    help="processes for --verify (default: every core)")
-    p.add_argument("--host", default="127.0.0.1", help="--serve: interface to bind (default: loopback only)")
-    p.add_argument("--port", type=port_int, default=8080, help="--serve: TCP port (0 = any free port)")
+    p.add_argument("--host", default=None, help="--serve: interface to bind (default: loopback only)")
+    p.add_argument("--port", type=port_int, default=None, help="--serve: TCP port (default 8080; 0 = any free port)")
     p.set_defaults(func=_cmd_replay)
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
+    if not args.serve:
+        given = [flag for flag, value in (("--host", args.host), ("--port", args.port)) if value is not None]
+        if given:
+            args._parser.error(f"{' and '.join(given)} only appl{'y' if len(given) > 1 else 'ies'} with --serve")
+    elif args.jobs is not None:
+        args._parser.error("--jobs only applies with --verify")
+    args.host = "127.0.0.1" if args.host is None else args.host
+    args.port = 8080 if args.port is None else args.port
     if args.serve:
         from web import playback
 
@@ -297,9 +331,9 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     r = replay.verify(args.file, args.model, jobs=args.jobs)
     where = "" if r.worst_step is None else f" at step {r.worst_step}"
     line = (
-        f"{r.path}: {r.steps} steps in {r.trials} trials re-simulated; max |qpos deviation| = "
-        f"{r.max_deviation:.3g}{where} over {r.compared} steps; {r.speed:.0f}x real time "
-        f"({r.sim_seconds:.1f} sim-s in {r.wall_seconds:.2f} s, {r.jobs} processes)"
+        f"{r.path}: {plural(r.steps, 'step')} in {plural(r.trials, 'trial')} re-simulated; max |qpos deviation| = "
+        f"{r.max_deviation:.3g}{where} over {plural(r.compared, 'step')}; {r.speed:.0f}x real time "
+        f"({r.sim_seconds:.1f} sim-s in {r.wall_seconds:.2f} s, {plural(r.jobs, 'process', 'processes')})"
     )
     if r.truncated and r.steps == 0:
         print(f"teleop: error: {r.path} was cut off (crash or partial copy) before its first flushed "
@@ -332,8 +366,11 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
         scene = replay.extract_model(args.file, args.extract_model)
         print(f"{args.file}: model written to {args.extract_model}; replay with --model {scene}")
         return 0
-    text, truncated = replay.format_summary(args.file, args.model)
+    text, truncated, model_error = replay.format_summary(args.file, args.model)
     print(text)
+    if model_error is not None:  # summarised all the same: the user sees what it was recorded with
+        print(f"teleop: error: {model_error}", file=sys.stderr)
+        return 2
     if truncated:
         print(f"teleop: error: {args.file} was cut off (crash or partial copy); the summary covers "
               "everything up to its last flush", file=sys.stderr)
@@ -344,7 +381,7 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
 def _add_train(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="pass recorded sessions through a fresh learner and save it")
     p.add_argument("files", type=Path, nargs="+", metavar="FILE", help="recorded sessions (.mcap)")
-    p.add_argument("--save-learner", type=new_file, required=True, metavar="F", help="where to save the learner (.npz)")
+    p.add_argument("--save-learner", type=learner_file, required=True, metavar="F", help="where to save the learner (.npz)")
     p.add_argument("--epochs", type=positive_int, default=1, help="passes over the recordings")
     p.add_argument("--seed", type=seed_int, default=None, help="seed of the fresh learner (default: the recording's)")
     p.add_argument("--model", type=existing_file, default=None, metavar="XML",
@@ -360,8 +397,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
         print(f"warning: {name} was cut off (crash or partial copy); trained on it up to its last flush",
               file=sys.stderr)
     print(
-        f"trained a fresh learner on {r.recordings} recording(s): {r.trials} trials, {r.transitions} updates "
-        f"over {r.epochs} epoch(s), {100 * r.supervised_share:.0f}% supervised -> {args.save_learner}"
+        f"trained a fresh learner on {plural(r.recordings, 'recording')}: {plural(r.trials, 'trial')}, "
+        f"{plural(r.transitions, 'update')} over {plural(r.epochs, 'epoch')}, "
+        f"{100 * r.supervised_share:.0f}% supervised -> {args.save_learner}"
     )
     return 0
 
@@ -377,13 +415,18 @@ def build_parser() -> argparse.ArgumentParser:
     _add_replay(sub)
     _add_inspect(sub)
     _add_train(sub)
+    for sub_parser in sub.choices.values():  # so that errors found after parsing name their command
+        sub_parser.set_defaults(_parser=sub_parser)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``teleop`` console script."""
     try:
-        args = build_parser().parse_args(argv)
+        parser = build_parser()
+        args, extra = parser.parse_known_args(argv)
+        if extra:  # named by the subcommand's parser, which knows its own flags
+            getattr(args, "_parser", parser).error(f"unrecognized arguments: {' '.join(extra)}")
         return int(args.func(args) or 0)
     except TeleopError as exc:
         print(f"teleop: error: {exc}", file=sys.stderr)

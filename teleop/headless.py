@@ -260,27 +260,49 @@ def plot_learning(results: list[TrialResult], supervisor_time: dict[str, float],
     plt.close(fig)
 
 
-def _recorded_config(args) -> dict[str, Any]:
+def _recorded_config(args) -> tuple[dict[str, Any], Any]:
     """With ``--supervisor replay:FILE``: the recorded session's parameters, its first
-    trial's slot as ``slot``, for whatever the command line leaves out; else ``{}``."""
+    trial's slot as ``slot``, for whatever the command line leaves out, and the
+    :class:`teleop.replay.RecordedStart`; else ``({}, None)``."""
     path = _replay_file(args.supervisor or "")
     if args.eval or not path:
-        return {}
+        return {}, None
     from dataclasses import fields
 
     from teleop.replay import recorded_start
 
-    slot, params = recorded_start(path)
+    start = recorded_start(path, args.model)
     known = {f.name for f in fields(SessionConfig)}
-    base = {k: (tuple(v) if isinstance(v, list) else v) for k, v in params.items() if k in known}
-    if slot is not None:
-        base["slot"] = slot
-    return base
+    base = {k: (tuple(v) if isinstance(v, list) else v) for k, v in start.params.items() if k in known}
+    if start.slot is not None:
+        base["slot"] = start.slot
+    return base, start
 
 
 def cli_run(args) -> int:
     """``teleop run``: parse-level values in, results.json and learning.png out."""
-    recorded = _recorded_config(args)
+    from teleop.cli import plural
+
+    if args.record is not None and args.save_learner is not None and (
+            Path(args.record).absolute() == Path(args.save_learner).absolute()):
+        raise ConfigError(f"--record and --save-learner name the same file {str(args.record)!r}")
+    recorded, start = _recorded_config(args)
+    trials = args.trials
+    if start is not None:
+        file = _replay_file(args.supervisor)
+        n = len(start.slots)
+        if trials is None:
+            trials = max(n, 1)  # what the recording holds
+        elif trials > n:
+            extra = f"trial {trials} runs" if trials == n + 1 else f"trials {n + 1}-{trials} run"
+            print(f"teleop run: {file} holds {plural(n, 'trial')}; {extra} without a supervisor",
+                  file=sys.stderr)
+        if not start.same_model:
+            where = "the built-in scene" if args.model is None else repr(str(args.model))
+            print(f"teleop run: {file} was recorded with another model than {where}; its supervisor's "
+                  "actions are replayed on this one as they were, so the outcomes may differ", file=sys.stderr)
+    elif trials is None:
+        trials = 10
     k: float | str = args.k
     if k is None:
         # An intervention is a takeover (section 2: the supervisor "can set k = 0 whenever
@@ -296,6 +318,8 @@ def cli_run(args) -> int:
     given = {name: getattr(args, name) for name in ("slot", "seed") if getattr(args, name, None) is not None}
     if recorded:
         taken = [f"{name} {recorded[name]}" for name in ("slot", "seed") if name in recorded and name not in given]
+        if start is not None and len(set(start.slots)) > 1 and "slot" not in given:
+            taken[0] = f"slots {', '.join(start.slots[:trials])}"  # the replayed supervisor sets each trial's slot
         others = sorted(set(recorded) - {"slot", "seed", "k"} - set(learner_overrides))
         print(f"teleop run: {', '.join(taken + ['the other session parameters'] if others else taken)}"
               f" as recorded in {_replay_file(args.supervisor)}", file=sys.stderr)
@@ -305,7 +329,7 @@ def cli_run(args) -> int:
     cfg = RunConfig(
         session=session_config,
         supervisor=args.supervisor,
-        trials=args.trials,
+        trials=trials,
         eval=args.eval,
         eval_every=getattr(args, "eval_every", None) or 0,
         load_learner=args.load_learner,
@@ -356,10 +380,12 @@ def cli_run(args) -> int:
     s = payload["summary"]
     mean_time = "n/a" if s["mean_success_time_s"] is None else f"{s['mean_success_time_s']:.2f} s"
     print(
-        f"{s['trials']} trials: {s['successes']} succeeded ({100 * s['success_rate']:.0f}%), "
+        f"{plural(s['trials'], 'trial')}: {s['successes']} succeeded ({100 * s['success_rate']:.0f}%), "
         f"mean time to insert {mean_time}, "
         f"supervisor share {100 * s['mean_supervisor_share']:.0f}%  -> {out / 'results.json'}"
     )
+    if session.last_recording is not None:
+        print(f"recording -> {session.last_recording}")
     if evaluations:
         last = payload["evaluations"][-1]
         ratio = "" if last["ratio_to_supervisor"] is None else f" = {last['ratio_to_supervisor']:.2f} of the supervisor's"

@@ -136,6 +136,38 @@ class LearnerConfig:
         return len(self.sigma)
 
 
+
+def check_replaceable(path: str | Path) -> None:
+    """Refuse to save a learner over a file that is not one.
+
+    Saving replaces the file at ``path``; that is wanted for an older learner and
+    never for anything else: a recording (perhaps the one being written), a
+    figure, a typo'd source file. A missing or empty file is fine.
+
+    Raises:
+        ConfigError: ``path`` is a directory, or an existing file that is not a learner file.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"{str(path)!r} is a directory; give a file name for the learner")
+    try:
+        with open(path, "rb") as f:
+            head = f.read(8)
+    except OSError:  # missing, or unreadable: then writing reports what is wrong
+        return
+    if not head:
+        return
+    if head.startswith(b"PK\x03\x04"):  # a zip, as np.savez writes
+        try:
+            with zipfile.ZipFile(path) as z:
+                if "meta.npy" in z.namelist():
+                    return
+        except (zipfile.BadZipFile, OSError):
+            pass
+    what = "an MCAP recording" if head.startswith(b"\x89MCAP") else "not a learner file"
+    raise ConfigError(f"will not replace {str(path)!r}: it is {what}; give a new file or a learner file")
+
+
 class SupervisedActorCritic:
     """Figure 2 for deterministic policies and real-valued actions.
 
@@ -459,7 +491,8 @@ class SupervisedActorCritic:
             path: Output file (written as given, no suffix added).
 
         Raises:
-            ConfigError: If the file cannot be written.
+            ConfigError: If the file cannot be written, or exists and is not a
+                learner file (:func:`check_replaceable`).
         """
         meta = {
             "format": _FORMAT,
@@ -479,6 +512,7 @@ class SupervisedActorCritic:
             live=self._live,
         )
         path = Path(path)
+        check_replaceable(path)
         data = buf.getvalue()
         try:  # through a temporary file: a crash or Ctrl-C never leaves half a learner
             write_together(path.parent, {path.name: lambda p: p.write_bytes(data)})

@@ -47,7 +47,7 @@ from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Iterable, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Iterable, NamedTuple, Sequence
 
 import mujoco
 import numpy as np
@@ -172,7 +172,7 @@ def check_model(recording: Recording, model_path: str | Path | None = None) -> s
         raise RecordingError(
             f"{str(recording.path)!r} was recorded with a different model (sha256 {recorded[:12]}...) than "
             f"{where} (sha256 {current[:12]}...); pass that scene with --model (the recording holds "
-            f"its MJCF files as attachments: {names})"
+            f"its MJCF files, {names}: teleop inspect FILE --extract-model DIR writes them out)"
         )
     return current
 
@@ -194,7 +194,7 @@ def extract_model(path: str | Path, directory: str | Path) -> Path:
         raise RecordingError(f"{str(rec.path)!r} holds no MJCF files")
     out = Path(directory)
     if out.exists() and not out.is_dir():
-        raise RecordingError(f"--extract-model: {str(out)!r} is a file; give a folder (new or empty)")
+        raise RecordingError(f"--extract-model: {str(out)!r} is a file; give a folder (new, or one without those files)")
     targets = []
     for name in names:  # every check before the first file is written: a refusal leaves nothing behind
         target = (out / name).resolve()
@@ -364,22 +364,43 @@ def _num(x: Any) -> float:
     return math.nan if x is None else float(x)
 
 
-def recorded_start(path: str | Path) -> tuple[str | None, dict[str, Any]]:
-    """The target slot of a recording's first trial and its session's parameters.
+class RecordedStart(NamedTuple):
+    """What ``teleop run --supervisor replay:FILE`` starts from (:func:`recorded_start`)."""
 
-    What ``teleop run --supervisor replay:FILE`` starts from unless told otherwise
-    (the slot is None when no trial started; the parameters are empty when the
-    metadata has none). Reads only the metadata and ``/events``.
+    slot: str | None
+    """The target slot of the first recorded trial; None when no trial started."""
+    params: dict[str, Any]
+    """The recorded session's parameters (empty when the metadata has none)."""
+    slots: list[str]
+    """The target slot of every trial that started and stepped in the recording, in order."""
+    same_model: bool
+    """Whether it was recorded with the model given (the built-in one for None)."""
+
+
+def recorded_start(path: str | Path, model_path: str | Path | None = None) -> RecordedStart:
+    """The target slots of a recording's trials, its session's parameters, and whether
+    it was recorded with the model at ``model_path`` (None: the built-in one).
+
+    What ``teleop run --supervisor replay:FILE`` starts from unless told otherwise.
+    Reads only the metadata, ``/events`` and ``/inputs``.
 
     Raises:
         RecordingError: Not a recording, damaged or incompatible (one line).
     """
     from teleop.recording import read_recording
 
-    rec = read_recording(path, topics=("/events",))
-    slot = next((m.data.get("slot") for m in rec.events if m.data.get("kind") == "trial_start"), None)
+    rec = read_recording(path, topics=("/events", "/inputs"))
+    stepped = {m.data.get("trial") for m in rec.inputs}  # the next trial starts as the last one ends
+    slots = [m.data.get("slot") for m in rec.events
+             if m.data.get("kind") == "trial_start" and m.data.get("trial") in stepped]
+    slots = [x for x in slots if isinstance(x, str)]
     params = (rec.metadata.get("parameters") or {}).get("session") or {}
-    return (slot if isinstance(slot, str) else None), (dict(params) if isinstance(params, dict) else {})
+    try:
+        check_model(rec, model_path)
+        same = True
+    except RecordingError:
+        same = False
+    return RecordedStart(slots[0] if slots else None, dict(params) if isinstance(params, dict) else {}, slots, same)
 
 
 def load(path: str | Path, model_path: str | Path | None = None, *, check: bool = True) -> RecordedSession:
@@ -1006,19 +1027,25 @@ def recorded_bars(rs: RecordedSession, horizon: int | None = None) -> tuple[np.n
 # ====================================================================== inspect
 
 
-def format_summary(path: str | Path, model_path: str | Path | None = None) -> tuple[str, bool]:
+def format_summary(path: str | Path, model_path: str | Path | None = None) -> tuple[str, bool, str | None]:
     """The text ``teleop inspect`` prints: duration, trials and outcomes, supervisor share, metadata.
 
     Returns:
-        ``(text, truncated)``: the summary and whether the file was cut off.
+        ``(text, truncated, model_error)``: the summary, whether the file was cut
+        off, and why it does not fit the model at ``model_path`` (None if it does):
+        a recording of another model is still summarised.
 
     Raises:
-        RecordingError: Not a recording, damaged, incompatible, or a different model.
+        RecordingError: Not a recording, damaged or incompatible.
     """
     from teleop.recording import read_recording, summarize
 
     rec = read_recording(path)
-    check_model(rec, model_path)
+    try:
+        check_model(rec, model_path)
+        model_error = None
+    except RecordingError as exc:
+        model_error = str(exc)
     s = summarize(rec)
     md = rec.metadata
     sw = rec.software
@@ -1040,7 +1067,8 @@ def format_summary(path: str | Path, model_path: str | Path | None = None) -> tu
     lines.append(f"  recorded      {sw.get('start_time_utc', '?')} with teleop {sw.get('teleop_version', '?')}, "
                  f"mujoco {sw.get('mujoco_version', '?')}, python {sw.get('python_version', '?')} "
                  f"on {sw.get('platform', '?')}")
-    lines.append(f"  model sha256  {s['model_sha256']} (matches)")
+    where = "the built-in scene" if model_path is None else repr(str(model_path))
+    lines.append(f"  model sha256  {s['model_sha256']} ({'matches' if model_error is None else 'not ' + where})")
     seeds = md.get("seeds") or {}
     lines.append(f"  seed          {seeds.get('master', '?')}")
     if md.get("settings"):  # what the person had set when recording began (the session params are its start)
@@ -1054,7 +1082,7 @@ def format_summary(path: str | Path, model_path: str | Path | None = None) -> tu
         lines.append("  learner       " + ", ".join(f"{k}={v}" for k, v in md["learner"].items()))
     lines.append("  attachments   " + ", ".join(f"{n} ({b} B)" for n, b in s["attachments"].items()))
     lines.append("  messages      " + ", ".join(f"{t} {c}" for t, c in s["messages"].items()))
-    return "\n".join(lines), bool(s["truncated"])
+    return "\n".join(lines), bool(s["truncated"]), model_error
 
 
 # ====================================================================== benchmark

@@ -281,6 +281,8 @@ class Session:
         )
         self.supervisor = supervisor
         self.recorder = recorder
+        self.last_recording: Path | None = None
+        """The file of the last recording stopped (:meth:`stop_recording`)."""
         self._max_steps = round(self.task.config.max_time / self.sim.config.control_dt)
         self.lock = threading.RLock()
 
@@ -536,6 +538,7 @@ class Session:
                 rec.event(self.session_time, "note", text="recording stopped")
         if rec is None:
             return None
+        self.last_recording = rec.path
         rec.close()  # outside the lock: it waits for the writer thread
         return rec.path
 

@@ -87,9 +87,14 @@ def test_replayed_supervisor_starts_with_the_recorded_slot_seed_and_parameters(t
         (["--load-learner", "notes.txt"], "not a teleop learner file (not an .npz archive)"),
         (["--model", "tiny.xml"], "tiny.xml' is not a peg-insertion scene: it has no site 'gripper'"),
         (["--critic-init", "-1e400"], "expected a finite number, got -1e400"),  # a value, not an option
+        # Saving a learner never destroys a recording (the one being written, or any other).
+        (["--save-learner", "rec.mcap"], "will not replace 'rec.mcap': it is an MCAP recording"),
+        (["--record", "same.mcap", "--save-learner", "same.mcap"], "name the same file"),
+        (["--record", ""], "give a file name (or a folder) for the recording"),
     ],
 )
 def test_bad_input_is_one_line_and_nonzero(tmp_path, args, words):
+    (tmp_path / "rec.mcap").write_bytes(b"\x89MCAP0\r\n a recording")
     (tmp_path / "bad.xml").write_text("<mujoco><worldbody><geom type='sphere' size='x'/></worldbody></mujoco>")
     (tmp_path / "tiny.xml").write_text("<mujoco><worldbody><geom type='sphere' size='0.1'/></worldbody></mujoco>")
     (tmp_path / "notes.txt").write_text("not a learner\n")
@@ -100,6 +105,61 @@ def test_bad_input_is_one_line_and_nonzero(tmp_path, args, words):
     assert words in lines[0]
     assert "%|" not in r.stderr  # refused before the first trial, not after the run
     assert not (tmp_path / "o").exists()  # and no empty output folder left behind
+    assert (tmp_path / "rec.mcap").read_bytes() == b"\x89MCAP0\r\n a recording"
+    assert not (tmp_path / "same.mcap").exists()
+
+
+@pytest.mark.parametrize("args, words", [
+    (["replay", "x.mcap", "--port", "8000"], "teleop replay: --port only applies with --serve"),
+    (["replay", "x.mcap", "--serve", "--jobs", "2"], "--jobs only applies with --verify"),
+    (["inspect", "x.mcap", "--verify"], "teleop inspect: unrecognized arguments: --verify (see 'teleop inspect --help')"),
+    (["train", "x.mcap", "--save-learner", "rec.mcap"], "will not replace 'rec.mcap'"),
+])
+def test_flags_that_do_not_apply_are_refused_by_their_command(tmp_path, args, words):
+    (tmp_path / "rec.mcap").write_bytes(b"\x89MCAP0\r\n a recording")
+    r = teleop(*args, cwd=tmp_path)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and words in r.stderr
+
+
+def test_replayed_supervisor_runs_the_recorded_trials_and_says_what_differs(tmp_path):
+    rec = tmp_path / "s.mcap"
+    r = teleop("run", "--trials", "2", "--slot", "random", "--seed", "5", "--record", str(rec),
+               "--out", str(tmp_path / "a"), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert f"recording -> {rec}" in r.stdout  # where it went, also for a folder
+    a = json.loads((tmp_path / "a" / "results.json").read_text())
+    slots = [t["slot"] for t in a["trials"]]
+    # No --trials: the recording's trials, each at its recorded slot.
+    r = teleop("run", "--supervisor", f"replay:{rec}", "--out", str(tmp_path / "b"), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    b = json.loads((tmp_path / "b" / "results.json").read_text())
+    assert [(t["slot"], t["outcome"]) for t in b["trials"]] == [(t["slot"], t["outcome"]) for t in a["trials"]]
+    if len(set(slots)) > 1:
+        assert f"slots {', '.join(slots)}" in r.stderr
+    # More trials than it holds: said, as is another model.
+    scene = tmp_path / "m"
+    assert teleop("inspect", str(rec), "--extract-model", str(scene), cwd=tmp_path).returncode == 0
+    (scene / "scene.xml").write_text((scene / "scene.xml").read_text().replace('impratio="10"', 'impratio="9"'))
+    r = teleop("run", "--supervisor", f"replay:{rec}", "--trials", "3", "--model", str(scene / "scene.xml"),
+               "--out", str(tmp_path / "c"), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "holds 2 trials; trial 3 runs without a supervisor" in r.stderr
+    assert "was recorded with another model than" in r.stderr and "outcomes may differ" in r.stderr
+
+
+def test_a_port_in_use_is_said_and_the_next_free_one_served(tmp_path):
+    import socket
+
+    from web.app import serve
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        said: list[str] = []
+        assert serve(port=port, until=lambda: True, out=said.append) == 0
+    assert any(f"port {port} is in use; serving on" in line for line in said), said
 
 
 def test_negative_values_in_any_notation_are_values(tmp_path):

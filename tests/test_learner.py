@@ -420,12 +420,25 @@ def test_load_errors(tmp_path: Path) -> None:
 
 def test_save_replaces_the_file_whole_and_creates_its_folder(tmp_path: Path) -> None:
     path = tmp_path / "new" / "folder" / "learner.npz"
-    _learner(seed=1).save(path)
-    path.write_bytes(b"an older file")
+    _learner(seed=1).save(path)  # an older learner
     learner = _learner(seed=2)
     learner.save(path)
     assert SupervisedActorCritic.load(path).rng.bit_generator.state == learner.rng.bit_generator.state
     assert sorted(p.name for p in path.parent.iterdir()) == ["learner.npz"]  # no temporary left
+    path.write_bytes(b"")  # an empty file holds nothing to lose
+    learner.save(path)
+    assert SupervisedActorCritic.load(path).rng.bit_generator.state == learner.rng.bit_generator.state
+
+
+@pytest.mark.parametrize("head", [b"\x89MCAP0\r\n", b"PK\x03\x04not numpy", b"import numpy\n"])
+def test_save_never_replaces_a_file_that_is_not_a_learner(tmp_path: Path, head: bytes) -> None:
+    """A recording (perhaps the one being written), a foreign zip, a source file: left byte for byte."""
+    path = tmp_path / "precious"
+    path.write_bytes(head + b"more bytes")
+    with pytest.raises(ConfigError, match="will not replace"):
+        _learner(seed=1).save(path)
+    assert path.read_bytes() == head + b"more bytes"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["precious"]
 
 
 def test_load_refuses_traces_that_disagree_with_the_live_list(tmp_path: Path) -> None:

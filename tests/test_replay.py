@@ -465,7 +465,7 @@ def test_playback_in_a_real_browser(tmp_path: Path, open_viewer) -> None:
         page = v.page
         wait_until(lambda: "Step 1 / " in page.inner_text("body"), timeout=20)
         names = v.node_names()
-        assert "/playback/bars" in names and "/bodies/peg/group0" in names
+        assert "/playback/bars" in names and "/bodies/peg/group0" in names and "/playback/slot_marker" in names
         peg = mujoco.mj_name2id(app.model, mujoco.mjtObj.mjOBJ_BODY, "peg")
 
         def expected(i: int) -> np.ndarray:
@@ -511,6 +511,30 @@ def test_playback_in_a_real_browser(tmp_path: Path, open_viewer) -> None:
         stopped = app.index
         time.sleep(0.3)
         assert app.index == stopped
+    finally:
+        app.stop()
+
+
+def test_playback_of_a_recording_begun_mid_trial_counts_from_the_trials_start(tmp_path: Path) -> None:
+    """The record toggle pressed 1.5 s into a trial: playback says 1.50 s in, not 0."""
+    from web.playback import PlaybackApp
+
+    s = Session(SessionConfig(slot="upper", seed=0))
+    s.set_supervisor(ScriptedSupervisor(s.task.geometry, s.sim.config))
+    for _ in range(30):
+        s.step()
+    path = s.start_recording(tmp_path / "mid.mcap")
+    s.record_event("operator_change", client_id=None, previous=0)
+    s.run_trial()  # the rest of trial 1
+    s.stop_recording()
+    app = PlaybackApp(replay.load(path), port=0, env_map=False, shadows=False)
+    try:
+        st = app.rs.steps[0]
+        assert st.trial == 1 and st.t == pytest.approx(1.5)
+        assert "1.50 s in" in app._status(st, 0)
+        assert "operator: none (the operator's page left)" in app._events(st.t)
+        assert int(app.slider.value) == 1  # numbered as the status's "Step 1 / n"
+        assert app.slot_marker.slot == "upper" and app.slot_marker.arrow.visible  # the chosen slot, marked
     finally:
         app.stop()
 

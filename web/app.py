@@ -167,7 +167,8 @@ def check_host(host: str, port: int) -> None:
 
     viser retries a failed bind on the next port forever, and lets a port out of
     range kill its thread, so both would hang the command instead of failing.
-    Whether the port itself is free is left to viser (it takes the next free one).
+    Whether the port itself is free is left to viser: it takes the next free one,
+    and :func:`note_port_taken` says so.
     """
     if not 0 <= port <= 65535:
         raise ConfigError(f"port must be in 0..65535, got {port}")
@@ -185,6 +186,59 @@ def check_host(host: str, port: int) -> None:
             error = exc
     raise ConfigError(f"cannot serve on host {host!r}: {error.strerror if error else 'no address'} "
                       "(not an address of this machine?)")
+
+
+def slot_positions(model: mujoco.MjModel, data: mujoco.MjData) -> dict[str, np.ndarray]:
+    """World position of each slot's mouth, from sites or bodies named after it [m]."""
+    out: dict[str, np.ndarray] = {}
+    for slot in SLOTS:
+        i = _find_named(model, mujoco.mjtObj.mjOBJ_SITE, ("slot", slot))
+        if i is None:
+            i = _find_named(model, mujoco.mjtObj.mjOBJ_SITE, (slot,))
+        if i is not None:
+            out[slot] = data.site_xpos[i].copy()
+            continue
+        j = _find_named(model, mujoco.mjtObj.mjOBJ_BODY, ("slot", slot))
+        if j is not None:
+            out[slot] = data.xpos[j].copy()
+    return out
+
+
+class SlotMarker:
+    """The labelled arrow at the target slot's mouth (the live UI and playback)."""
+
+    def __init__(self, scene: Any, name: str, slot_xyz: dict[str, np.ndarray], plane_y: float) -> None:
+        self._slot_xyz, self._plane_y = slot_xyz, plane_y
+        self.arrow = scene.add_arrows(name, points=np.zeros((1, 2, 3)), colors=(230, 80, 60), shaft_radius=0.006,
+                                      head_radius=0.014, head_length=0.025, visible=False)
+        self.label = scene.add_label(f"{name}/label", "target slot", visible=False)
+        self.slot: str | None = None
+
+    def place(self, slot: str | None) -> None:
+        """Point at ``slot``'s mouth (hidden for None or a slot the model lacks)."""
+        if slot == self.slot:
+            return
+        self.slot = slot
+        xyz = self._slot_xyz.get(slot) if slot is not None else None
+        if xyz is None:
+            self.arrow.visible = self.label.visible = False
+            return
+        # An arrow just in front of the arm's plane (towards the camera), pointing
+        # down at the slot's mouth from the side the arm approaches (smaller x).
+        tip = np.array([xyz[0] - 0.015, self._plane_y - 0.06, xyz[2] + 0.01])
+        tail = tip + np.array([-0.07, 0.0, 0.045])
+        self.arrow.points = np.array([[tail, tip]])
+        self.arrow.colors = np.array([_SLOT_COLOURS[slot]], dtype=np.uint8)
+        self.arrow.visible = True
+        self.label.position = tail + np.array([0.0, 0.0, 0.015])
+        self.label.text = f"target: {slot}"
+        self.label.visible = True
+
+
+def note_port_taken(asked: int, got: int, out: Callable[[str], None]) -> None:
+    """Say so when viser took another port than the one asked for (it was in use)."""
+    if asked != 0 and got != asked:
+        out(f"teleop: port {asked} is in use; serving on {got} instead")
 
 
 def frame_camera(server: viser.ViserServer, plane_y: float, *, distance: float = 1.0) -> None:
@@ -379,7 +433,7 @@ class TeleopApp:
         with session.lock:
             data = session.sim.data
             self.plane_y = float(data.site_xpos[self._grip_site][1]) if self._grip_site is not None else 0.0
-            self._slot_xyz = self._slot_positions(model, data)
+            self._slot_xyz = slot_positions(model, data)
 
         # Before any server thread exists, so that all of them inherit it.
         self.priority_raised = request_priority(config.nice) if config.nice is not None else False
@@ -470,22 +524,6 @@ class TeleopApp:
             exploration=bool(getattr(st, "exploration", getattr(cfg, "exploration", True))),
         )
 
-    @staticmethod
-    def _slot_positions(model: mujoco.MjModel, data: mujoco.MjData) -> dict[str, np.ndarray]:
-        """World position of each slot's mouth, from sites or bodies named after it [m]."""
-        out: dict[str, np.ndarray] = {}
-        for slot in SLOTS:
-            i = _find_named(model, mujoco.mjtObj.mjOBJ_SITE, ("slot", slot))
-            if i is None:
-                i = _find_named(model, mujoco.mjtObj.mjOBJ_SITE, (slot,))
-            if i is not None:
-                out[slot] = data.site_xpos[i].copy()
-                continue
-            j = _find_named(model, mujoco.mjtObj.mjOBJ_BODY, ("slot", slot))
-            if j is not None:
-                out[slot] = data.xpos[j].copy()
-        return out
-
     def _set_initial_camera(self) -> None:
         frame_camera(self.server, self.plane_y)
 
@@ -501,37 +539,14 @@ class TeleopApp:
         self.target_marker = sc.add_icosphere(
             "/teleop/target", radius=0.012, color=(255, 60, 160), visible=False
         )
-        self.slot_marker = sc.add_arrows(
-            "/teleop/slot_marker",
-            points=np.zeros((1, 2, 3)),
-            colors=(230, 80, 60),
-            shaft_radius=0.006,
-            head_radius=0.014,
-            head_length=0.025,
-            visible=False,
-        )
-        self.slot_label = sc.add_label("/teleop/slot_marker/label", "target slot", visible=False)
+        self.slot_marker = SlotMarker(sc, "/teleop/slot_marker", self._slot_xyz, self.plane_y)
         # Invisible probe whose x is the last rendered control step, sent in the
         # same atomic batch as the arm's pose: lets a page measure step->screen latency.
         self.clock_probe = sc.add_frame("/teleop/probe", show_axes=False, visible=False)
         self._place_slot_marker(self._settings.slot)
 
     def _place_slot_marker(self, slot: str) -> None:
-        xyz = self._slot_xyz.get(slot)
-        if xyz is None:
-            self.slot_marker.visible = False
-            self.slot_label.visible = False
-            return
-        # An arrow just in front of the arm's plane (towards the camera), pointing
-        # down at the slot's mouth from the side the arm approaches (smaller x).
-        tip = np.array([xyz[0] - 0.015, self.plane_y - 0.06, xyz[2] + 0.01])
-        tail = tip + np.array([-0.07, 0.0, 0.045])
-        self.slot_marker.points = np.array([[tail, tip]])
-        self.slot_marker.colors = np.array([_SLOT_COLOURS[slot]], dtype=np.uint8)
-        self.slot_marker.visible = True
-        self.slot_label.position = tail + np.array([0.0, 0.0, 0.015])
-        self.slot_label.text = f"target: {slot}"
-        self.slot_label.visible = True
+        self.slot_marker.place(slot)
 
     def _build_shared_gui(self) -> None:
         gui = self.server.gui
@@ -1245,6 +1260,7 @@ def serve(
     previous = stop_on_signals()
     try:
         app.start()
+        note_port_taken(port, app.port, out)
         out(f"teleop: open {app.url} in a browser (Ctrl-C stops)")
         while until is None or not until():
             time.sleep(0.5)

@@ -31,7 +31,8 @@ from teleop.errors import ConfigError
 from teleop.replay import RecordedSession, load, recorded_bars
 from teleop.sim import load_model
 from teleop.paths import scene_path
-from web.app import bar_segments, check_host, frame_camera, restore_signals, stop_on_signals
+from web.app import (SlotMarker, bar_segments, check_host, frame_camera, note_port_taken, restore_signals,
+                     slot_positions, stop_on_signals)
 
 __all__ = ["PlaybackApp", "SPEEDS", "cli_main", "serve"]
 
@@ -95,6 +96,9 @@ class PlaybackApp:
             "/playback/bars", points=bar_segments(np.zeros((h, 2)), 0.012, self._plane_y - _FRONT),
             colors=(255, 110, 0), thickness=0.006, visible=False,
         )
+        # The slot the person had chosen at each step (never shown to the actor), as the live UI marks it.
+        self.slot_marker = SlotMarker(self.server.scene, "/playback/slot_marker",
+                                      slot_positions(self.model, self.data), self._plane_y)
         self._build_gui()
         self.show(0)
 
@@ -127,7 +131,7 @@ class PlaybackApp:
         return float(self.data.site_xpos[i][1]) if i >= 0 else 0.0
 
     def _set_camera(self) -> None:
-        frame_camera(self.server, self._plane_y, distance=0.87)
+        frame_camera(self.server, self._plane_y)  # as the live UI frames it
 
     # -- GUI ---------------------------------------------------------------------------
     def _build_gui(self) -> None:
@@ -139,7 +143,8 @@ class PlaybackApp:
             self.play_button = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY)
             self.pause_button = gui.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE)
             self.speed = gui.add_dropdown("Speed", tuple(SPEEDS), initial_value="1x")
-            self.slider = gui.add_slider("Step", min=0, max=self.n - 1, step=1, initial_value=0)
+            # Numbered from 1, as the status's "Step i / n" (``index`` counts from 0).
+            self.slider = gui.add_slider("Step", min=1, max=max(self.n, 2), step=1, initial_value=1)
             self.prev_trial = gui.add_button("Previous trial")
             self.next_trial = gui.add_button("Next trial")
         self.status_md = gui.add_markdown("")
@@ -158,7 +163,7 @@ class PlaybackApp:
         def _(event: Any) -> None:
             if event.client_id is None:
                 return  # set by the playback itself
-            self.show(int(self.slider.value))
+            self.show(int(self.slider.value) - 1)
 
     # -- control (any thread) -------------------------------------------------------------
     @property
@@ -218,14 +223,28 @@ class PlaybackApp:
                     self.bars_handle.visible = True
                 else:
                     self.bars_handle.visible = False
-            if int(self.slider.value) != index:
-                self.slider.value = index
+                self.slot_marker.place(st.slot)
+            if int(self.slider.value) != index + 1:
+                self.slider.value = index + 1
             self.status_md.content = self._status(st, index)
             self.events_md.content = self._events(st.t)
             self.renders += 1
 
+    def _trial_t0(self, trial: int, index: int) -> float:
+        """Session time at which ``trial`` began: its start event; for a trial already
+        under way when recording began, its end's time less its duration; else the
+        time of its first recorded step (before ``index``)."""
+        start = self.rs.trial_starts.get(trial)
+        if start is not None:
+            return float(start["t"])
+        end = self.rs.trial_ends.get(trial)
+        if end is not None and end.get("time_s") is not None:
+            return float(end["t"]) - float(end["time_s"])
+        first = next((i for i in range(index, -1, -1) if self.rs.steps[i].trial != trial), -1) + 1
+        return float(self.rs.steps[first].t)
+
     def _status(self, st: Any, index: int) -> str:
-        trial_t = (index - next((i for i in range(index, -1, -1) if self.rs.steps[i].reset), 0)) * self.dt
+        trial_t = st.t - self._trial_t0(st.trial, index)
         a_s = "inactive" if st.a_super is None else "[" + ", ".join(f"{v:+.3f}" for v in st.a_super) + "]"
         end = self.rs.trial_ends.get(st.trial)
         outcome = f" · ended: **{end['outcome']}** after {end['time_s']:.2f} s" if end else ""
@@ -250,7 +269,9 @@ class PlaybackApp:
             elif kind == "k_change":
                 shown.append(f"{e['t']:.2f} s · k: {e.get('mode')} (slider {e.get('slider')})")
             elif kind == "operator_change":
-                shown.append(f"{e['t']:.2f} s · operator: {e.get('client_id')}")
+                who = e.get("client_id")
+                shown.append(f"{e['t']:.2f} s · operator: " + ("none (the operator's page left)" if who is None
+                                                                else f"browser {who}"))
             elif kind == "note":
                 shown.append(f"{e['t']:.2f} s · {e.get('text', 'note')}"
                              + (f": {e['setting']} = {e.get('value')}" if "setting" in e and "value" in e else ""))
@@ -307,7 +328,10 @@ def serve(path: str | Path, *, model_path: str | Path | None = None, host: str =
     previous = stop_on_signals()  # SIGTERM too, as for teleop serve
     try:
         app.start()
+        note_port_taken(port, app.port, out)
         shown = "127.0.0.1" if host in ("", "0.0.0.0") else host
+        if rs.recording.truncated:
+            out(f"teleop: {rs.recording.path} was cut off (a crash or a partial copy): playing what it recovered")
         out(f"teleop: replaying {rs.recording.path} ({app.n} steps) at http://{shown}:{app.port} (Ctrl-C stops)")
         while until is None or not until():
             time.sleep(0.5)
