@@ -144,6 +144,12 @@ def run(cfg: RunConfig, *, progress: bool = True, on_trial: Callable[[TrialResul
     """
     from tqdm import tqdm
 
+    from teleop.learner import check_replaceable
+
+    if cfg.save_learner is not None:  # before any work: a refusal after the run would lose the learner
+        check_replaceable(cfg.save_learner)
+        if cfg.record is not None and Path(cfg.record).absolute() == Path(cfg.save_learner).absolute():
+            raise ConfigError(f"record and save_learner name the same file {str(cfg.record)!r}")
     session = _build_session(cfg)
     if cfg.record is not None:
         # Built after the session exists, between trials: the first trial is recorded
@@ -313,6 +319,11 @@ def cli_run(args) -> int:
         for name in ("lam", "td_scale", "critic_init", "sigma", "actor_delta_clip", "stall_cut")
         if getattr(args, name, None) is not None
     }
+    if args.load_learner is not None:
+        own = [n for n in learner_overrides if n not in ("stall_cut",)]
+        if own:
+            raise ConfigError(f"--{own[0].replace('_', '-')} does not apply with --load-learner: a saved learner "
+                              "keeps the parameters it was trained with")
     if getattr(args, "failure_cut", None) is not None:
         learner_overrides["histogram_failure_cut"] = args.failure_cut
     given = {name: getattr(args, name) for name in ("slot", "seed") if getattr(args, name, None) is not None}

@@ -407,7 +407,18 @@ class SupervisedActorCritic:
 
         Returns:
             The TD error delta.
+
+        Raises:
+            ConfigError: An action of the wrong length, or ``k_used`` outside [0, 1]
+                (the compiled update trusts both: a wrong length wrote past the row).
         """
+        n = self.n_actions
+        if np.shape(a_actor) != (n,) or np.shape(a_explore) != (n,) or (
+                a_super is not None and np.shape(a_super) != (n,)):
+            raise ConfigError(f"learner update: actions must have {n} entries, got a_A {np.shape(a_actor)}, "
+                              f"a_E {np.shape(a_explore)}, a_S {None if a_super is None else np.shape(a_super)}")
+        if not 0.0 <= k_used <= 1.0:
+            raise ConfigError(f"learner update: k_used must be in [0, 1], got {k_used!r}")
         cfg = self.config
         # act() encoded s already, and s_next is the next step's s: TileCoder.active
         # remembers its last two inputs, so a control step encodes each state once.

@@ -17,6 +17,7 @@ Each step, for the learner state s = (x, z, held):
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 from collections import deque
@@ -33,6 +34,8 @@ from teleop.learner import LearnerConfig, SupervisedActorCritic
 from teleop.sim import ArmSim, SimConfig, predict
 from teleop.tasks.peg import SLOTS, PegConfig, PegTask
 from teleop.tiles import TileCoder
+
+_log = logging.getLogger(__name__)
 
 if TYPE_CHECKING:
     from teleop.recording import Recorder
@@ -206,6 +209,10 @@ class SessionStatus:
     """Control steps since the session started."""
 
 
+_LEARNER_FIELDS = ("alpha", "beta", "gamma", "lam", "sigma", "td_scale", "rule", "critic_init", "actor_delta_clip")
+"""SessionConfig fields that :func:`make_learner` hands to the learner (which then owns them)."""
+
+
 def make_learner(config: SessionConfig, sim_config: SimConfig, rng: np.random.Generator) -> SupervisedActorCritic:
     """The peg task's actor and critic: CMACs over (x, z, held).
 
@@ -279,7 +286,7 @@ class Session:
             decay=config.histogram_decay,
             failure_cut=config.histogram_failure_cut,
         )
-        self.supervisor = supervisor
+        self.supervisor: Supervisor | None = None  # set_supervisor below, once the first trial exists
         self.recorder = recorder
         self.last_recording: Path | None = None
         """The file of the last recording stopped (:meth:`stop_recording`)."""
@@ -311,6 +318,8 @@ class Session:
         self._zero3 = np.zeros(3)
         self._obs = None
         self._begin_trial(self.task.slot)
+        if supervisor is not None:
+            self.set_supervisor(supervisor)  # bound (intermittent, replayed) as if set afterwards
 
     # -- trials ----------------------------------------------------------------
     def _first_slot(self) -> str:
@@ -379,7 +388,7 @@ class Session:
         obs = self._obs if self._obs is not None else self.task.observe()
         s = obs.s
         a_actor = self.learner.act(s)
-        a_super = self.supervisor.act(obs) if self.supervisor is not None else None
+        a_super = self._supervisor_action(obs) if self.supervisor is not None else None
         a_explore = self.learner.explore() if self._exploration else self._zero3
         supervisor_active = a_super is not None
 
@@ -592,6 +601,35 @@ class Session:
                        k=rec.k, r=rec.r, delta=rec.delta, supervisor_active=rec.supervisor_active,
                        qpos=d.qpos, qvel=d.qvel)
 
+    def _supervisor_action(self, obs: Any) -> np.ndarray | None:
+        """The supervisor's action as 3 finite floats (a copy), inside the action bounds; or None.
+
+        What a supervisor returns goes into Eq. 1, so it is checked here: the wrong
+        number of entries or something not numeric is a ConfigError naming the
+        supervisor; NaN or inf counts as not supervising this step (logged, and
+        noted in a recording), since one such value would ruin the actor's weights;
+        values outside the action bounds (a grip of 5) are clipped to them.
+        """
+        raw = self.supervisor.act(obs)
+        if raw is None:
+            return None
+        name = type(self.supervisor).__name__
+        try:
+            a = np.array(raw, dtype=np.float64)  # a copy: a supervisor may reuse its buffer
+        except (TypeError, ValueError):
+            raise ConfigError(f"supervisor {name} returned {raw!r}; an action is 3 numbers [vx, vz, grip]") from None
+        if a.shape != (3,):
+            raise ConfigError(f"supervisor {name} returned an action of shape {a.shape}; "
+                              "an action is 3 numbers [vx, vz, grip]")
+        if not np.isfinite(a).all():
+            _log.warning("supervisor %s returned %s at t = %.2f s: taken as not supervising", name, a, obs.time)
+            self.record_event("note", text=f"supervisor {name} returned a non-finite action; not supervising")
+            return None
+        cfg = self.learner.config
+        if cfg.action_low is not None and cfg.action_high is not None:
+            np.clip(a, cfg.action_low, cfg.action_high, out=a)
+        return a
+
     def set_supervisor(self, supervisor: Supervisor | None) -> None:
         """Replace the supervisor; it is told the current trial's slot (and bound, if it wants)."""
         with self.lock:
@@ -731,9 +769,18 @@ class Session:
             self.learner.begin_trial()
 
     def parameters(self) -> dict[str, Any]:
-        """Every parameter of the session, for results and recordings."""
+        """Every parameter of the session, for results and recordings.
+
+        The learner's own values are the ones in force: a learner passed in (or
+        loaded) keeps its parameters, whatever ``config`` says of them.
+        """
+        session = asdict(self.config)
+        lc = self.learner.config
+        for name in _LEARNER_FIELDS:
+            value = getattr(lc, name)
+            session[name] = tuple(value) if isinstance(value, (list, tuple)) else value
         return {
-            "session": asdict(self.config),
+            "session": session,
             "sim": asdict(self.sim.config),
             "task": asdict(self.task.config),
         }

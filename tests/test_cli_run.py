@@ -241,3 +241,26 @@ def test_bench_web_without_playwright_says_what_to_install(monkeypatch, capsys):
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "playwright" else real(name, *a))
     assert main(["bench", "web"]) == 2
     assert "pip install -e '.[test]'" in capsys.readouterr().err
+
+
+def test_a_loaded_learner_keeps_its_parameters_and_run_checks_the_save_before_work(tmp_path, capsys):
+    from teleop.cli import main
+    from teleop.errors import ConfigError
+    from teleop.headless import RunConfig, run
+    from teleop.session import SessionConfig
+
+    learner = tmp_path / "l.npz"
+    assert main(["run", "--trials", "1", "--k", "0", "--save-learner", str(learner), "--out", str(tmp_path / "a")]) == 0
+    # results.json would have reported 0.5 while learning used the learner's 0.05.
+    assert main(["run", "--trials", "1", "--load-learner", str(learner), "--td-scale", "0.5",
+                 "--out", str(tmp_path / "b")]) == 2
+    assert "--td-scale does not apply with --load-learner" in capsys.readouterr().err
+    assert not (tmp_path / "b").exists()
+    # From Python too, a save that would be refused is refused before the first trial.
+    rec = tmp_path / "rec.mcap"
+    rec.write_bytes(b"\x89MCAP0\r\n a recording")
+    trials: list = []
+    with pytest.raises(ConfigError, match="will not replace"):
+        run(RunConfig(session=SessionConfig(), trials=1, save_learner=rec), progress=False,
+            on_trial=trials.append)
+    assert trials == [] and rec.read_bytes() == b"\x89MCAP0\r\n a recording"

@@ -453,3 +453,18 @@ def test_load_refuses_traces_that_disagree_with_the_live_list(tmp_path: Path) ->
     np.savez(bad, **arrays)
     with pytest.raises(ConfigError, match="disagree"):
         SupervisedActorCritic.load(bad)
+
+
+def test_update_refuses_actions_of_the_wrong_length_and_k_outside_0_1() -> None:
+    # The compiled update trusts the shapes: a short action wrote into the next tile's row.
+    learner = _learner(seed=0)
+    n = learner.n_actions
+    s = np.full(learner.critic_tiles.n_dims, 0.5)
+    ok = np.zeros(n)
+    w0 = learner.actor_weights.copy()
+    for a_actor, a_explore, a_super, k in ((np.zeros(n + 1), ok, None, 0.5), (ok, np.zeros(n - 1), None, 0.5),
+                                           (ok, ok, np.zeros(1), 0.5), (ok, ok, None, float("nan")),
+                                           (ok, ok, None, 5.0)):
+        with pytest.raises(ConfigError, match="learner update"):
+            learner.update(s, a_actor, a_explore, a_super, k, -1.0, s, False)
+    assert np.array_equal(learner.actor_weights, w0)

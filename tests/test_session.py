@@ -222,3 +222,69 @@ def test_warm_up_leaves_the_session_as_it_was():
         r = s.run_trial()
         runs.append((r, s.learner.critic_weights.tobytes(), s.learner.actor_weights.tobytes()))
     assert runs[0] == runs[1]
+
+
+class _Fixed:
+    """A custom supervisor (the documented protocol) returning whatever it is given."""
+
+    def __init__(self, value) -> None:
+        self.value = value
+
+    def reset(self, slot: str) -> None:
+        pass
+
+    def act(self, obs):
+        return self.value
+
+
+def test_a_supervisors_bad_action_never_reaches_the_learner():
+    # One NaN in aS would make the actor's weights NaN for good (Eq. 1): it counts as not supervising.
+    s = Session(SessionConfig(k=0.0), supervisor=_Fixed(np.array([np.nan, 0.0, 0.0])))
+    records = [s.step() for _ in range(5)]
+    assert all(r.a_super is None and not r.supervisor_active for r in records)
+    assert np.isfinite(s.learner.actor_weights).all()
+    # Out of the action bounds: clipped (a grip of 5 is a closed grip, 1).
+    s = Session(SessionConfig(k=0.0), supervisor=_Fixed([1e300, 0.0, 5.0]))
+    r = s.step()
+    assert isinstance(r.a_super, np.ndarray) and r.a_super.tolist() == [0.25, 0.0, 1.0]
+    assert np.abs(s.learner.actor_weights).max() < 1.0
+    for bad in ("abc", 0.3, [0.0, 0.0], [0.0, 0.0, 0.0, 1.0]):
+        with pytest.raises(ConfigError, match="supervisor _Fixed returned"):
+            Session(SessionConfig(k=0.0), supervisor=_Fixed(bad)).step()
+
+
+def test_a_supervisor_reusing_its_output_buffer_does_not_rewrite_past_steps():
+    class Buffer(_Fixed):
+        def act(self, obs):
+            self.value[0] += 0.01
+            return self.value
+
+    s = Session(SessionConfig(k=0.0), supervisor=Buffer(np.zeros(3)))
+    assert [round(s.step().a_super[0], 6) for _ in range(3)] == [0.01, 0.02, 0.03]
+
+
+def test_a_supervisor_given_to_the_constructor_is_bound_like_a_set_one():
+    # The intermittent supervisor needs the session (its predictor); unbound it supervised every step.
+    def trial(via_constructor: bool):
+        cfg = SessionConfig(slot="middle", seed=3, k=0.0)
+        probe = Session(cfg)
+        sup = IntermittentSupervisor(ScriptedSupervisor(probe.task.geometry, probe.sim.config))
+        if via_constructor:
+            s = Session(cfg, supervisor=sup)
+        else:
+            s = Session(cfg)
+            s.set_supervisor(sup)
+        r = s.run_trial()
+        return r.outcome, r.steps, r.supervisor_active_share, sup.interventions
+
+    assert trial(True) == trial(False)
+
+
+def test_parameters_report_a_given_learners_own_values():
+    from teleop.session import make_learner
+    from teleop.sim import SimConfig
+
+    learner = make_learner(SessionConfig(td_scale=0.05, lam=0.7), SimConfig(), np.random.default_rng(0))
+    s = Session(SessionConfig(td_scale=0.5, lam=1.0), learner=learner)
+    p = s.parameters()["session"]
+    assert (p["td_scale"], p["lam"]) == (0.05, 0.7) == (s.learner.config.td_scale, s.learner.config.lam)

@@ -231,3 +231,16 @@ def test_cli_unwritable_out_is_one_line(tmp_path: Path, capsys: pytest.CaptureFi
     assert main(["ship", "--out", str(blocker / "sub"), "--runs", "1", "--trials", "1"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "--out" in err
+
+
+@pytest.mark.parametrize("kwargs", [
+    {"td_scale": float("nan")}, {"alpha": float("nan")}, {"sigma_deg": float("nan")}, {"k_max": float("nan")},
+    {"n_tilings": 2.5}, {"decision_steps": 2.5}, {"max_time_s": float("inf")}, {"region": (0, 1)},
+    {"seed_region": (0, 0.05, 0, 0.05)}, {"tile_width": 1e-4}, {"start": (-5, 0)}, {"k_max": 5},
+    {"k_decay": 2}, {"alpha": -1}, {"td_scale": -1}, {"trace_cutoff": float("nan")},
+])
+def test_ship_config_refuses_what_the_compiled_kernel_cannot_run(kwargs) -> None:
+    # A NaN reached the kernel and crashed the process; 2.5 tilings wrote out of bounds;
+    # a seed region inside the goal redrew starts forever; tiny tiles asked for 1.3 TiB.
+    with pytest.raises(ConfigError, match="ship: "):
+        ship.ShipConfig(**kwargs)
