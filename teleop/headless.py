@@ -117,6 +117,8 @@ def _build_session(cfg: RunConfig, *, recorder=None) -> Session:
         learner = SupervisedActorCritic.load(cfg.load_learner)
     # Headless: nobody draws, so the model leaves out what only draws (the same physics).
     session = Session(session_config, learner=learner, model_path=cfg.model_path, recorder=recorder, visual=False)
+    if cfg.load_learner is not None:
+        session.load_gain(cfg.load_learner)  # where the saved session had handed over control
     if not cfg.eval:
         session.set_supervisor(make_supervisor(cfg.supervisor, session))
     return session

@@ -168,6 +168,19 @@ def check_replaceable(path: str | Path) -> None:
     raise ConfigError(f"will not replace {str(path)!r}: it is {what}; give a new file or a learner file")
 
 
+def load_extra(path: str | Path) -> dict[str, np.ndarray]:
+    """The ``extra`` arrays a learner file holds (:meth:`SupervisedActorCritic.save`); {} for none.
+
+    Raises:
+        ConfigError: The file cannot be read as a learner file.
+    """
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k[len("extra_"):]: z[k] for k in z.files if k.startswith("extra_")}
+    except (OSError, ValueError, zipfile.BadZipFile) as exc:
+        raise ConfigError(f"cannot read learner file {str(path)!r}: {exc}") from None
+
+
 class SupervisedActorCritic:
     """Figure 2 for deterministic policies and real-valued actions.
 
@@ -495,11 +508,14 @@ class SupervisedActorCritic:
         return delta
 
     # ------------------------------------------------------------ storage
-    def save(self, path: str | Path) -> None:
+    def save(self, path: str | Path, extra: dict[str, np.ndarray] | None = None) -> None:
         """Writes weights, traces, config, tile coders and rng state to ``.npz``.
 
         Args:
             path: Output file (written as given, no suffix added).
+            extra: More arrays to store beside the learner's (e.g. the session's
+                gain schedule, under names starting ``gain_``); :meth:`load` ignores
+                them and :func:`load_extra` reads them back.
 
         Raises:
             ConfigError: If the file cannot be written, or exists and is not a
@@ -521,6 +537,7 @@ class SupervisedActorCritic:
             actor_weights=self._w,
             traces=self._e,
             live=self._live,
+            **{f"extra_{k}": np.asarray(v) for k, v in (extra or {}).items()},
         )
         path = Path(path)
         check_replaceable(path)

@@ -30,7 +30,7 @@ import numpy as np
 
 from teleop.errors import ConfigError
 from teleop.gain import ConstantGain, VisitationGain
-from teleop.learner import LearnerConfig, SupervisedActorCritic
+from teleop.learner import LearnerConfig, SupervisedActorCritic, load_extra
 from teleop.sim import ArmSim, SimConfig, predict
 from teleop.tasks.peg import SLOTS, PegConfig, PegTask
 from teleop.tiles import TileCoder
@@ -760,13 +760,39 @@ class Session:
             self._pending_reset = True
 
     def save_learner(self, path: str | Path) -> None:
+        """Save the learner, with the visitation histogram that sets k (DESIGN: the
+        scheduler state too), so that a session continued from it hands over
+        control where this one had got to."""
         with self.lock:
-            self.learner.save(path)
+            self.learner.save(path, extra={f"gain_{k}": v for k, v in self.gain.state_dict().items()})
 
     def load_learner(self, path: str | Path) -> None:
+        """Continue with a saved learner (drawing from this session's generator) and the
+        histogram saved with it, if any (:meth:`load_gain`)."""
         with self.lock:
-            self.learner = SupervisedActorCritic.load(path, self.learner.rng)
+            learner = SupervisedActorCritic.load(path, self.learner.rng)
+            self.learner = learner
             self.learner.begin_trial()
+            self.load_gain(path)
+
+    def load_gain(self, path: str | Path) -> bool:
+        """Restore the visitation histogram saved with a learner (:meth:`save_learner`).
+
+        Returns:
+            Whether the file held one (a learner saved without a session has none:
+            the histogram then stays as it is).
+
+        Raises:
+            ConfigError: The saved histogram does not fit this session's tiles.
+        """
+        saved = {k[len("gain_"):]: v for k, v in load_extra(path).items() if k.startswith("gain_")}
+        if not saved:
+            return False
+        if "visited" in saved:  # the saved trial's visits are not this trial's
+            saved["visited"] = np.zeros_like(saved["visited"])
+        with self.lock:
+            self.gain.load_state_dict(saved)
+        return True
 
     def parameters(self) -> dict[str, Any]:
         """Every parameter of the session, for results and recordings.

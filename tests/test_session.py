@@ -288,3 +288,27 @@ def test_parameters_report_a_given_learners_own_values():
     s = Session(SessionConfig(td_scale=0.5, lam=1.0), learner=learner)
     p = s.parameters()["session"]
     assert (p["td_scale"], p["lam"]) == (0.05, 0.7) == (s.learner.config.td_scale, s.learner.config.lam)
+
+
+def test_a_saved_learner_carries_the_visitation_histogram(tmp_path):
+    # DESIGN: weights, traces and scheduler state save and load. Without the histogram a
+    # continued session gave control back to the supervisor everywhere (k = 0).
+    from teleop.headless import RunConfig, _build_session
+
+    cfg = SessionConfig(slot="upper", seed=3, k="auto")
+    a = Session(cfg)
+    a.set_supervisor(ScriptedSupervisor(a.task.geometry, a.sim.config))
+    for _ in range(3):
+        a.run_trial()
+    a.save_learner(tmp_path / "l.npz")
+    home_k = a.gain.k(a.task.observe().s)
+    assert home_k > 0
+    b = Session(cfg)
+    b.load_learner(tmp_path / "l.npz")
+    assert np.array_equal(b.gain.weights, a.gain.weights) and b.gain.n_trials == 3
+    assert b.gain.k(b.task.observe().s) == pytest.approx(home_k)
+    c = _build_session(RunConfig(session=cfg, load_learner=tmp_path / "l.npz"))  # teleop run --load-learner
+    assert np.array_equal(c.gain.weights, a.gain.weights)
+    # A learner saved on its own (no session) has no histogram: loading keeps the session's.
+    a.learner.save(tmp_path / "bare.npz")
+    assert not b.load_gain(tmp_path / "bare.npz")
