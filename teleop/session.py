@@ -124,7 +124,8 @@ class SessionConfig:
                 f"unknown slot {self.slot!r}; valid slots: {', '.join((*SLOTS, 'random'))}"
             )
         if self.k != "auto":
-            if isinstance(self.k, str) or not np.isfinite(self.k) or not 0.0 <= self.k <= 1.0:
+            if not isinstance(self.k, (int, float, np.floating, np.integer)) or not np.isfinite(self.k) or \
+                    not 0.0 <= self.k <= 1.0:
                 raise ConfigError(f"k must be 'auto' or a number in [0, 1], got {self.k!r}")
         if self.when_released not in WHEN_RELEASED:
             raise ConfigError(
@@ -132,7 +133,8 @@ class SessionConfig:
             )
         if self.rule not in ("eq1", "eq2"):
             raise ConfigError(f"rule must be eq1 or eq2, got {self.rule!r}")
-        if len(self.sigma) != 3 or any(not np.isfinite(s) or s < 0 for s in self.sigma):
+        if not isinstance(self.sigma, (tuple, list, np.ndarray)) or len(self.sigma) != 3 or any(
+                isinstance(s, (bool, str)) or not np.isfinite(s) or s < 0 for s in self.sigma):
             raise ConfigError(f"sigma must be three non-negative numbers, got {self.sigma!r}")
         for name in ("actor_delta_clip", "stall_cut", "stall_window", "stall_distance", "stall_k"):
             value = getattr(self, name)
@@ -141,6 +143,28 @@ class SessionConfig:
         for name in ("stall_cut", "stall_k"):
             if getattr(self, name) > 1:
                 raise ConfigError(f"{name} must be in [0, 1], got {getattr(self, name)!r}")
+        # Checked here, not first by numpy deep inside Session(): a string is not a bool
+        # ("no" would have meant learning on), a seed is an integer >= 0.
+        for name in ("learning", "exploration"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ConfigError(f"{name} must be True or False, got {getattr(self, name)!r}")
+        if isinstance(self.k, (bool, np.bool_)):
+            raise ConfigError(f"k must be 'auto' or a number in [0, 1], got {self.k!r}")
+        if isinstance(self.seed, (bool, np.bool_)) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise ConfigError(f"seed must be an integer >= 0, got {self.seed!r}")
+        for name in ("alpha", "beta", "td_scale", "tile_width_xz", "histogram_increment"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) or value < 0:
+                raise ConfigError(f"{name} must be a number >= 0, got {value!r}")
+        for name in ("lam", "gamma", "histogram_decay", "histogram_failure_cut"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= 1:
+                raise ConfigError(f"{name} must be in [0, 1], got {value!r}")
+        if isinstance(self.n_tilings, bool) or not isinstance(self.n_tilings, (int, np.integer)) or self.n_tilings < 1:
+            raise ConfigError(f"n_tilings must be an integer >= 1, got {self.n_tilings!r}")
+        if not self.tile_width_xz > 0 or not self.stall_window > 0:
+            raise ConfigError(f"tile_width_xz and stall_window must be > 0, got {self.tile_width_xz!r}, "
+                              f"{self.stall_window!r}")
 
 
 @dataclass(frozen=True)
@@ -207,6 +231,13 @@ class SessionStatus:
     when_released: str
     steps: int
     """Control steps since the session started."""
+
+
+def _flag(name: str, on: Any) -> bool:
+    """A bool setting: a string such as "off" is refused, not taken as True."""
+    if not isinstance(on, (bool, np.bool_)):
+        raise ConfigError(f"{name} must be True or False, got {on!r}")
+    return bool(on)
 
 
 _LEARNER_FIELDS = ("alpha", "beta", "gamma", "lam", "sigma", "td_scale", "rule", "critic_init", "actor_delta_clip")
@@ -718,7 +749,10 @@ class Session:
 
     def set_k(self, k: float) -> None:
         """The slider's k; NaN/inf are rejected, values outside [0, 1] clamped."""
-        k = float(k)
+        try:
+            k = float(k)
+        except (TypeError, ValueError):
+            raise ConfigError(f"k must be a finite number in [0, 1], got {k!r}") from None
         if not np.isfinite(k):
             raise ConfigError(f"k must be a finite number in [0, 1], got {k!r}")
         with self.lock:
@@ -741,12 +775,14 @@ class Session:
             self._pending_slot = slot
 
     def set_learning(self, on: bool) -> None:
+        """Learning on (True) or off (False)."""
         with self.lock:
-            self._learning = bool(on)
+            self._learning = _flag("learning", on)
 
     def set_exploration(self, on: bool) -> None:
+        """Exploration on (True) or off (False)."""
         with self.lock:
-            self._exploration = bool(on)
+            self._exploration = _flag("exploration", on)
 
     def set_when_released(self, mode: str) -> None:
         if mode not in WHEN_RELEASED:

@@ -312,3 +312,21 @@ def test_a_saved_learner_carries_the_visitation_histogram(tmp_path):
     # A learner saved on its own (no session) has no histogram: loading keeps the session's.
     a.learner.save(tmp_path / "bare.npz")
     assert not b.load_gain(tmp_path / "bare.npz")
+
+
+@pytest.mark.parametrize("kwargs", [
+    {"learning": "no"}, {"exploration": "off"}, {"k": True}, {"k": None}, {"seed": -1}, {"seed": 1.5},
+    {"seed": "abc"}, {"td_scale": -1.0}, {"lam": 2.0}, {"n_tilings": 0}, {"stall_window": 0}, {"sigma": 0.1},
+])
+def test_session_config_refuses_bad_values_when_built(kwargs):
+    # "no" was truthy (learning on); a bad seed failed later inside numpy.
+    with pytest.raises(ConfigError):
+        SessionConfig(**kwargs)
+
+
+def test_runtime_switches_refuse_what_is_not_a_bool():
+    s = Session(SessionConfig())
+    for call in (lambda: s.set_learning("off"), lambda: s.set_exploration("no"), lambda: s.set_k(None),
+                 lambda: s.set_k("abc")):
+        with pytest.raises(ConfigError):
+            call()
