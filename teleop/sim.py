@@ -71,6 +71,16 @@ class SimConfig:
         x0, x1, z0, z1 = self.workspace
         if not (x0 < x1 and z0 < z1):
             raise ConfigError(f"workspace needs x_min < x_max and z_min < z_max, got {self.workspace!r}")
+        # A NaN gain reached MuJoCo as a NaN control (every trial "unstable"); zero
+        # finger speed never closed the grip.
+        for name in ("ik_damping", "max_lag", "finger_speed", "max_qvel"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+                raise ConfigError(f"{name} must be a positive number, got {v!r}")
+        for name in ("wrist_gain", "finger_open", "finger_closed"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ConfigError(f"{name} must be a number >= 0, got {v!r}")
 
 
 @dataclass(frozen=True, slots=True)

@@ -227,3 +227,20 @@ def test_action_must_have_three_entries(sim: ArmSim) -> None:
 
 def test_scene_path_is_the_default(sim: ArmSim) -> None:
     assert sim.model_path == scene_path()
+
+
+@pytest.mark.parametrize("kwargs", [{"ik_damping": float("nan")}, {"wrist_gain": float("nan")},
+                                    {"finger_speed": 0}, {"max_qvel": -1}, {"finger_closed": float("nan")}])
+def test_sim_config_refuses_values_that_break_every_trial(kwargs: dict) -> None:
+    # A NaN gain reached MuJoCo as NaN controls: every trial "unstable" after one step.
+    with pytest.raises(ConfigError):
+        SimConfig(**kwargs)
+
+
+@pytest.mark.parametrize("kwargs", [{"stand_box": (0.1,)}, {"success_depth": float("inf")}, {"lost_steps": 2.5},
+                                    {"drop_height": float("nan")}])
+def test_peg_config_refuses_bad_values(kwargs: dict) -> None:
+    from teleop.tasks.peg import PegConfig
+
+    with pytest.raises(ConfigError):
+        PegConfig(**kwargs)
