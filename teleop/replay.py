@@ -931,7 +931,8 @@ def train(paths: Sequence[str | Path], save: str | Path, *, model_path: str | Pa
     are used up to the last complete transition.
 
     Args:
-        paths: Recordings (same model and learner parameters: the first one's are used).
+        paths: Recordings (same model and learner parameters: the first one's are used),
+            or one recording.
         save: The ``.npz`` to write the learner to.
         model_path: The scene they were recorded with; None for the built-in one.
         epochs: Passes over all recordings.
@@ -941,10 +942,12 @@ def train(paths: Sequence[str | Path], save: str | Path, *, model_path: str | Pa
         RecordingError: A file is unusable or from another model.
         ConfigError: No files, or ``epochs`` < 1.
     """
+    if isinstance(paths, (str, Path)):
+        paths = [paths]  # one recording (a string is not a list of its characters)
     if not paths:
         raise ConfigError("teleop train needs at least one recording")
-    if epochs < 1:
-        raise ConfigError(f"epochs must be >= 1, got {epochs}")
+    if isinstance(epochs, bool) or not isinstance(epochs, int) or epochs < 1:
+        raise ConfigError(f"epochs must be an integer >= 1, got {epochs!r}")
     sessions = [load(p, model_path) for p in paths]
     learner = _learner_for(sessions[0], seed)
     n = supervised = trials = 0

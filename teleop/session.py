@@ -233,6 +233,13 @@ class SessionStatus:
     """Control steps since the session started."""
 
 
+def _reset(supervisor: Any, slot: str) -> None:
+    """Tell a supervisor a trial starts, if it wants to know (``reset`` is optional)."""
+    reset = getattr(supervisor, "reset", None)
+    if reset is not None:
+        reset(slot)
+
+
 def _flag(name: str, on: Any) -> bool:
     """A bool setting: a string such as "off" is refused, not taken as True."""
     if not isinstance(on, (bool, np.bool_)):
@@ -284,6 +291,7 @@ class Session:
             a fresh one otherwise.
         model_path: An MJCF scene other than the built-in one.
         sim_config: Controller settings.
+        task_config: Trial rules (time limit, success and failure tests).
         recorder: Where to record every step, or None.
         visual: False compiles the model without what only draws (``load_model``):
             the same physics bit for bit, ~5 % faster, for sessions nobody watches.
@@ -364,7 +372,7 @@ class Session:
         self._obs = self.task.reset(slot=slot)
         self.learner.begin_trial()
         if self.supervisor is not None:
-            self.supervisor.reset(slot)
+            _reset(self.supervisor, slot)
         self._stall_track.clear()
         self._trial_steps = 0
         self._trial_k_sum = 0.0
@@ -668,7 +676,7 @@ class Session:
             if supervisor is not None:
                 if hasattr(supervisor, "bind"):
                     supervisor.bind(self)
-                supervisor.reset(self.task.slot)
+                _reset(supervisor, self.task.slot)
 
     def run_trial(self) -> TrialResult:
         """Step until the current trial ends; returns its result."""

@@ -45,10 +45,18 @@ __all__ = [
 
 @runtime_checkable
 class Supervisor(Protocol):
-    """Anything that can supply the supervisor's action aS."""
+    """Anything that can supply the supervisor's action aS.
+
+    ``act`` is all a supervisor needs. The session also uses, when present:
+    ``reset(slot)`` at the start of every trial; ``bind(session)`` once, when the
+    supervisor is given to the session (the intermittent supervisor takes the
+    predictor from it); and a ``k_override`` attribute, read on every step the
+    supervisor acts: a number makes that step's k (0 = a takeover), None leaves
+    k to the settings.
+    """
 
     def reset(self, slot: str) -> None:
-        """Called at the start of every trial with its target slot."""
+        """Called at the start of every trial with its target slot (optional)."""
         ...
 
     def act(self, observation: Observation) -> np.ndarray | None:

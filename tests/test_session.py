@@ -330,3 +330,15 @@ def test_runtime_switches_refuse_what_is_not_a_bool():
                  lambda: s.set_k("abc")):
         with pytest.raises(ConfigError):
             call()
+
+
+def test_a_supervisor_needs_only_act():
+    # DESIGN's protocol is act(observation) -> action | None; reset is optional.
+    class OnlyAct:
+        def act(self, obs):
+            return np.array([0.0, 0.01, 0.0])
+
+    s = Session(SessionConfig(k=0.0), supervisor=OnlyAct())
+    assert s.step().supervisor_active
+    s.reset_trial()
+    assert s.step().supervisor_active
