@@ -230,18 +230,19 @@ def interpretations(config: ShipConfig) -> list[str]:
         "The supervisor's heading atan2(-y, -x) is taken on the branch nearest the actor's heading "
         "(a_S = a_A + wrap(atan2(-y, -x) - a_A) to [-pi, pi)), so a_S - a_A and the blend "
         "k(a_A + a_E) + (1 - k)a_S are angles on the circle, not across the +-pi cut. The supervisor "
-        "alone (for its 1111 s) uses atan2 directly.",
+        "alone (1111 s from the default start) uses atan2 directly.",
         f"One decision = one step of Figure 2: choose the heading, integrate Eq. 3 for {c.decision_steps} "
         f"Euler steps of {c.dt:g} s (stopping at the step that enters the goal disc), reward = "
         "-(seconds elapsed), then update.",
         f"The goal is reached when x^2 + y^2 <= {c.goal_radius:g}^2 after an Euler step.",
         f"The tiled region is x in [{x0:g}, {x1:g}] km, y in [{y0:g}, {y1:g}] km (the supervisor from any "
-        "seed start stays within x in [-1.27, 8.28], y in [-2, 2]; the optimal path peaks at y = 1.0). "
+        "seed start of the default seed region stays within x in [-1.27, 8.28], y in [-2, 2]; the optimal "
+        "path from the default start peaks at y = 1.0). "
         "A ship that leaves it fails the trial at once and receives the reward it would have collected "
         "by drifting until the cap, -(cap - t), so every failed trial has return -cap and leaving early "
         "is never cheaper than trying.",
-        f"Trials are capped at {cap:g} s ({c.max_steps // c.decision_steps} decisions; the slowest "
-        "supervised seed trial takes 1936 s). A trial that reaches the cap fails; its last transition "
+        f"Trials are capped at {cap:g} s ({c.max_steps // c.decision_steps} decisions; with the defaults "
+        "the slowest supervised seed trial takes 1936 s). A trial that reaches the cap fails; its last transition "
         "is terminal (V(s') = 0).",
         f"A failed trial's time to goal is recorded as the cap ({cap:g} s) with success False.",
         "k is computed at each decision state; 'visited' tiles are the tiles active at the decision "
@@ -255,7 +256,8 @@ def interpretations(config: ShipConfig) -> list[str]:
         f"trials then start at {c.start} with k = 1. Seed trials learn exactly like other trials "
         "(critic TD(lambda), actor Eq. 1 with k = 0, i.e. pure supervised error).",
         f"td_scale (footnote 3) = {c.td_scale:g} (default 0.04 = 1/25): delta is a sum of rewards in "
-        "seconds and a decision lasts 25 s, so delta / 25 is the TD error in decision-time units; with "
+        f"seconds and a decision lasts {c.decision_steps * c.dt:g} s (25 s by default), so delta / 25 is "
+        "the TD error in decision-time units; with "
         "td_scale = 1 (Figure 2 taken literally) the actor's heading jumps by radians per update and "
         "diverges.",
         "td_scale multiplies delta wherever it enters the actor update (both terms of Eq. 2); the "
@@ -673,7 +675,7 @@ def results_dict(res: ExperimentResult) -> dict[str, Any]:
     for name, runs in res.cases.items():
         spec = CASES[name]
         entry: dict[str, Any] = {
-            "description": spec.description,
+            "description": spec.description.replace("1000 supervised", f"{cfg.n_seed_trials} supervised"),
             "gain": spec.gain,
             "rule": spec.rule,
             "supervised": spec.supervised,
