@@ -750,6 +750,12 @@ class Session:
 
     # -- runtime settings (any thread; take effect at the next step) ---------------
     def set_k_mode(self, mode: str) -> None:
+        """Where k comes from: ``"slider"`` (:meth:`set_k`) or ``"auto"`` (the visitation histogram).
+
+        The histogram counts visits in either mode while learning is on, so
+        switching to ``"auto"`` after supervised trials on the slider starts from
+        the autonomy those trials earned, not from k = 0.
+        """
         if mode not in K_MODES:
             raise ConfigError(f"k mode must be one of {', '.join(K_MODES)}, got {mode!r}")
         with self.lock:
