@@ -14,6 +14,7 @@ so it can take over mid-trial from whatever state the actor left.
 
 from __future__ import annotations
 
+import math
 import logging
 import threading
 import time
@@ -330,6 +331,12 @@ class IntermittentSupervisor:
         hold_steps: int = 10,
         slot_reach: float = 0.05,
     ) -> None:
+        for name, v in (("stall_distance", stall_distance), ("slot_reach", slot_reach)):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ConfigError(f"intermittent supervisor: {name} must be a number >= 0 [m], got {v!r}")
+        for name, v in (("stall_steps", stall_steps), ("hold_steps", hold_steps)):
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ConfigError(f"intermittent supervisor: {name} must be an integer >= 1, got {v!r}")
         self.scripted = scripted
         self.stall_distance = float(stall_distance)
         self.stall_steps = int(stall_steps)

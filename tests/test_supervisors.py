@@ -7,7 +7,7 @@ import pytest
 
 from teleop.errors import ConfigError
 from teleop.sim import ArmSim
-from teleop.supervisors import PHASES, ScriptedConfig, ScriptedSupervisor, Supervisor, waypoint_action
+from teleop.supervisors import PHASES, IntermittentSupervisor, ScriptedConfig, ScriptedSupervisor, Supervisor, waypoint_action
 from teleop.tasks.peg import SLOTS, PegTask
 
 
@@ -139,3 +139,13 @@ def test_puts_back_and_regrasps_a_peg_that_slipped_in_the_hand(sim: ArmSim) -> N
     assert obs.held and slip > 2 * sup.config.max_slip
     outcome, phases, _, _ = _trial(task, sup, obs)
     assert outcome == "success" and "place" in phases
+
+
+@pytest.mark.parametrize("kwargs", [{"stall_steps": -5}, {"stall_steps": 2.5}, {"stall_distance": "x"},
+                                    {"stall_distance": -1.0}, {"hold_steps": 0}, {"slot_reach": float("nan")}])
+def test_intermittent_supervisor_refuses_bad_settings(kwargs) -> None:
+    from teleop.session import Session, SessionConfig
+
+    s = Session(SessionConfig())
+    with pytest.raises(ConfigError, match="intermittent supervisor"):
+        IntermittentSupervisor(ScriptedSupervisor(s.task.geometry, s.sim.config), **kwargs)
