@@ -451,6 +451,12 @@ class MouseSupervisor:
     ) -> None:
         if not (np.isfinite(max_speed) and max_speed > 0):
             raise ConfigError(f"max_speed must be a positive number [m/s], got {max_speed!r}")
+        ws = tuple(workspace)
+        if len(ws) != 4 or not all(np.isfinite(v) for v in ws) or not (ws[0] < ws[1] and ws[2] < ws[3]):
+            raise ConfigError(f"mouse supervisor: workspace must be (x_min, x_max, z_min, z_max), got {workspace!r}")
+        for name, v in (("gain", gain), ("stale_after", stale_after), ("grip_window", grip_window)):
+            if not (np.isfinite(v) and v > 0):
+                raise ConfigError(f"mouse supervisor: {name} must be a positive number, got {v!r}")
         self._max_speed = float(max_speed)
         self._workspace = tuple(float(v) for v in workspace)
         self._gain = float(gain)

@@ -134,3 +134,11 @@ def test_a_grip_press_takes_over_a_blend_would_not_close_the_fingers(clock):
     clock[0] += 1.0
     rec = s.step()
     assert m.k_override is None and not rec.supervisor_active
+
+
+@pytest.mark.parametrize("kwargs", [{"workspace": (0.1, 0.5)}, {"workspace": (0.5, 0.1, 0.1, 0.6)},
+                                    {"gain": float("nan")}, {"stale_after": -1.0}])
+def test_mouse_supervisor_refuses_bad_settings(kwargs) -> None:
+    args = {"max_speed": 0.25, "workspace": (0.12, 0.58, 0.10, 0.60), **kwargs}
+    with pytest.raises(ConfigError, match="mouse supervisor"):
+        MouseSupervisor(**args)
