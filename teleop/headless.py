@@ -151,7 +151,7 @@ def run(cfg: RunConfig, *, progress: bool = True, on_trial: Callable[[TrialResul
     if cfg.save_learner is not None:  # before any work: a refusal after the run would lose the learner
         check_replaceable(cfg.save_learner)
         if cfg.record is not None and Path(cfg.record).absolute() == Path(cfg.save_learner).absolute():
-            raise ConfigError(f"record and save_learner name the same file {str(cfg.record)!r}")
+            raise ConfigError(f"the recording and the saved learner name the same file {str(cfg.record)!r}")
     session = _build_session(cfg)
     if cfg.record is not None:
         # Built after the session exists, between trials: the first trial is recorded
@@ -291,9 +291,6 @@ def cli_run(args) -> int:
     """``teleop run``: parse-level values in, results.json and learning.png out."""
     from teleop.cli import plural
 
-    if args.record is not None and args.save_learner is not None and (
-            Path(args.record).absolute() == Path(args.save_learner).absolute()):
-        raise ConfigError(f"--record and --save-learner name the same file {str(args.record)!r}")
     recorded, start = _recorded_config(args)
     trials = args.trials
     if start is not None:

@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import mujoco
 import numpy as np
 
-from teleop.errors import ConfigError
+from teleop.errors import ConfigError, check_count, check_number
 from teleop.gain import ConstantGain, VisitationGain
 from teleop.learner import LearnerConfig, SupervisedActorCritic, load_extra
 from teleop.sim import ArmSim, SimConfig, predict
@@ -136,35 +136,19 @@ class SessionConfig:
         if not isinstance(self.sigma, (tuple, list, np.ndarray)) or len(self.sigma) != 3 or any(
                 isinstance(s, (bool, str)) or not np.isfinite(s) or s < 0 for s in self.sigma):
             raise ConfigError(f"sigma must be three non-negative numbers, got {self.sigma!r}")
-        for name in ("actor_delta_clip", "stall_cut", "stall_window", "stall_distance", "stall_k"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) or value < 0:
-                raise ConfigError(f"{name} must be a number >= 0, got {value!r}")
-        for name in ("stall_cut", "stall_k"):
-            if getattr(self, name) > 1:
-                raise ConfigError(f"{name} must be in [0, 1], got {getattr(self, name)!r}")
-        # Checked here, not first by numpy deep inside Session(): a string is not a bool
-        # ("no" would have meant learning on), a seed is an integer >= 0.
-        for name in ("learning", "exploration"):
-            if not isinstance(getattr(self, name), (bool, np.bool_)):
-                raise ConfigError(f"{name} must be True or False, got {getattr(self, name)!r}")
+        for name in ("actor_delta_clip", "stall_distance", "alpha", "beta", "td_scale", "histogram_increment"):
+            check_number(name, getattr(self, name), lo=0)
+        for name in ("stall_cut", "stall_k", "lam", "gamma", "histogram_decay", "histogram_failure_cut"):
+            check_number(name, getattr(self, name), lo=0, hi=1)
+        for name in ("stall_window", "tile_width_xz"):
+            check_number(name, getattr(self, name), positive=True)
+        check_count("n_tilings", self.n_tilings, 1)
+        check_count("seed", self.seed, 0)
+        # A string is not a bool: "no" would have meant learning on.
+        _flag("learning", self.learning)
+        _flag("exploration", self.exploration)
         if isinstance(self.k, (bool, np.bool_)):
             raise ConfigError(f"k must be 'auto' or a number in [0, 1], got {self.k!r}")
-        if isinstance(self.seed, (bool, np.bool_)) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
-            raise ConfigError(f"seed must be an integer >= 0, got {self.seed!r}")
-        for name in ("alpha", "beta", "td_scale", "tile_width_xz", "histogram_increment"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) or value < 0:
-                raise ConfigError(f"{name} must be a number >= 0, got {value!r}")
-        for name in ("lam", "gamma", "histogram_decay", "histogram_failure_cut"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= 1:
-                raise ConfigError(f"{name} must be in [0, 1], got {value!r}")
-        if isinstance(self.n_tilings, bool) or not isinstance(self.n_tilings, (int, np.integer)) or self.n_tilings < 1:
-            raise ConfigError(f"n_tilings must be an integer >= 1, got {self.n_tilings!r}")
-        if not self.tile_width_xz > 0 or not self.stall_window > 0:
-            raise ConfigError(f"tile_width_xz and stall_window must be > 0, got {self.tile_width_xz!r}, "
-                              f"{self.stall_window!r}")
 
 
 @dataclass(frozen=True)
@@ -652,7 +636,7 @@ class Session:
         raw = self.supervisor.act(obs)
         if raw is None:
             return None
-        name = type(self.supervisor).__name__
+        name = type(self.supervisor).__name__  # (for the messages below)
         try:
             a = np.array(raw, dtype=np.float64)  # a copy: a supervisor may reuse its buffer
         except (TypeError, ValueError):
@@ -820,8 +804,7 @@ class Session:
         """Continue with a saved learner (drawing from this session's generator) and the
         histogram saved with it, if any (:meth:`load_gain`)."""
         with self.lock:
-            learner = SupervisedActorCritic.load(path, self.learner.rng)
-            self.learner = learner
+            self.learner = SupervisedActorCritic.load(path, self.learner.rng)
             self.learner.begin_trial()
             self.load_gain(path)
 

@@ -22,7 +22,7 @@ from typing import Callable
 import mujoco
 import numpy as np
 
-from teleop.errors import ConfigError, ModelError
+from teleop.errors import ConfigError, ModelError, check_number
 from teleop.paths import scene_path
 
 __all__ = ["ArmSim", "SimConfig", "StepInfo", "limit_velocity", "load_model", "predict"]
@@ -74,13 +74,9 @@ class SimConfig:
         # A NaN gain reached MuJoCo as a NaN control (every trial "unstable"); zero
         # finger speed never closed the grip.
         for name in ("ik_damping", "max_lag", "finger_speed", "max_qvel"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
-                raise ConfigError(f"{name} must be a positive number, got {v!r}")
+            check_number(name, getattr(self, name), positive=True)
         for name in ("wrist_gain", "finger_open", "finger_closed"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise ConfigError(f"{name} must be a number >= 0, got {v!r}")
+            check_number(name, getattr(self, name), lo=0)
 
 
 @dataclass(frozen=True, slots=True)

@@ -14,7 +14,6 @@ so it can take over mid-trial from whatever state the actor left.
 
 from __future__ import annotations
 
-import math
 import logging
 import threading
 import time
@@ -26,7 +25,7 @@ from typing import Callable, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike
 
-from teleop.errors import ConfigError, RecordingError
+from teleop.errors import ConfigError, RecordingError, check_count, check_number
 from teleop.sim import SimConfig
 from teleop.tasks.peg import Observation, PegGeometry, check_slot
 
@@ -331,12 +330,11 @@ class IntermittentSupervisor:
         hold_steps: int = 10,
         slot_reach: float = 0.05,
     ) -> None:
-        for name, v in (("stall_distance", stall_distance), ("slot_reach", slot_reach)):
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise ConfigError(f"intermittent supervisor: {name} must be a number >= 0 [m], got {v!r}")
-        for name, v in (("stall_steps", stall_steps), ("hold_steps", hold_steps)):
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ConfigError(f"intermittent supervisor: {name} must be an integer >= 1, got {v!r}")
+        w = "intermittent supervisor: "
+        check_number("stall_distance", stall_distance, lo=0, where=w)
+        check_number("slot_reach", slot_reach, lo=0, where=w)
+        check_count("stall_steps", stall_steps, 1, where=w)
+        check_count("hold_steps", hold_steps, 1, where=w)
         self.scripted = scripted
         self.stall_distance = float(stall_distance)
         self.stall_steps = int(stall_steps)
@@ -455,8 +453,7 @@ class MouseSupervisor:
         if len(ws) != 4 or not all(np.isfinite(v) for v in ws) or not (ws[0] < ws[1] and ws[2] < ws[3]):
             raise ConfigError(f"mouse supervisor: workspace must be (x_min, x_max, z_min, z_max), got {workspace!r}")
         for name, v in (("gain", gain), ("stale_after", stale_after), ("grip_window", grip_window)):
-            if not (np.isfinite(v) and v > 0):
-                raise ConfigError(f"mouse supervisor: {name} must be a positive number, got {v!r}")
+            check_number(name, v, positive=True, where="mouse supervisor: ")
         self._max_speed = float(max_speed)
         self._workspace = tuple(float(v) for v in workspace)
         self._gain = float(gain)

@@ -543,10 +543,7 @@ class TeleopApp:
         # Invisible probe whose x is the last rendered control step, sent in the
         # same atomic batch as the arm's pose: lets a page measure step->screen latency.
         self.clock_probe = sc.add_frame("/teleop/probe", show_axes=False, visible=False)
-        self._place_slot_marker(self._settings.slot)
-
-    def _place_slot_marker(self, slot: str) -> None:
-        self.slot_marker.place(slot)
+        self.slot_marker.place(self._settings.slot)
 
     def _build_shared_gui(self) -> None:
         gui = self.server.gui
@@ -874,7 +871,7 @@ class TeleopApp:
         with self._lock:
             self._settings.slot = str(slot)
         self.session.set_slot(str(slot))
-        self._place_slot_marker(str(slot))
+        self.slot_marker.place(str(slot))
         self._sync_panels(client_id)
 
     def on_when_released(self, client_id: int, label: Any) -> None:

@@ -24,14 +24,13 @@ one thing, the peg's start position along x on its stand, uniform within
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Literal
 
 import mujoco
 import numpy as np
 
-from teleop.errors import ConfigError, ModelError
+from teleop.errors import ConfigError, ModelError, check_count, check_number
 from teleop.sim import ArmSim
 
 __all__ = [
@@ -95,14 +94,12 @@ class PegConfig:
         if not 0 <= self.peg_jitter <= 0.01:
             raise ConfigError(f"peg_jitter must be in [0, 0.01] m, got {self.peg_jitter!r}")
         for name in ("max_time", "success_depth", "wrong_depth", "release_gap", "drop_height"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise ConfigError(f"{name} must be a finite number >= 0, got {v!r}")
-        if isinstance(self.lost_steps, bool) or not isinstance(self.lost_steps, int):
-            raise ConfigError(f"lost_steps must be an integer >= 1, got {self.lost_steps!r}")
-        if not (isinstance(self.stand_box, (tuple, list)) and len(self.stand_box) == 3 and all(
-                isinstance(v, (int, float)) and math.isfinite(v) and v > 0 for v in self.stand_box)):
+            check_number(name, getattr(self, name), lo=0)
+        check_count("lost_steps", self.lost_steps, 1)
+        if not (isinstance(self.stand_box, (tuple, list)) and len(self.stand_box) == 3):
             raise ConfigError(f"stand_box must be 3 positive half-sizes [m], got {self.stand_box!r}")
+        for v in self.stand_box:
+            check_number("stand_box", v, positive=True)
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,6 @@ import argparse
 import dataclasses
 import json
 import math
-import numbers
 import os
 import sys
 from concurrent.futures import ThreadPoolExecutor
@@ -41,7 +40,7 @@ from typing import Any, Callable, Literal, Sequence
 
 import numpy as np
 
-from teleop.errors import ConfigError
+from teleop.errors import ConfigError, check_count, check_number
 from teleop.paths import write_together
 from teleop.tasks import ship_kernel, zermelo
 from teleop.tiles import MAX_FEATURES
@@ -120,50 +119,29 @@ class ShipConfig:
     def __post_init__(self) -> None:
         # Every field is checked here: the compiled kernel trusts them (a NaN there
         # crashed the process, a fractional count wrote out of bounds).
-        def number(name: str) -> float:
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v):
-                raise ConfigError(f"ship: {name} must be a finite number, got {v!r}")
-            return float(v)
-
-        def count(name: str, lo: int) -> None:
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < lo:
-                raise ConfigError(f"ship: {name} must be an integer >= {lo}, got {v!r}")
-
+        w = "ship: "
         for name, n in (("start", 2), ("region", 4), ("seed_region", 4)):
             v = getattr(self, name)
-            if not (isinstance(v, (tuple, list)) and len(v) == n and all(
-                    isinstance(x, numbers.Real) and not isinstance(x, bool) and math.isfinite(x) for x in v)):
+            if not (isinstance(v, (tuple, list)) and len(v) == n):
                 raise ConfigError(f"ship: {name} must be {n} finite numbers, got {v!r}")
-        for name in ("speed", "dt", "goal_radius", "tile_width", "alpha", "beta", "gamma", "lam", "sigma_deg",
-                     "td_scale", "critic_init", "actor_init", "k_increment", "k_decay", "k_max", "trace_cutoff",
-                     "max_time_s"):
-            number(name)
-        count("decision_steps", 1)
-        count("n_tilings", 1)
-        count("n_seed_trials", 0)
-        for name in ("alpha", "beta", "sigma_deg", "td_scale", "k_increment", "trace_cutoff"):
-            if getattr(self, name) < 0:
-                raise ConfigError(f"ship: {name} must be >= 0, got {getattr(self, name)!r}")
+            for x in v:
+                check_number(name, x, where=w)
+        for name in ("speed", "dt", "goal_radius", "tile_width"):
+            check_number(name, getattr(self, name), positive=True, where=w)
+        for name in ("alpha", "beta", "sigma_deg", "td_scale", "k_increment", "trace_cutoff", "max_time_s"):
+            check_number(name, getattr(self, name), lo=0, where=w)
         for name in ("gamma", "lam", "k_decay", "k_max"):
-            if not 0 <= getattr(self, name) <= 1:
-                raise ConfigError(f"ship: {name} must be in [0, 1], got {getattr(self, name)!r}")
+            check_number(name, getattr(self, name), lo=0, hi=1, where=w)
+        for name in ("critic_init", "actor_init"):
+            check_number(name, getattr(self, name), where=w)
+        check_count("decision_steps", self.decision_steps, 1, where=w)
+        check_count("n_tilings", self.n_tilings, 1, where=w)
+        check_count("n_seed_trials", self.n_seed_trials, 0, where=w)
         sx0, sx1, sy0, sy1 = self.seed_region
         if not (sx0 < sx1 and sy0 < sy1):
             raise ConfigError(f"ship: seed_region {self.seed_region} must be (x_min, x_max, y_min, y_max), min < max")
         if max(abs(sx0), abs(sx1)) ** 2 + max(abs(sy0), abs(sy1)) ** 2 <= self.goal_radius ** 2:
             raise ConfigError(f"ship: seed_region {self.seed_region} lies inside the goal disc")
-        if not self.speed > 0 or not self.dt > 0 or not self.goal_radius > 0 or not self.tile_width > 0:
-            raise ConfigError(
-                f"ship: speed, dt, goal_radius and tile_width must be > 0, got {self.speed}, "
-                f"{self.dt}, {self.goal_radius}, {self.tile_width}"
-            )
-        if self.decision_steps < 1 or self.n_tilings < 1 or self.n_seed_trials < 0:
-            raise ConfigError(
-                f"ship: need decision_steps >= 1, n_tilings >= 1, n_seed_trials >= 0, got "
-                f"{self.decision_steps}, {self.n_tilings}, {self.n_seed_trials}"
-            )
         x0, x1, y0, y1 = self.region
         if not (x0 < -self.goal_radius and x0 < self.start[0] < x1 and y0 < self.start[1] < y1
                 and y1 > self.goal_radius and y0 < -self.goal_radius and x1 > self.goal_radius):
