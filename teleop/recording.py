@@ -76,7 +76,7 @@ from mcap.opcode import Opcode
 from mcap.records import (Attachment, Channel, Chunk, DataEnd, Footer, Message, MessageIndex, Metadata,
                           Schema, Statistics)
 from mcap.data_stream import ReadDataStream
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from teleop.errors import ConfigError, RecordingError
@@ -1004,7 +1004,12 @@ def read_recording(path: str | Path, *, topics: Collection[str] | None = None) -
     reader = _Records(buf, emit_chunks=True, validate_crcs=True, record_size_limit=len(data))
     records = reader.records
     md: dict[str, dict[str, str]] = {}
+    md_at: dict[str, int] = {}  # where each metadata and attachment record starts
     attachments: dict[str, bytes] = {}
+    att_at: dict[str, int] = {}
+    # The data section's CRC (checked at its end) names no record. When it fails, the
+    # records' own checksums below are checked first: they say which one is damaged.
+    data_crc_failed: RecordingError | None = None
     schemas: dict[int, Any] = {}
     channel_topics: dict[int, str] = {}
     messages: list[RecordedMessage] = []
@@ -1071,6 +1076,12 @@ def read_recording(path: str | Path, *, topics: Collection[str] | None = None) -
             rec = next(records)
         except StopIteration:
             break
+        except CRCValidationError as exc:
+            if not isinstance(exc.record, DataEnd):
+                raise corrupt(pos, _reason(exc)) from None
+            data_crc_failed = corrupt(pos, "the data section fails its CRC, checked here at its end: a byte "
+                                           "before this one is damaged, in a record without a checksum of its own")
+            break
         except Exception as exc:  # noqa: BLE001 - parsing damaged bytes can raise anything
             if footer is not None and len(data) - pos == 8:
                 raise corrupt(pos, "the closing MCAP magic is damaged") from None
@@ -1090,10 +1101,12 @@ def read_recording(path: str | Path, *, topics: Collection[str] | None = None) -
             take(rec.channel_id, rec.sequence, rec.log_time, rec.publish_time, rec.data, pos)
         elif isinstance(rec, Metadata):
             md[rec.name] = dict(rec.metadata)
+            md_at[rec.name] = pos
             if rec.name == "teleop":
                 check_version(md["teleop"])
         elif isinstance(rec, Attachment):
             attachments[rec.name] = bytes(rec.data)
+            att_at[rec.name] = pos
         elif isinstance(rec, Statistics):
             statistics = rec
         elif isinstance(rec, Footer):
@@ -1103,7 +1116,7 @@ def read_recording(path: str | Path, *, topics: Collection[str] | None = None) -
         else:
             take_records([rec], pos)  # schema and channel records outside chunks
         pos = buf.tell()
-    if footer is None:
+    if footer is None and data_crc_failed is None:
         truncated = True
 
     if footer is not None and not truncated:
@@ -1114,6 +1127,8 @@ def read_recording(path: str | Path, *, topics: Collection[str] | None = None) -
         raise corrupt(pos, f"summary counts {statistics.message_count} messages, the chunks hold {n_messages}")
 
     if "teleop" not in md:
+        if data_crc_failed is not None:
+            raise data_crc_failed
         if truncated:
             raise RecordingError(f"{name!r} was cut off before its metadata; nothing recorded")
         raise RecordingError(f"{name!r} is an MCAP file but not a teleop recording (no 'teleop' metadata)")
@@ -1125,17 +1140,18 @@ def read_recording(path: str | Path, *, topics: Collection[str] | None = None) -
         raise corrupt(pos, "the parameters or initial_state metadata is missing")
     params_raw = md["parameters"]
     if _sha256_of_mapping(params_raw) != teleop_md.get("parameters_sha256"):
-        raise corrupt(8, "the parameters metadata does not match its checksum")
+        raise corrupt(md_at.get("parameters", 8), "the parameters metadata does not match its checksum")
     try:
         metadata = {k: json.loads(v) for k, v in params_raw.items()}
         st = md["initial_state"]
         raw = base64.b64decode(st["base64"], validate=True)
         expected_att = json.loads(teleop_md.get("attachments_sha256", "{}"))
-    except (ValueError, KeyError) as exc:
-        raise corrupt(8, f"metadata does not decode ({_reason(exc)})") from None
-    if hashlib.sha256(raw).hexdigest() != teleop_md.get("initial_state_sha256"):
-        raise corrupt(8, "the initial state does not match its checksum")
-    initial_state = np.frombuffer(raw, dtype=st.get("dtype", "<f8")).astype(np.float64)
+        if hashlib.sha256(raw).hexdigest() != teleop_md.get("initial_state_sha256"):
+            raise corrupt(md_at.get("initial_state", 8), "the initial state does not match its checksum")
+        initial_state = np.frombuffer(raw, dtype=st.get("dtype", "<f8")).astype(np.float64)
+    except (ValueError, KeyError, TypeError, AttributeError) as exc:  # the checksums do not cover every field
+        raise data_crc_failed or corrupt(md_at.get("parameters", 8),
+                                         f"metadata does not decode ({_reason(exc)})") from None
     for att_name, digest in expected_att.items():
         blob = attachments.get(att_name)
         if blob is None:
@@ -1143,7 +1159,9 @@ def read_recording(path: str | Path, *, topics: Collection[str] | None = None) -
                 raise RecordingError(f"{name!r} was cut off before its attachments; nothing recorded")
             raise corrupt(8, f"attachment {att_name!r} is missing")
         if hashlib.sha256(blob).hexdigest() != digest:
-            raise corrupt(8, f"attachment {att_name!r} does not match its checksum")
+            raise corrupt(att_at[att_name], f"attachment {att_name!r} does not match its checksum")
+    if data_crc_failed is not None:
+        raise data_crc_failed
 
     channels: dict[str, list[RecordedMessage]] = {topic: [] for topic in CHANNEL_FIELDS}
     for m in messages:

@@ -587,6 +587,32 @@ def test_flipped_byte_in_a_finished_file_is_a_clear_error(
     assert "\n" not in str(info.value)
 
 
+
+def test_a_flipped_byte_is_located_by_the_record_it_damaged(
+        reference: tuple[Path, dict[str, Any], Recording], tmp_path: Path) -> None:
+    """The data section's CRC at its end says only "somewhere before here"; the records'
+    own checksums, checked first, name the damaged one and where it starts."""
+    path, _, _ = reference
+    data = path.read_bytes()
+    bad = tmp_path / "flip.mcap"
+    inside = data.index(b"<mujoco/>" * 50) + 100  # in the arm.xml attachment
+    bad.write_bytes(_flip(data, inside))
+    with pytest.raises(RecordingError, match=r"attachment 'arm.xml' does not match its checksum") as info:
+        read_recording(bad)
+    at = int(str(info.value).split(" at byte ")[1].split()[0])
+    assert inside - 200 < at < inside  # where that record starts, not the data section's end
+    # A byte of a record with no checksum of its own (the header's library string).
+    bad.write_bytes(_flip(data, data.index(b"teleop") + 1))
+    with pytest.raises(RecordingError, match="data section fails its CRC"):
+        read_recording(bad)
+    # A crashed file has no data-section CRC, and no checksum covers the initial
+    # state's dtype field: damaged, it is still one clear error (was numpy's TypeError).
+    cut = bytearray(data[: len(data) * 6 // 10])
+    cut[cut.index(b"<f8") + 1] ^= 0x10
+    bad.write_bytes(bytes(cut))
+    with pytest.raises(RecordingError, match="metadata does not decode"):
+        read_recording(bad)
+
 def test_every_flipped_byte_of_a_finished_file_is_detected(tmp_path: Path) -> None:
     path = tmp_path / "small.mcap"
     _write_session(path, n_steps=4, chunk_size=500)
