@@ -280,6 +280,9 @@ def cli_main(args: argparse.Namespace) -> int:
               f" {r['model_load_ms']:.0f} ms)   target >= 200x")
         print(f"  one core, per CPU-s:  re-simulation {r['verify_speed_cpu']:.0f}x, its physics alone "
               f"{r['physics_speed_cpu']:.0f}x (the controller is {100 * r['controller_share']:.0f} % of it)")
+        print(f"  the machine's ceiling: the physics alone in {int(r['jobs'])} processes {r['physics_speed_all']:.0f}x,"
+              f" fastest run {r['physics_speed_all_best']:.0f}x (recorded ctrl, no controller, nothing read);"
+              f" --verify reaches {r['verify_speed_all'] / r['physics_speed_all']:.2f} of it")
         print(f"  max |qpos deviation|: {r['max_deviation']:.3g}")
         return 0
     print(f"teleop bench {which}: not available yet")

@@ -1091,18 +1091,35 @@ def format_summary(path: str | Path, model_path: str | Path | None = None) -> tu
 # ====================================================================== benchmark
 
 
-def _controller_and_physics(model_path: str, sim_config: SimConfig, segs: list[_Segment]) -> tuple[float, float]:
+def _physics_alone(model_path: str, sim_config: SimConfig, item: tuple[_Segment, np.ndarray, np.ndarray]) -> bool:
+    """Re-simulate one segment with its recorded ``ctrl`` (``item`` = segment, the ctrl
+    the controller set at each step, the final qpos), without the controller: the
+    physics alone. Returns whether it ended in the same state."""
+    seg, ctrl, end = item
+    sim = _worker_sim(model_path, sim_config)
+    m, d = sim.model, sim.data
+    mujoco.mj_setState(m, d, seg.state, _STATE_SPEC)
+    mujoco.mj_forward(m, d)
+    for c in ctrl:
+        d.ctrl[:] = c
+        mujoco.mj_step(m, d, sim.n_substeps)
+    return bool(np.array_equal(d.qpos, end))
+
+
+def _controller_and_physics(model_path: str, sim_config: SimConfig, segs: list[_Segment]
+                            ) -> tuple[float, float, list[tuple[_Segment, np.ndarray, np.ndarray]]]:
     """CPU time [s] of re-simulating ``segs`` as :func:`verify` does, and of the physics alone.
 
     The first pass is :func:`_resimulate`'s loop (``ArmSim.step``: the controller,
     then ``mj_step``) and keeps the ``ctrl`` the controller set at every step. The
     second restores the same start states and only sets those ``ctrl`` before each
-    ``mj_step``: the very same trajectory without the controller's Python (checked:
-    both passes end in the same states; NaN times if not).
+    ``mj_step`` (:func:`_physics_alone`): the very same trajectory without the
+    controller's Python (checked: both passes end in the same states; NaN times if
+    not). Also returns the items for :func:`_physics_alone`.
     """
     sim = _worker_sim(model_path, sim_config)
     m, d = sim.model, sim.data
-    ctrls, ends = [], []
+    items = []
     c0 = time.process_time()
     for seg in segs:
         _start_segment(sim, seg)
@@ -1110,20 +1127,12 @@ def _controller_and_physics(model_path: str, sim_config: SimConfig, segs: list[_
         for i, a in enumerate(seg.actions):
             sim.step(a)
             ctrl[i] = d.ctrl
-        ctrls.append(ctrl)
-        ends.append(d.qpos.copy())
+        items.append((seg, ctrl, d.qpos.copy()))
     full = time.process_time() - c0
-    same = True
     c0 = time.process_time()
-    for seg, ctrl, end in zip(segs, ctrls, ends):
-        mujoco.mj_setState(m, d, seg.state, _STATE_SPEC)
-        mujoco.mj_forward(m, d)
-        for c in ctrl:
-            d.ctrl[:] = c
-            mujoco.mj_step(m, d, sim.n_substeps)
-        same = same and np.array_equal(d.qpos, end)
+    same = all([_physics_alone(model_path, sim_config, item) for item in items])
     physics = time.process_time() - c0
-    return (full, physics) if same else (math.nan, math.nan)
+    return (full, physics, items) if same else (math.nan, math.nan, items)
 
 
 def bench_replay(*, trials: int = 4, repeats: int = 15, verify_trials: int = 8, verify_repeats: int = 5,
@@ -1148,7 +1157,9 @@ def bench_replay(*, trials: int = 4, repeats: int = 15, verify_trials: int = 8, 
     that too; the medians do not, it is reported apart). Then, in this process,
     the CPU time of the re-simulation alone and of its physics alone (``mj_step``
     on the same controls, without the controller), fastest of 3: the speed of one
-    free core, and the ceiling that physics sets.
+    free core, and the ceiling that physics sets. And that physics alone in as many
+    processes as ``--verify`` uses, alternating with the verify runs (wall time, median
+    and fastest): the machine's ceiling for ``--verify``.
 
     Returns:
         ``step_us_plain``/``step_us_recording``/``recording_ratio`` (wall; the ratio of
@@ -1159,7 +1170,8 @@ def bench_replay(*, trials: int = 4, repeats: int = 15, verify_trials: int = 8, 
         ``writer_us`` (the rest of the process CPU, per step), ``verify_speed_1``,
         ``verify_speed_all`` (and their fastest, ``_best``), ``verify_resim_speed_all``, ``verify_read_ms``,
         ``verify_speed_cpu`` (re-simulation per CPU second), ``physics_speed_cpu``
-        (its physics alone), ``controller_share`` (of the re-simulation's CPU time),
+        (its physics alone), ``physics_speed_all`` (and ``_best``: the physics alone in
+        ``jobs`` processes, wall), ``controller_share`` (of the re-simulation's CPU time),
         ``model_load_ms``, ``jobs``, ``max_deviation``, ``steps`` (per overhead run), ``repeats``
         [µs per step, x real time].
     """
@@ -1190,14 +1202,22 @@ def bench_replay(*, trials: int = 4, repeats: int = 15, verify_trials: int = 8, 
             recorded.append(one(Path(tmp) / f"bench{rep}.mcap"))
         v_file = Path(tmp) / "verify.mcap"
         one(v_file, verify_trials)
-        v1s, vas = [], []
-        for _ in range(verify_repeats):
-            v1s.append(verify(v_file, jobs=1))
-            vas.append(verify(v_file))
         rec = read_recording(v_file, topics=_VERIFY_TOPICS)
         mp, sim_config = str(scene_path()), sim_config_of(rec)
         segs, _ = _segments(rec, _worker_sim(mp, sim_config).model.nq)
-        split = [_controller_and_physics(mp, sim_config, segs) for _ in range(3)]
+        split = [_controller_and_physics(mp, sim_config, segs)]
+        # The machine's ceiling for --verify: the physics alone (recorded ctrl, no
+        # controller, nothing read) in as many processes, longest trials first.
+        items = sorted(split[0][2], key=lambda it: -len(it[1]))
+        physics_alone = functools.partial(_physics_alone, mp, sim_config)
+        v1s, vas, ceiling = [], [], []
+        for _ in range(verify_repeats):
+            v1s.append(verify(v_file, jobs=1))
+            vas.append(verify(v_file))
+            t0 = time.perf_counter()
+            same = all(_fork_map(physics_alone, items, vas[-1].jobs))
+            ceiling.append(vas[-1].sim_seconds / (time.perf_counter() - t0) if same else math.nan)
+        split += [_controller_and_physics(mp, sim_config, segs) for _ in range(2)]
         from teleop.sim import ArmSim
 
         t0 = time.perf_counter()
@@ -1223,6 +1243,7 @@ def bench_replay(*, trials: int = 4, repeats: int = 15, verify_trials: int = 8, 
         "verify_speed_1_best": max(v.speed for v in v1s), "verify_speed_all_best": max(v.speed for v in vas),
         "jobs": float(vas[0].jobs),
         "verify_resim_speed_all": med([v.sim_seconds / v.resim_seconds for v in vas]),
+        "physics_speed_all": med(ceiling), "physics_speed_all_best": max(ceiling),
         "verify_read_ms": med([1e3 * (v.wall_seconds - v.resim_seconds) for v in v1s + vas]),
         "verify_speed_cpu": sim_s / full, "physics_speed_cpu": sim_s / physics,
         "controller_share": 1.0 - physics / full,

@@ -543,9 +543,10 @@ def test_bench_replay_reports_both_ratios(tmp_path: Path) -> None:
     r = replay.bench_replay(trials=1, repeats=1, verify_trials=1, verify_repeats=2, directory=tmp_path)
     assert r["max_deviation"] == 0.0 and r["steps"] > 100
     for key in ("recording_ratio", "cpu_ratio", "verify_speed_1", "verify_speed_all", "verify_speed_cpu",
-                "physics_speed_cpu", "writer_us", "verify_read_ms"):
+                "physics_speed_cpu", "physics_speed_all", "writer_us", "verify_read_ms"):
         assert math.isfinite(r[key]) and r[key] > 0, key
     assert r["verify_speed_all_best"] >= r["verify_speed_all"] and r["verify_speed_1_best"] >= r["verify_speed_1"]
+    assert r["physics_speed_all_best"] >= r["physics_speed_all"]  # NaN (another trajectory) fails here too
     # NaN would mean the physics-only pass did not simulate the same trajectory; the
     # value itself is a difference of two short CPU times, noisy on a busy machine.
     assert math.isfinite(r["controller_share"]) and r["controller_share"] < 1.0
