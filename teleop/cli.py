@@ -28,12 +28,21 @@ class _Parser(argparse.ArgumentParser):
     """
 
     def __init__(self, *args, **kwargs) -> None:
+        kwargs.setdefault("allow_abbrev", False)  # --trial is not --trials: a typo is an error, not a guess
         super().__init__(*args, **kwargs)
         # (private in argparse, but read at parse time in every version we support)
         self._negative_number_matcher = _NEGATIVE_VALUE
 
     def error(self, message: str) -> None:  # noqa: D401 - argparse API
-        raise ConfigError(f"{self.prog}: {message} (see '{self.prog} --help')")
+        raise UsageError(self.prog, f"{message} (see '{self.prog} --help')")
+
+
+class UsageError(ConfigError):
+    """A command line that does not parse; printed as ``PROG: error: MESSAGE``."""
+
+    def __init__(self, prog: str, message: str) -> None:
+        super().__init__(message)
+        self.prog = prog
 
 
 _NEGATIVE_VALUE = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?(,.*)?$")
@@ -145,11 +154,11 @@ def learner_file(text: str) -> Path:
 
 def _add_ship(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("ship", help="reproduce the ship-steering experiment (section 3.1, Figure 3)")
-    p.add_argument("--runs", type=positive_int, default=10, help="independent runs per case")
-    p.add_argument("--trials", type=positive_int, default=1000, help="RL trials per run")
-    p.add_argument("--seed", type=seed_int, default=0, help="master seed")
-    p.add_argument("--cases", default="sac,two_phase,rl_alone,eq2", help="comma-separated cases")
-    p.add_argument("--out", type=out_dir, default="out/ship", help="output directory")
+    p.add_argument("--runs", type=positive_int, default=10, help="independent runs per case (default 10)")
+    p.add_argument("--trials", type=positive_int, default=1000, help="RL trials per run (default 1000)")
+    p.add_argument("--seed", type=seed_int, default=0, help="master seed (default 0)")
+    p.add_argument("--cases", default="sac,two_phase,rl_alone,eq2", help="comma-separated cases (default: all four, sac,two_phase,rl_alone,eq2)")
+    p.add_argument("--out", type=out_dir, default="out/ship", help="output directory (default out/ship)")
     p.add_argument(
         "--td-scale",
         type=float,
@@ -225,7 +234,7 @@ def existing_file(text: str) -> Path:
 
 def _add_run(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="run a headless peg-insertion session")
-    p.add_argument("--supervisor", default="scripted", help="scripted, intermittent, none, or replay:FILE")
+    p.add_argument("--supervisor", default=None, help="scripted (default), intermittent, none, or replay:FILE")
     p.add_argument("--slot", default=None, choices=["upper", "middle", "lower", "random"],
                    help="target slot, hidden from the actor (default upper; with replay:FILE the recorded one)")
     p.add_argument("--trials", type=positive_int, default=None,
@@ -254,7 +263,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                    help="beyond the paper: the actor learns from clip(δ, -C, C), the critic from δ (default 0: off)")
     p.add_argument("--stall-cut", type=unit_float, default=None, metavar="C",
                    help="beyond the paper: where the actor stalls 2 s at k >= 0.5, cut its autonomy by C (default 0)")
-    p.add_argument("--out", type=out_dir, default="out/run", help="output directory")
+    p.add_argument("--out", type=out_dir, default="out/run", help="output directory (default out/run)")
     p.set_defaults(func=_cmd_run)
 
 
@@ -267,10 +276,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _add_serve(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("serve", help="teleoperate the arm from a browser (viser)")
     p.add_argument("--host", default="127.0.0.1", help="interface to bind (default: loopback only)")
-    p.add_argument("--port", type=port_int, default=8080, help="TCP port, 0..65535 (0 = any free port)")
-    p.add_argument("--slot", choices=["upper", "middle", "lower"], default="upper", help="initial target slot")
+    p.add_argument("--port", type=port_int, default=8080, help="TCP port, 0..65535 (0 = any free port; default 8080)")
+    p.add_argument("--slot", choices=["upper", "middle", "lower"], default="upper", help="initial target slot (default upper)")
     p.add_argument("--load-learner", type=existing_file, metavar="F", default=None, help="start from a saved learner (.npz)")
-    p.add_argument("--seed", type=seed_int, default=0, help="master seed")
+    p.add_argument("--seed", type=seed_int, default=0, help="master seed (default 0)")
     p.add_argument("--record", type=record_target, metavar="DIR", default=None,
                    help="record the session from the start into DIR (created if missing; one "
                         "session-YYYYmmdd-HHMMSS.mcap, closed on Ctrl-C); also the UI record toggle's directory")
@@ -394,7 +403,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
     r = replay.train(args.files, args.save_learner, model_path=args.model, epochs=args.epochs, seed=args.seed)
     for name in r.cut_off:
-        print(f"warning: {name} was cut off (crash or partial copy); trained on it up to its last flush",
+        print(f"teleop train: warning: {name} was cut off (crash or partial copy); trained on it up to its last flush",
               file=sys.stderr)
     print(
         f"trained a fresh learner on {plural(r.recordings, 'recording')}: {plural(r.trials, 'trial')}, "
@@ -428,6 +437,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if extra:  # named by the subcommand's parser, which knows its own flags
             getattr(args, "_parser", parser).error(f"unrecognized arguments: {' '.join(extra)}")
         return int(args.func(args) or 0)
+    except UsageError as exc:
+        print(f"{exc.prog}: error: {exc}", file=sys.stderr)
+        return 2
     except TeleopError as exc:
         print(f"teleop: error: {exc}", file=sys.stderr)
         return 2

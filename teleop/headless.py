@@ -291,6 +291,22 @@ def cli_run(args) -> int:
     """``teleop run``: parse-level values in, results.json and learning.png out."""
     from teleop.cli import plural
 
+    if args.eval:
+        # The actor alone: no supervisor, no exploration, no learning. A flag for any of
+        # them would be ignored without a word, so it is refused.
+        moot = [flag for flag, name in (("--supervisor", "supervisor"), ("--k", "k"), ("--eval-every", "eval_every"),
+                                        ("--lam", "lam"), ("--td-scale", "td_scale"), ("--critic-init", "critic_init"),
+                                        ("--sigma", "sigma"), ("--actor-delta-clip", "actor_delta_clip"),
+                                        ("--stall-cut", "stall_cut"), ("--failure-cut", "failure_cut"))
+                if getattr(args, name, None) is not None]
+        if moot:
+            raise ConfigError(f"{moot[0]} does not apply with --eval (the actor alone: no supervisor, "
+                              "exploration or learning)")
+        if args.load_learner is None:
+            print("teleop run: --eval without --load-learner evaluates a fresh actor, which has learnt nothing "
+                  "(it will not insert the peg)", file=sys.stderr)
+    if args.supervisor is None:
+        args.supervisor = "scripted"
     recorded, start = _recorded_config(args)
     trials = args.trials
     if start is not None:
@@ -392,7 +408,8 @@ def cli_run(args) -> int:
     print(
         f"{plural(s['trials'], 'trial')}: {s['successes']} succeeded ({100 * s['success_rate']:.0f}%), "
         f"mean time to insert {mean_time}, "
-        f"supervisor share {100 * s['mean_supervisor_share']:.0f}%  -> {out / 'results.json'}"
+        f"supervisor active {100 * s['mean_supervisor_share']:.0f}% of steps, "
+        f"actor in full control (k = 1) {100 * s['mean_k1_share']:.0f}%  -> {out / 'results.json'}"
     )
     if session.last_recording is not None:
         print(f"recording -> {session.last_recording}")
@@ -415,4 +432,5 @@ def _summary(results: list[TrialResult]) -> dict[str, Any]:
         "outcomes": outcomes,
         "mean_success_time_s": float(np.mean([r.time_s for r in ok])) if ok else None,
         "mean_supervisor_share": float(np.mean([r.supervisor_active_share for r in results])) if results else 0.0,
+        "mean_k1_share": float(np.mean([r.k1_share for r in results])) if results else 0.0,
     }

@@ -946,7 +946,7 @@ def _chunk_records(chunk: Chunk) -> list[Any]:
         return [(r.channel_id, r.sequence, r.log_time, r.publish_time, r.data) if isinstance(r, Message) else r
                 for r in breakup_chunk(chunk, validate_crc=True)]
     if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
-        raise ValueError(f"CRC {zlib.crc32(data)} instead of {chunk.uncompressed_crc}")
+        raise ValueError(f"its content fails the chunk's CRC ({zlib.crc32(data)}, recorded {chunk.uncompressed_crc})")
     out: list[Any] = []
     off, n = 0, len(data)
     head, fields = _RECORD_HEAD.unpack_from, _MESSAGE_FIELDS.unpack_from
@@ -1093,7 +1093,8 @@ def read_recording(path: str | Path, *, topics: Collection[str] | None = None) -
             try:
                 inner = _chunk_records(rec)
             except Exception as exc:  # noqa: BLE001 - CRC, zstd or parse errors of a damaged chunk
-                raise corrupt(pos, f"chunk does not decode ({_reason(exc)})") from None
+                why = str(exc) if type(exc) is ValueError else _reason(exc)
+                raise corrupt(pos, f"a chunk of messages is damaged: {why}") from None
             take_records(inner, pos)
         elif rec is _SKIPPED:
             pass

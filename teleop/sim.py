@@ -112,6 +112,9 @@ def load_model(path: str | Path, *, visual: bool = True) -> mujoco.MjModel:
     path = Path(path)
     if not path.is_file():
         raise ModelError(f"model file not found: {str(path)!r}")
+    if path.suffix.lower() != ".xml":  # MuJoCo picks its reader by the extension
+        raise ModelError(f"cannot load model {str(path)!r}: an MJCF scene is read from a file named *.xml, "
+                         f"not {'*' + path.suffix if path.suffix else 'one without an extension'}")
     try:
         if visual:
             return mujoco.MjModel.from_xml_path(str(path))

@@ -91,6 +91,13 @@ def test_replayed_supervisor_starts_with_the_recorded_slot_seed_and_parameters(t
         (["--save-learner", "rec.mcap"], "will not replace 'rec.mcap': it is an MCAP recording"),
         (["--record", "same.mcap", "--save-learner", "same.mcap"], "name the same file"),
         (["--record", ""], "give a file name (or a folder) for the recording"),
+        (["--model", "notes.txt"], "an MJCF scene is read from a file named *.xml, not *.txt"),
+        # An abbreviation is a typo, not a guess at the flag meant.
+        (["--trial", "3"], "teleop run: error: unrecognized arguments: --trial 3"),
+        # --eval is the actor alone: flags for the supervisor or the learning would be ignored.
+        (["--eval", "--k", "0.5"], "--k does not apply with --eval"),
+        (["--eval", "--supervisor", "intermittent"], "--supervisor does not apply with --eval"),
+        (["--eval", "--sigma", "0.01,0.01,0"], "--sigma does not apply with --eval"),
     ],
 )
 def test_bad_input_is_one_line_and_nonzero(tmp_path, args, words):
@@ -110,9 +117,9 @@ def test_bad_input_is_one_line_and_nonzero(tmp_path, args, words):
 
 
 @pytest.mark.parametrize("args, words", [
-    (["replay", "x.mcap", "--port", "8000"], "teleop replay: --port only applies with --serve"),
+    (["replay", "x.mcap", "--port", "8000"], "teleop replay: error: --port only applies with --serve"),
     (["replay", "x.mcap", "--serve", "--jobs", "2"], "--jobs only applies with --verify"),
-    (["inspect", "x.mcap", "--verify"], "teleop inspect: unrecognized arguments: --verify (see 'teleop inspect --help')"),
+    (["inspect", "x.mcap", "--verify"], "teleop inspect: error: unrecognized arguments: --verify (see 'teleop inspect --help')"),
     (["train", "x.mcap", "--save-learner", "rec.mcap"], "will not replace 'rec.mcap'"),
 ])
 def test_flags_that_do_not_apply_are_refused_by_their_command(tmp_path, args, words):

@@ -240,7 +240,7 @@ def test_a_cut_file_still_verifies_its_prefix(tmp_path: Path, capsys: pytest.Cap
     assert code == 1 and out == "" and "cut off" in err and "deviation| = 0 " in err
     # Training on it uses its prefix, and says so.
     code, out, err = _cli(capsys, "train", str(p), "--save-learner", str(tmp_path / "l.npz"))
-    assert code == 0 and "updates" in out and err.startswith("warning: ") and "cut off" in err
+    assert code == 0 and "updates" in out and err.startswith("teleop train: warning: ") and "cut off" in err
     SupervisedActorCritic.load(tmp_path / "l.npz")
 
 
