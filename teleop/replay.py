@@ -1215,7 +1215,8 @@ def bench_replay(*, trials: int = 4, repeats: int = 15, verify_trials: int = 8, 
             v1s.append(verify(v_file, jobs=1))
             vas.append(verify(v_file))
             t0 = time.perf_counter()
-            same = all(_fork_map(physics_alone, items, vas[-1].jobs))
+            forkable = "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1
+            same = all(_fork_map(physics_alone, items, vas[-1].jobs if forkable else 1))
             ceiling.append(vas[-1].sim_seconds / (time.perf_counter() - t0) if same else math.nan)
         split += [_controller_and_physics(mp, sim_config, segs) for _ in range(2)]
         from teleop.sim import ArmSim
