@@ -1135,7 +1135,7 @@ def _controller_and_physics(model_path: str, sim_config: SimConfig, segs: list[_
     return (full, physics, items) if same else (math.nan, math.nan, items)
 
 
-def bench_replay(*, trials: int = 4, repeats: int = 15, verify_trials: int = 8, verify_repeats: int = 5,
+def bench_replay(*, trials: int = 4, repeats: int = 30, verify_trials: int = 8, verify_repeats: int = 5,
                  seed: int = 0, directory: str | Path | None = None) -> dict[str, float]:
     """``teleop bench replay``: what recording costs a session, and how fast ``--verify`` is.
 
@@ -1144,7 +1144,8 @@ def bench_replay(*, trials: int = 4, repeats: int = 15, verify_trials: int = 8, 
     recording, alternating (against drift of the machine's load); the ratio of
     the median step times is the overhead. Many short pairs rather than a few
     long ones: on a shared machine the speed of the same run drifts by 10-20 %
-    within seconds, which a median over many alternations cancels. Wall time (the writer thread runs
+    within seconds, which a median over many alternations cancels (30 pairs: with 15,
+    single runs of the benchmark gave 0.94-1.16 where 45 pairs gave 1.074). Wall time (the writer thread runs
     concurrently) is what a session sees but is noisy on a shared machine;
     process CPU time (both threads) is the steadier measure of the same cost.
     It is split into the control thread's CPU time and the rest (the writer thread).
