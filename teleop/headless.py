@@ -294,11 +294,9 @@ def cli_run(args) -> int:
     if args.eval:
         # The actor alone: no supervisor, no exploration, no learning. A flag for any of
         # them would be ignored without a word, so it is refused.
-        moot = [flag for flag, name in (("--supervisor", "supervisor"), ("--k", "k"), ("--eval-every", "eval_every"),
-                                        ("--lam", "lam"), ("--td-scale", "td_scale"), ("--critic-init", "critic_init"),
-                                        ("--sigma", "sigma"), ("--actor-delta-clip", "actor_delta_clip"),
-                                        ("--stall-cut", "stall_cut"), ("--failure-cut", "failure_cut"))
-                if getattr(args, name, None) is not None]
+        moot = [f"--{name.replace('_', '-')}" for name in (
+            "supervisor", "k", "eval_every", "lam", "td_scale", "critic_init", "sigma", "actor_delta_clip",
+            "stall_cut", "failure_cut") if getattr(args, name, None) is not None]
         if moot:
             raise ConfigError(f"{moot[0]} does not apply with --eval (the actor alone: no supervisor, "
                               "exploration or learning)")
