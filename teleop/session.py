@@ -354,6 +354,7 @@ class Session:
     def _begin_trial(self, slot: str) -> None:
         self.trial += 1
         self._obs = self.task.reset(slot=slot)
+        self._last_grip = 0.0  # the fingers start open: "hold still" must not close them again
         self.learner.begin_trial()
         if self.supervisor is not None:
             _reset(self.supervisor, slot)

@@ -511,6 +511,9 @@ def test_playback_in_a_real_browser(tmp_path: Path, open_viewer) -> None:
         stopped = app.index
         time.sleep(0.3)
         assert app.index == stopped
+        # The page says so (it kept saying "playing" until the next step was drawn).
+        wait_until(lambda: f"Step {stopped + 1} / {app.n} · session t" in page.inner_text("body")
+                   and "paused" in page.inner_text("body"), timeout=20)
     finally:
         app.stop()
 
@@ -532,6 +535,11 @@ def test_playback_of_a_recording_begun_mid_trial_counts_from_the_trials_start(tm
         st = app.rs.steps[0]
         assert st.trial == 1 and st.t == pytest.approx(1.5)
         assert "1.50 s in" in app._status(st, 0)
+        app.play()
+        assert "playing (1x)" in app.status_md.content
+        app.set_speed(0.25)
+        app.pause()  # the status says so at once, not at the next step drawn
+        assert "paused (0.25x)" in app.status_md.content
         assert "operator: none (the operator's page left)" in app._events(st.t)
         assert int(app.slider.value) == 1  # numbered as the status's "Step 1 / n"
         assert app.slot_marker.slot == "upper" and app.slot_marker.arrow.visible  # the chosen slot, marked

@@ -342,3 +342,26 @@ def test_a_supervisor_needs_only_act():
     assert s.step().supervisor_active
     s.reset_trial()
     assert s.step().supervisor_active
+
+
+def test_hold_still_starts_each_trial_with_the_fingers_open():
+    """README: "Each trial starts with the grip command open, as the fingers are." With
+    "hold still", the held grip once carried over from the last trial and closed them."""
+
+    class ClosesThenLets:
+        def __init__(self):
+            self.calls = 0
+
+        def act(self, obs):
+            self.calls += 1
+            return np.array([0.0, 0.0, 1.0]) if self.calls <= 5 else None  # close, then let go
+
+    s = Session(SessionConfig(slot="upper", seed=0, when_released="hold", learning=False, exploration=False))
+    s.set_supervisor(ClosesThenLets())
+    for _ in range(10):
+        rec = s.step()
+    assert rec.a[2] == 1.0  # held closed after the supervisor let go
+    s.reset_trial()
+    grips = [s.step().a[2] for _ in range(10)]
+    assert s.trial == 2 and grips == [0.0] * 10
+    assert s.sim.finger_gap() > 0.045  # still open (0.05)

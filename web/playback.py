@@ -186,16 +186,23 @@ class PlaybackApp:
             if self._index >= self.n - 1:
                 self._index = 0  # play again from the start
             self._playing = True
+            self._show_status()
 
     def pause(self) -> None:
         with self._lock:
             self._playing = False
+            self._show_status()
 
     def set_speed(self, factor: float) -> None:
         if not (math.isfinite(factor) and factor > 0):
             raise ConfigError(f"playback speed must be a positive factor, got {factor!r}")
         with self._lock:
             self._speed = float(factor)
+            self._show_status()
+
+    def _show_status(self) -> None:
+        """Redraw the status line (playing or paused, the speed) at the current step; under the lock."""
+        self.status_md.content = self._status(self.rs.steps[self._index], self._index)
 
     def jump_trial(self, direction: int) -> None:
         """Go to the start of the previous (-1) or next (+1) trial."""
@@ -226,7 +233,7 @@ class PlaybackApp:
                 self.slot_marker.place(st.slot)
             if int(self.slider.value) != index + 1:
                 self.slider.value = index + 1
-            self.status_md.content = self._status(st, index)
+            self._show_status()
             self.events_md.content = self._events(st.t)
             self.renders += 1
 
