@@ -343,12 +343,13 @@ def test_the_operator_hands_over_control_in_the_page(make_app, open_viewer) -> N
 
 
 @pytest.mark.browser
-def test_closing_the_operator_page_mid_drag_releases_the_supervisor(make_app, open_viewer) -> None:
+def test_closing_the_operator_page_mid_drag_releases_the_supervisor(make_app, open_viewer, tmp_path) -> None:
     # A long staleness window: only the disconnect itself can release the drag.
     app = make_app(web={"operator_grace": 5.0}, mouse_kwargs={"stale_after": 60.0})
     v = _operator(app, open_viewer)
     app.on_when_released(v.client_id, "hold still")
     other = open_viewer(app.server)
+    path = app.session.start_recording(tmp_path / "leave.mcap")
     grab = _grab_point(app)
     v.drag_start(grab)
     v.drag_path([grab + np.array([0.01 * i, 0.0, -0.01 * i]) for i in range(1, 6)])
@@ -361,6 +362,12 @@ def test_closing_the_operator_page_mid_drag_releases_the_supervisor(make_app, op
     assert app.operator_id is None
     wait_until(lambda: "waiting in case it reloads" in other.page.inner_text("body"), timeout=5)
     wait_until(lambda: app.operator_id == other.client_id, timeout=app.config.operator_grace + 5)
+    # The record says who left, then who took over (it said neither before).
+    app.session.stop_recording()
+    from teleop.recording import read_recording
+
+    changes = [m.data for m in read_recording(path).events if m.data["kind"] == "operator_change"]
+    assert [(c["client_id"], c["previous"]) for c in changes] == [(None, v.client_id), (other.client_id, None)]
 
 
 @pytest.mark.browser
@@ -523,6 +530,9 @@ def test_learner_save_and_load_through_the_panel_code_path(make_app, tmp_path) -
         np.testing.assert_array_equal(app.session.learner.actor_weights, saved)
     app.on_learner_file(0, "load", str(tmp_path / "missing.npz"))  # a notification, not a crash
     app.on_learner_file(0, "save", "   ")
+    # The page creates no folders (whoever reaches it could write anywhere the server can).
+    app.on_learner_file(0, "save", str(tmp_path / "no" / "such" / "l.npz"))
+    assert not (tmp_path / "no").exists()
     assert app.loop.stats().error is None
 
 

@@ -585,6 +585,8 @@ class TeleopApp:
                 panel.dragging = False
             if self._operator == cid:
                 self._operator = None
+                # Who steered is part of the record: this one left (a reload may take the role back).
+                self.session.record_event("operator_change", client_id=None, previous=cid)
                 if self._panels and self.config.operator_grace > 0:
                     # Perhaps a reload: the next page to connect takes the role (_on_connect
                     # gives it to a newcomer while nobody holds it); else a watcher does.
@@ -594,8 +596,6 @@ class TeleopApp:
                     timer.start()
                 elif self._panels:
                     self._set_operator_locked(min(self._panels))
-                else:
-                    self.session.record_event("operator_change", client_id=None, previous=cid)
             self._apply_roles_locked()
         _log.info("browser %d disconnected (operator: %s)", cid, self._operator)
 
@@ -606,8 +606,6 @@ class TeleopApp:
                 self._vacated = None
                 if self._panels:
                     self._set_operator_locked(min(self._panels))
-                else:
-                    self.session.record_event("operator_change", client_id=None, previous=previous)
 
     def _build_panel(self, client: viser.ClientHandle) -> _Panel:
         gui = client.gui
@@ -915,11 +913,17 @@ class TeleopApp:
         try:
             if not path.strip():
                 raise ConfigError("give a file name for the learner, e.g. learner.npz")
+            file = Path(path.strip()).expanduser()
             if kind == "save":
-                self.session.save_learner(Path(path))
+                # The page creates no folders: whoever reaches it could write anywhere the server can.
+                if not file.parent.is_dir():
+                    raise ConfigError(f"there is no folder {str(file.parent)!r} to save into "
+                                      "(the page saves into an existing folder only)")
+                self.session.save_learner(file)
             else:
-                self.session.load_learner(Path(path))
-            title, body, colour = f"Learner {'saved' if kind == 'save' else 'loaded'}", path, "green"
+                self.session.load_learner(file)
+            # Relative to where the server was started: say where exactly.
+            title, body, colour = f"Learner {'saved' if kind == 'save' else 'loaded'}", str(file.resolve()), "green"
         except (TeleopError, OSError, ValueError) as exc:
             _log.warning("learner %s failed: %s", kind, exc)
             title, body, colour = f"Could not {kind} the learner", str(exc), "red"
