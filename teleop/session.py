@@ -215,6 +215,10 @@ class SessionStatus:
     when_released: str
     steps: int
     """Control steps since the session started."""
+    max_time: float = math.inf
+    """A trial's time limit [s] (then it ends as a timeout)."""
+    awaiting_release: bool = False
+    """The peg is in the target slot, deep enough, and still held: letting go succeeds."""
 
 
 def _reset(supervisor: Any, slot: str) -> None:
@@ -731,6 +735,8 @@ class Session:
                 exploration=self._exploration,
                 when_released=self._when_released,
                 steps=self.steps,
+                max_time=self.task.config.max_time,
+                awaiting_release=self._obs is not None and self.task.awaiting_release(self._obs),
             )
 
     # -- runtime settings (any thread; take effect at the next step) ---------------

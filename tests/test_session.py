@@ -365,3 +365,18 @@ def test_hold_still_starts_each_trial_with_the_fingers_open():
     grips = [s.step().a[2] for _ in range(10)]
     assert s.trial == 2 and grips == [0.0] * 10
     assert s.sim.finger_gap() > 0.045  # still open (0.05)
+
+
+def test_the_status_says_when_letting_go_would_finish_the_trial():
+    """A person who pushed the peg home may not know success needs the fingers open."""
+    s = scripted_session(slot="middle", k=0.0, seed=0, learning=False, exploration=False)
+    waiting = []
+    while True:
+        rec = s.step()
+        waiting.append(s.status().awaiting_release)
+        if rec.outcome is not None:
+            break
+    assert rec.outcome == "success" and s.status().max_time == 30.0
+    assert any(waiting) and not waiting[0] and not waiting[-1]  # the last: the next trial's start
+    first = waiting.index(True)
+    assert all(waiting[first:-1])  # from deep enough in the slot until the fingers opened

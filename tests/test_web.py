@@ -167,6 +167,7 @@ def test_page_loads_and_scene_nodes_exist(make_app, open_viewer) -> None:
         assert n in names
     text = v.page.inner_text("body")
     assert "You are the operator" in text and "k in force" in text and "Learning curve" in text
+    assert " of 30 · target upper" in text  # the trial's time limit, shown beside its time
     assert app.curve is not None and app.curve.scales == {"x": {"time": False}, "y": {"auto": True}}
     # The probe carries the last rendered control step: the scene is live.
     probe = lambda: v.page.evaluate(  # noqa: E731

@@ -1162,8 +1162,10 @@ class TeleopApp:
         else:
             k_why = "released: hold still"
         sup = ("**active** (dragging)" if self.mouse.dragging else "**active** (grip press)") if active else "inactive"
+        cap = _finite_float(getattr(st, "max_time", float("nan")))
         lines = [
-            f"**Trial {trial}** · {t:.1f} s · target **{slot}**" if t is not None else f"**Trial {trial}**",
+            (f"**Trial {trial}** · {t:.1f} s" + (f" of {cap:.0f}" if cap is not None else "") + f" · target **{slot}**")
+            if t is not None else f"**Trial {trial}**",
             (f"k in force: **{k:.2f}** ({k_why})" if k is not None else f"k in force: ? ({k_why})")
             + (f" · slider {k_slider:.2f}" if mode == "slider" and not active else ""),
             f"Supervisor: {sup}",
@@ -1171,6 +1173,8 @@ class TeleopApp:
             "Last outcomes: " + (", ".join(str(o) for o in list(outcomes)[-3:]) or "—"),
             f"Real time: {100 * loop.overrun_fraction:.1f} % late ({loop.missed_periods} of {loop.periods} periods)",
         ]
+        if getattr(st, "awaiting_release", False):
+            lines.insert(1, "**Peg in the slot:** open the gripper [G] to finish the trial")
         if loop.error:
             lines.append(f"**Control loop stopped:** {loop.error}")
         self.status_md.content = "  \n".join(lines)

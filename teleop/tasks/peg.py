@@ -309,6 +309,17 @@ class PegTask:
         obs = self.observe()
         return obs, -1.0, self._judge(obs)
 
+    def awaiting_release(self, obs: Observation) -> bool:
+        """The peg is deep enough in the target slot but still held: letting go ends the
+        trial as a success (``require_release``), which a person may not know."""
+        if not self.config.require_release:
+            return False
+        tip_x, _, tip_z = obs.peg_tip.tolist()
+        geo, cfg = self.geometry, self.config
+        depth = geo.depth(tip_x)
+        released = not obs.held or obs.finger_gap >= 2 * geo.peg_half_width + cfg.release_gap
+        return (depth >= cfg.success_depth and geo.slot_at(tip_z) == self.slot and not released)
+
     def _judge(self, obs: Observation) -> str | None:
         """The outcome the observation shows, or None while the trial goes on."""
         cfg, geo = self.config, self.geometry
