@@ -1171,7 +1171,7 @@ class TeleopApp:
             f"Supervisor: {sup}",
             f"Supervised: {100 * share:.0f} % of this trial" if share is not None else "Supervised: —",
             "Last outcomes: " + (", ".join(str(o) for o in list(outcomes)[-3:]) or "—"),
-            f"Real time: {100 * loop.overrun_fraction:.1f} % late ({loop.missed_periods} of {loop.periods} periods)",
+            f"Real time: {100 * loop.overrun_fraction:.1f} % of periods late or missed ({loop.missed_periods} of {loop.periods})",
         ]
         if getattr(st, "awaiting_release", False):
             lines.insert(1, "**Peg in the slot:** open the gripper [G] to finish the trial")
@@ -1287,8 +1287,9 @@ def serve(
             except TeleopError as exc:
                 out(f"teleop: the recording failed: {exc}")
             out(
-                f"teleop: stopped after {st.steps} control steps; {st.overruns} finished late, "
-                f"{100 * st.overrun_fraction:.2f} % of control periods were late or missed"
+                f"teleop: stopped after {st.steps} control steps; {st.overruns} finished late; "
+                f"{st.missed_periods} of {st.periods} control periods ({100 * st.overrun_fraction:.2f} %) "
+                "were late or missed (the status panel's count)"
             )
         finally:
             restore_signals(previous)
