@@ -1171,7 +1171,7 @@ class TeleopApp:
             f"Supervisor: {sup}",
             f"Supervised: {100 * share:.0f} % of this trial" if share is not None else "Supervised: —",
             "Last outcomes: " + (", ".join(str(o) for o in list(outcomes)[-3:]) or "—"),
-            f"Real time: {100 * loop.overrun_fraction:.1f} % of periods late or missed ({loop.missed_periods} of {loop.periods})",
+            f"Real time: {100 * loop.overrun_fraction:.1f} % late or missed ({loop.missed_periods} of {loop.periods})",
         ]
         if getattr(st, "awaiting_release", False):
             lines.insert(1, "**Peg in the slot:** open the gripper [G] to finish the trial")
