@@ -1170,7 +1170,7 @@ class TeleopApp:
             + (f" · slider {k_slider:.2f}" if mode == "slider" and not active else ""),
             f"Supervisor: {sup}",
             f"Supervised: {100 * share:.0f} % of this trial" if share is not None else "Supervised: —",
-            "Last outcomes: " + (", ".join(str(o) for o in list(outcomes)[-3:]) or "—"),
+            "Outcomes, newest first: " + (", ".join(str(o) for o in reversed(list(outcomes)[-3:])) or "—"),
             f"Real time: {100 * loop.overrun_fraction:.1f} % late or missed ({loop.missed_periods} of {loop.periods})",
         ]
         if getattr(st, "awaiting_release", False):
