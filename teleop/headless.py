@@ -287,6 +287,10 @@ def _recorded_config(args) -> tuple[dict[str, Any], Any]:
     return base, start
 
 
+_LEARNING_FLAGS = ("lam", "td_scale", "critic_init", "sigma", "actor_delta_clip", "stall_cut")
+"""``teleop run`` flags that set the learning (SessionConfig fields of the same names)."""
+
+
 def cli_run(args) -> int:
     """``teleop run``: parse-level values in, results.json and learning.png out."""
     from teleop.cli import plural
@@ -294,9 +298,8 @@ def cli_run(args) -> int:
     if args.eval:
         # The actor alone: no supervisor, no exploration, no learning. A flag for any of
         # them would be ignored without a word, so it is refused.
-        moot = [f"--{name.replace('_', '-')}" for name in (
-            "supervisor", "k", "eval_every", "lam", "td_scale", "critic_init", "sigma", "actor_delta_clip",
-            "stall_cut", "failure_cut") if getattr(args, name, None) is not None]
+        moot = [f"--{name.replace('_', '-')}" for name in ("supervisor", "k", "eval_every", *_LEARNING_FLAGS,
+                                                            "failure_cut") if getattr(args, name, None) is not None]
         if moot:
             raise ConfigError(f"{moot[0]} does not apply with --eval (the actor alone: no supervisor, "
                               "exploration or learning)")
@@ -329,7 +332,7 @@ def cli_run(args) -> int:
         k = recorded.get("k", 0.0 if args.supervisor == "intermittent" else "auto")
     learner_overrides = {
         name: getattr(args, name)
-        for name in ("lam", "td_scale", "critic_init", "sigma", "actor_delta_clip", "stall_cut")
+        for name in _LEARNING_FLAGS
         if getattr(args, name, None) is not None
     }
     if args.load_learner is not None:

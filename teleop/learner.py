@@ -136,7 +136,6 @@ class LearnerConfig:
         return len(self.sigma)
 
 
-
 def check_replaceable(path: str | Path) -> None:
     """Refuse to save a learner over a file that is not one.
 

@@ -177,6 +177,15 @@ def check_model(recording: Recording, model_path: str | Path | None = None) -> s
     return current
 
 
+def _model_mismatch(recording: Recording, model_path: str | Path | None = None) -> str | None:
+    """Why ``recording`` does not fit the model (:func:`check_model`'s message), or None if it does."""
+    try:
+        check_model(recording, model_path)
+    except RecordingError as exc:
+        return str(exc)
+    return None
+
+
 def extract_model(path: str | Path, directory: str | Path) -> Path:
     """Write the MJCF files a recording holds to ``directory``; returns the scene's path.
 
@@ -395,12 +404,8 @@ def recorded_start(path: str | Path, model_path: str | Path | None = None) -> Re
              if m.data.get("kind") == "trial_start" and m.data.get("trial") in stepped]
     slots = [x for x in slots if isinstance(x, str)]
     params = (rec.metadata.get("parameters") or {}).get("session") or {}
-    try:
-        check_model(rec, model_path)
-        same = True
-    except RecordingError:
-        same = False
-    return RecordedStart(slots[0] if slots else None, dict(params) if isinstance(params, dict) else {}, slots, same)
+    return RecordedStart(slots[0] if slots else None, dict(params) if isinstance(params, dict) else {}, slots,
+                         _model_mismatch(rec, model_path) is None)
 
 
 def load(path: str | Path, model_path: str | Path | None = None, *, check: bool = True) -> RecordedSession:
@@ -1044,11 +1049,7 @@ def format_summary(path: str | Path, model_path: str | Path | None = None) -> tu
     from teleop.recording import read_recording, summarize
 
     rec = read_recording(path)
-    try:
-        check_model(rec, model_path)
-        model_error = None
-    except RecordingError as exc:
-        model_error = str(exc)
+    model_error = _model_mismatch(rec, model_path)
     s = summarize(rec)
     md = rec.metadata
     sw = rec.software

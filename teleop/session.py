@@ -124,8 +124,8 @@ class SessionConfig:
                 f"unknown slot {self.slot!r}; valid slots: {', '.join((*SLOTS, 'random'))}"
             )
         if self.k != "auto":
-            if not isinstance(self.k, (int, float, np.floating, np.integer)) or not np.isfinite(self.k) or \
-                    not 0.0 <= self.k <= 1.0:
+            if isinstance(self.k, (bool, np.bool_)) or not isinstance(self.k, (int, float, np.floating, np.integer)) \
+                    or not np.isfinite(self.k) or not 0.0 <= self.k <= 1.0:
                 raise ConfigError(f"k must be 'auto' or a number in [0, 1], got {self.k!r}")
         if self.when_released not in WHEN_RELEASED:
             raise ConfigError(
@@ -147,8 +147,6 @@ class SessionConfig:
         # A string is not a bool: "no" would have meant learning on.
         _flag("learning", self.learning)
         _flag("exploration", self.exploration)
-        if isinstance(self.k, (bool, np.bool_)):
-            raise ConfigError(f"k must be 'auto' or a number in [0, 1], got {self.k!r}")
 
 
 @dataclass(frozen=True)

@@ -83,18 +83,11 @@ class PegConfig:
     """Half-range of the seeded uniform shift of the peg's start x [m]."""
 
     def __post_init__(self) -> None:
-        if not self.max_time > 0:
-            raise ConfigError(f"max_time must be positive [s], got {self.max_time!r}")
-        if not self.success_depth > 0 or not self.wrong_depth > 0:
-            raise ConfigError(
-                f"success_depth and wrong_depth must be positive [m], got {self.success_depth!r}, {self.wrong_depth!r}"
-            )
-        if self.lost_steps < 1:
-            raise ConfigError(f"lost_steps must be >= 1, got {self.lost_steps!r}")
-        if not 0 <= self.peg_jitter <= 0.01:
-            raise ConfigError(f"peg_jitter must be in [0, 0.01] m, got {self.peg_jitter!r}")
-        for name in ("max_time", "success_depth", "wrong_depth", "release_gap", "drop_height"):
+        for name in ("max_time", "success_depth", "wrong_depth"):
+            check_number(name, getattr(self, name), positive=True)
+        for name in ("release_gap", "drop_height"):
             check_number(name, getattr(self, name), lo=0)
+        check_number("peg_jitter", self.peg_jitter, lo=0, hi=0.01)
         check_count("lost_steps", self.lost_steps, 1)
         if not (isinstance(self.stand_box, (tuple, list)) and len(self.stand_box) == 3):
             raise ConfigError(f"stand_box must be 3 positive half-sizes [m], got {self.stand_box!r}")
@@ -315,10 +308,13 @@ class PegTask:
         if not self.config.require_release:
             return False
         tip_x, _, tip_z = obs.peg_tip.tolist()
-        geo, cfg = self.geometry, self.config
-        depth = geo.depth(tip_x)
-        released = not obs.held or obs.finger_gap >= 2 * geo.peg_half_width + cfg.release_gap
-        return (depth >= cfg.success_depth and geo.slot_at(tip_z) == self.slot and not released)
+        geo = self.geometry
+        return (geo.depth(tip_x) >= self.config.success_depth and geo.slot_at(tip_z) == self.slot
+                and not self._released(obs))
+
+    def _released(self, obs: Observation) -> bool:
+        """The pads no longer both touch the peg, or are open wider than it by ``release_gap``."""
+        return not obs.held or obs.finger_gap >= 2 * self.geometry.peg_half_width + self.config.release_gap
 
     def _judge(self, obs: Observation) -> str | None:
         """The outcome the observation shows, or None while the trial goes on."""
@@ -327,8 +323,7 @@ class PegTask:
         depth = geo.depth(tip_x)
         in_slot = geo.slot_at(tip_z) if depth > 0 else None
         if in_slot == self.slot and depth >= cfg.success_depth:
-            released = not obs.held or obs.finger_gap >= 2 * geo.peg_half_width + cfg.release_gap
-            if released or not cfg.require_release:
+            if not cfg.require_release or self._released(obs):
                 return "success"
         elif in_slot is not None and in_slot != self.slot and depth >= cfg.wrong_depth:
             return "wrong_slot"
