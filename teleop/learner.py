@@ -347,6 +347,8 @@ class SupervisedActorCritic:
         a_explore: ArrayLike,
         a_super: ArrayLike | None,
         k: float,
+        *,
+        stochastic: bool | None = None,
     ) -> tuple[np.ndarray, float]:
         """The gain scheduler's blend ``a = k (a_A + a_E) + (1 - k) a_S`` (Figure 2).
 
@@ -356,6 +358,7 @@ class SupervisedActorCritic:
             a_super: a_S, shape ``(n_actions,)``, or None when nobody supervises
                 (then the actor is in full control and ``k_used = 1``).
             k: Interpolation parameter in [0, 1].
+            stochastic: Footnote 2's draw for this call; None: ``config.stochastic_k``.
 
         Returns:
             ``(a, k_used)``: the composite action, shape ``(n_actions,)``, and the
@@ -370,7 +373,7 @@ class SupervisedActorCritic:
         mine = np.asarray(a_actor, dtype=np.float64) + np.asarray(a_explore, dtype=np.float64)
         if a_super is None:
             return mine, 1.0
-        if self.config.stochastic_k:
+        if self.config.stochastic_k if stochastic is None else stochastic:
             k_used = 1.0 if self.rng.random() < k else 0.0
         else:
             k_used = float(k)

@@ -266,7 +266,9 @@ def open_session_recording(session: Session, path: str | Path) -> Recorder:
                   "derivation": "np.random.SeedSequence(master).spawn(3): slot draw, task (peg jitter), learner"},
         "supervisor": None if supervisor is None else type(supervisor).__name__,
         "settings": {"k_mode": status.k_mode, "k_slider": session.k_slider, "learning": status.learning,
-                     "exploration": status.exploration, "when_released": status.when_released},
+                     "exploration": status.exploration, "when_released": status.when_released,
+                     "min_weight": status.min_weight, "stochastic_k": status.stochastic_k,
+                     "max_time": session._recorded_settings()[-1]},
         "state_layout": {"integration": int(state.size), "controller": int(controller.size),
                          "spec": "mjSTATE_INTEGRATION"},
         "start": {"step": session.steps, "trial": session.trial, "trial_step": session._trial_steps},
@@ -420,6 +422,7 @@ def load(path: str | Path, model_path: str | Path | None = None, *, check: bool 
         RecordingError: Not a recording, damaged, incompatible, or a different model (one line).
     """
     from teleop.recording import read_recording
+    from teleop.session import NOTED_SETTINGS
 
     rec = read_recording(path)
     if check:
@@ -450,7 +453,7 @@ def load(path: str | Path, model_path: str | Path | None = None, *, check: bool 
                     ends[int(d["trial"])] = d
                 elif kind == "k_change":
                     pending += [("k_mode", d["mode"]), ("k", float(d["slider"]))]
-                elif kind == "note" and d.get("setting") in ("learning", "exploration", "when_released"):
+                elif kind == "note" and d.get("setting") in NOTED_SETTINGS:
                     pending.append((d["setting"], d["value"]))
                     if d["setting"] == "learning":
                         learning = bool(d["value"])

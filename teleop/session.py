@@ -21,7 +21,7 @@ import logging
 import math
 import threading
 from collections import deque
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -54,6 +54,8 @@ K_MODES = ("slider", "auto")
 FAILURES = ("dropped", "wrong_slot", "unstable")
 """Outcomes charged the rest of the time cap (see Session.step)."""
 WHEN_RELEASED = ("actor", "hold")
+NOTED_SETTINGS = ("learning", "exploration", "when_released", "min_weight", "stochastic_k", "max_time")
+"""Runtime settings recorded as ``note`` events when they change (k has its ``k_change``)."""
 
 
 @dataclass(frozen=True)
@@ -117,6 +119,22 @@ class SessionConfig:
     """Stall test: net displacement over the window below which the actor is stuck [m]."""
     stall_k: float = 0.5
     """Stall test: only where the histogram's k(s) is at least this."""
+    supervisor_min_weight: float = 0.0
+    """While the supervisor acts, its action keeps at least this weight: k <= 1 - w. 0 = the
+    paper (k as the schedule says); 1 = whoever supervises takes over (k = 0), the browser's
+    rule for a person's drag (section 2: the supervisor "can set k = 0 whenever it loses
+    confidence in the autonomous behaviour of the actor")."""
+    stochastic_k: bool = False
+    """Footnote 2: k is the probability of the actor's action, a = aA + aE with probability k
+    and a = aS otherwise (and the update uses the k drawn, 0 or 1)."""
+    wait_for_start: bool = False
+    """Each trial waits at home, no step taken, until the supervisor acts
+    (``wants_to_start``) or :meth:`Session.start_trial` is called: the browser's rule, so
+    that nobody's absence runs trials."""
+    idle_speed: float = 0.01
+    """A step in which the actor drives alone counts as a visit of the visitation histogram
+    only if the actor commands at least this speed [m/s]: an actor that sits still has not
+    driven, so idle time grants no autonomy. Steps that hold still never count."""
 
     def __post_init__(self) -> None:
         if self.slot not in (*SLOTS, "random"):
@@ -136,9 +154,11 @@ class SessionConfig:
         if not isinstance(self.sigma, (tuple, list, np.ndarray)) or len(self.sigma) != 3 or any(
                 isinstance(s, (bool, str)) or not np.isfinite(s) or s < 0 for s in self.sigma):
             raise ConfigError(f"sigma must be three non-negative numbers, got {self.sigma!r}")
-        for name in ("actor_delta_clip", "stall_distance", "alpha", "beta", "td_scale", "histogram_increment"):
+        for name in ("actor_delta_clip", "stall_distance", "alpha", "beta", "td_scale", "histogram_increment",
+                     "idle_speed"):
             check_number(name, getattr(self, name), lo=0)
-        for name in ("stall_cut", "stall_k", "lam", "gamma", "histogram_decay", "histogram_failure_cut"):
+        for name in ("stall_cut", "stall_k", "lam", "gamma", "histogram_decay", "histogram_failure_cut",
+                     "supervisor_min_weight"):
             check_number(name, getattr(self, name), lo=0, hi=1)
         for name in ("stall_window", "tile_width_xz"):
             check_number(name, getattr(self, name), positive=True)
@@ -147,6 +167,8 @@ class SessionConfig:
         # A string is not a bool: "no" would have meant learning on.
         _flag("learning", self.learning)
         _flag("exploration", self.exploration)
+        _flag("stochastic_k", self.stochastic_k)
+        _flag("wait_for_start", self.wait_for_start)
 
 
 @dataclass(frozen=True)
@@ -217,6 +239,14 @@ class SessionStatus:
     """A trial's time limit [s] (then it ends as a timeout)."""
     awaiting_release: bool = False
     """The peg is in the target slot, deep enough, and still held: letting go succeeds."""
+    k_learned: float = 0.0
+    """The visitation histogram's k at the current state: the autonomy the actor has earned here."""
+    waiting: bool = False
+    """The trial waits at home for the supervisor (``SessionConfig.wait_for_start``)."""
+    min_weight: float = 0.0
+    """The supervisor's least weight while it acts (``SessionConfig.supervisor_min_weight``)."""
+    stochastic_k: bool = False
+    """Footnote 2's draw is on."""
 
 
 def _reset(supervisor: Any, slot: str) -> None:
@@ -324,8 +354,14 @@ class Session:
         self._learning = config.learning
         self._exploration = config.exploration
         self._when_released = config.when_released
+        self._min_weight = float(config.supervisor_min_weight)
+        self._stochastic_k = bool(config.stochastic_k)
         self._pending_slot: str | None = None
         self._pending_reset = False
+        self._pending_max_time: float | None = None
+        self._waiting = False
+        self._start_requested = False
+        self._learners = 0  # fresh learners made by new_learner(), for their seeds
 
         self.trial = 0
         self.steps = 0
@@ -355,12 +391,20 @@ class Session:
 
     def _begin_trial(self, slot: str) -> None:
         self.trial += 1
+        if self._pending_max_time is not None:
+            self.task.config = replace(self.task.config, max_time=self._pending_max_time)
+            self._max_steps = round(self._pending_max_time / self.sim.config.control_dt)
+            self._pending_max_time = None
+        self._waiting = self.config.wait_for_start
+        self._start_requested = False
         self._obs = self.task.reset(slot=slot)
         self._last_grip = 0.0  # the fingers start open: "hold still" must not close them again
         self.learner.begin_trial()
         if self.supervisor is not None:
             _reset(self.supervisor, slot)
         self._stall_track.clear()
+        self._last_k = 0.0
+        self._last_supervisor_active = False
         self._trial_steps = 0
         self._trial_k_sum = 0.0
         self._trial_k1 = 0
@@ -400,13 +444,23 @@ class Session:
         return self._draw_slot() if self.config.slot == "random" else self.task.slot
 
     # -- the control step ------------------------------------------------------
-    def step(self) -> StepRecord:
-        """One control step of Figure 2; starts the next trial when one ends."""
+    def step(self) -> StepRecord | None:
+        """One control step of Figure 2; starts the next trial when one ends.
+
+        Returns None, and takes no step, while the trial waits for its start
+        (``SessionConfig.wait_for_start``).
+        """
         with self.lock:
             if self._pending_reset:
                 self._pending_reset = False
                 self._end_trial("reset")
                 self._begin_trial(self._next_slot())
+            if self._waiting:
+                wants = getattr(self.supervisor, "wants_to_start", None)
+                if not (self._start_requested or (wants is not None and wants())):
+                    return None
+                self._waiting = False
+                self.record_event("note", text="trial started", trial_step=self._trial_steps)
             return self._step_locked()
 
     def _step_locked(self) -> StepRecord:
@@ -419,23 +473,30 @@ class Session:
         supervisor_active = a_super is not None
 
         if supervisor_active:
-            # A supervisor may take over for a step (a grip press: k = 0); else the settings say.
-            k = getattr(self.supervisor, "k_override", None)
-            if k is None:
-                k = self._slider_gain.k(s) if self._k_mode == "slider" else self.gain.k(s)
-            a, k_used = self.learner.composite(a_actor, a_explore, a_super, k)
+            k_sched = self._slider_gain.k(s) if self._k_mode == "slider" else self.gain.k(s)
+            # A supervisor may cap k for a step (a grip press is a takeover: 0).
+            limit = getattr(self.supervisor, "k_limit", None)
+            if limit is not None:
+                k_sched = min(k_sched, limit)
+            # The supervisor's authority: its action keeps at least min_weight.
+            k = min(k_sched, 1.0 - self._min_weight) if self._min_weight > 0.0 else k_sched
+            a, k_used = self.learner.composite(a_actor, a_explore, a_super, k, stochastic=self._stochastic_k)
+            driven = True
         elif self._when_released == "actor":
             a, k_used = self.learner.composite(a_actor, a_explore, None, 1.0)
+            # An actor that sits still has not driven: idle time earns no autonomy.
+            driven = math.hypot(float(a_actor[0]), float(a_actor[1])) >= self.config.idle_speed
         else:
             # Hold still: nobody drives. k = 0 with no aS makes the actor update
             # zero (Eq. 1), so holding teaches the actor nothing.
             a = np.array([0.0, 0.0, self._last_grip])
             k_used = 0.0
+            driven = False
 
-        if self._learning:
+        if self._learning and driven:
             self.gain.observe(s)
             if self.config.stall_cut > 0 and supervisor_active and self._k_mode == "auto":
-                self._check_stall(s, k)
+                self._check_stall(s, k_sched)
         t = obs.time
         next_obs, r, outcome = self.task.step(a)
         self._obs = next_obs
@@ -584,7 +645,9 @@ class Session:
                 self.recorder.event(self.session_time, kind, trial=self.trial, **fields)
 
     def _recorded_settings(self) -> tuple[Any, ...]:
-        return (self._k_mode, self._k_slider, self._learning, self._exploration, self._when_released)
+        max_time = self._pending_max_time if self._pending_max_time is not None else self.task.config.max_time
+        return (self._k_mode, self._k_slider, self._learning, self._exploration, self._when_released,
+                self._min_weight, self._stochastic_k, max_time)
 
     def _record_trial_start(self) -> None:
         # A reset draws a new peg jitter: replay restores this post-reset state
@@ -614,7 +677,7 @@ class Session:
             old = self._rec_settings or (None,) * len(settings)
             if settings[:2] != old[:2]:
                 r.event(t, "k_change", mode=settings[0], slider=settings[1])
-            for name, new, was in zip(("learning", "exploration", "when_released"), settings[2:], old[2:]):
+            for name, new, was in zip(NOTED_SETTINGS, settings[2:], old[2:]):
                 if new != was:
                     r.event(t, "note", text="setting changed", setting=name, value=new)
             self._rec_settings = settings
@@ -666,7 +729,8 @@ class Session:
                 _reset(supervisor, self.task.slot)
 
     def run_trial(self) -> TrialResult:
-        """Step until the current trial ends; returns its result."""
+        """Step until the current trial ends (starting it if it waits); returns its result."""
+        self.start_trial()
         n = len(self.results)
         while len(self.results) == n:
             self.step()
@@ -735,6 +799,10 @@ class Session:
                 steps=self.steps,
                 max_time=self.task.config.max_time,
                 awaiting_release=self._obs is not None and self.task.awaiting_release(self._obs),
+                k_learned=self.gain.k((self._obs or self.task.observe()).s),
+                waiting=self._waiting,
+                min_weight=self._min_weight,
+                stochastic_k=self._stochastic_k,
             )
 
     # -- runtime settings (any thread; take effect at the next step) ---------------
@@ -797,6 +865,45 @@ class Session:
         """End the current trial as "reset" and start a new one at the next step."""
         with self.lock:
             self._pending_reset = True
+
+    def start_trial(self) -> None:
+        """Start the trial that waits (``SessionConfig.wait_for_start``) at the next step,
+        with nobody supervising yet: the actor drives (or the arm holds), by setting."""
+        with self.lock:
+            self._start_requested = True
+
+    def set_min_weight(self, weight: float) -> None:
+        """The supervisor's least weight while it acts (``SessionConfig.supervisor_min_weight``)."""
+        check_number("supervisor_min_weight", weight, lo=0, hi=1)
+        with self.lock:
+            self._min_weight = float(weight)
+
+    def set_stochastic_k(self, on: bool) -> None:
+        """Footnote 2's draw (``SessionConfig.stochastic_k``) on or off."""
+        with self.lock:
+            self._stochastic_k = _flag("stochastic_k", on)
+
+    def set_max_time(self, seconds: float) -> None:
+        """The time limit of trials from the next one on [s] (``PegConfig.max_time``)."""
+        check_number("max_time", seconds, positive=True)
+        if seconds > 3600:
+            raise ConfigError(f"max_time must be at most 3600 s, got {seconds!r}")
+        with self.lock:
+            self._pending_max_time = float(seconds)
+
+    def new_learner(self) -> None:
+        """Start over with a fresh actor and critic and an empty visitation histogram.
+
+        The new learner's generator derives from the session's seed and the count of
+        learners made so far, so a session repeats itself given the same inputs.
+        """
+        with self.lock:
+            self._learners += 1
+            rng = np.random.default_rng(np.random.SeedSequence(self.config.seed, spawn_key=(3, self._learners)))
+            self.learner = make_learner(self.config, self.sim.config, rng)
+            self.learner.begin_trial()
+            self.gain.load_state_dict({k: np.zeros_like(v) for k, v in self.gain.state_dict().items()})
+            self.learning_curve.clear()
 
     def save_learner(self, path: str | Path) -> None:
         """Save the learner, with the visitation histogram that sets k (DESIGN: the

@@ -316,6 +316,7 @@ class ArmSim:
         self._ctrl_index = np.concatenate((self._arm_act, self._finger_act))
         self._q_ref = [0.0, 0.0, 0.0]
         self._finger_ref = 0.0
+        self._grip = 0.0
         self._xmat = self.data.site_xmat[self._site]
         self._xpos = self.data.site_xpos[self._site]
         self._peg_xmat = self.data.xmat[self._peg_body]  # live views, like the two above
@@ -339,6 +340,7 @@ class ArmSim:
         mujoco.mj_forward(m, d)
         self._q_ref = d.qpos[self._arm_qadr].tolist()
         self._finger_ref = float(d.ctrl[self._finger_act[0]])
+        self._grip = 0.0
         self._warnings_seen = sum(self._warning_counts.tolist())
 
     def controller_state(self) -> np.ndarray:
@@ -356,6 +358,14 @@ class ArmSim:
             raise ConfigError(f"controller state must be 4 finite numbers, got {state!r}")
         self._q_ref = state[:3].tolist()
         self._finger_ref = float(state[3])
+        cfg = self.config
+        self._grip = 1.0 if self._finger_ref > 0.5 * (cfg.finger_open + cfg.finger_closed) else 0.0
+
+    @property
+    def grip(self) -> float:
+        """The grip in force: 1.0 if the last action closed the fingers, 0.0 if it opened them
+        (0 after a reset, whose fingers are open)."""
+        return self._grip
 
     @property
     def time(self) -> float:
@@ -441,7 +451,9 @@ class ArmSim:
             r = _clip(_clip(q_ref[i] + dq[i] * dt, q - lag, q + lag), lo, hi)
             q_ref[i] = r
             ctrl.append(r + self._lead_list[i] * dq[i])
-        goal = cfg.finger_closed if grip >= 0.5 else cfg.finger_open
+        closed = grip >= 0.5
+        self._grip = 1.0 if closed else 0.0
+        goal = cfg.finger_closed if closed else cfg.finger_open
         step = cfg.finger_speed * cfg.control_dt
         self._finger_ref = min(max(goal, self._finger_ref - step), self._finger_ref + step)
         d.ctrl[self._ctrl_index] = [*ctrl, self._finger_ref, self._finger_ref]

@@ -172,11 +172,13 @@ def test_browser_style_session_replays_exactly(tmp_path: Path) -> None:
         for _ in range(n):
             if rng.random() < 0.7:  # dragging about, with pauses (supervisor inactive)
                 xz = s.sim.gripper_xz() + rng.normal(0, 0.03, 2)
+                if not mouse.dragging:
+                    mouse.begin_drag(1)
                 mouse.set_target(xz, client_id=1)
             else:
                 mouse.end_drag(1)
             if rng.random() < 0.05:
-                mouse.toggle_grip()
+                mouse.set_grip(rng.random() < 0.5)
             s.step()
             clock.now += cfg.control_dt
 

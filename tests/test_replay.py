@@ -343,10 +343,12 @@ def test_a_browser_session_becomes_a_headless_regression_test(tmp_path: Path) ->
         if i % 50 in range(45, 50):  # lets go and presses G (same grip): hold here, a takeover
             mouse.end_drag(1)
             if i % 50 == 45:
-                mouse.set_grip(mouse.grip)
+                mouse.set_grip(s.sim.grip >= 0.5)
         elif rng.random() < 0.9:  # the person drags where the scripted supervisor would go
+            if not mouse.dragging:
+                mouse.begin_drag(1)
             mouse.set_target(obs.gripper_xz + a[:2] / 4.0, client_id=1)
-            if mouse.grip != (a[2] >= 0.5):
+            if (s.sim.grip >= 0.5) != (a[2] >= 0.5):
                 mouse.set_grip(a[2] >= 0.5)
         else:
             mouse.end_drag(1)  # lets go for a moment: the actor drives

@@ -106,6 +106,7 @@ def test_supervisor_inactive_actor_drives_or_holds():
         r = session.step()
     assert r.k == 0.0 and np.allclose(r.a[:2], 0.0)
     assert np.linalg.norm(session.sim.gripper_xz() - start) < 0.005
+    mouse.begin_drag()
     mouse.set_target(start + [0.05, 0.0])
     for _ in range(10):
         r = session.step()

@@ -175,6 +175,35 @@ class PegGeometry:
                 return name
         return None
 
+    def heading_slot(self, path_xz: np.ndarray, tip_offset: np.ndarray, *, reach: float = 0.05,
+                     near: float = 0.1) -> str | None:
+        """The slot a predicted path with a held peg heads for, or None if it is not yet clear.
+
+        The peg's tip keeps its offset from the gripper along the path. Where the
+        tip path reaches the board's face, the slot nearest in height there; else,
+        once the path ends within ``near`` of the face, the slot nearest the path's
+        last tip height if within ``reach`` of it.
+
+        Args:
+            path_xz: Predicted gripper positions, (H, 2) [m].
+            tip_offset: Peg tip minus gripper position in (x, z) now, (2,) [m].
+            reach: Largest height difference that still counts as heading for a slot [m].
+            near: How close to the face the path must end to count at all [m].
+        """
+        p = np.asarray(path_xz, dtype=float).reshape(-1, 2)
+        if len(p) == 0 or not np.all(np.isfinite(p)):
+            return None
+        tip = p + np.asarray(tip_offset, dtype=float)
+        at_face = tip[:, 0] >= self.wall_x - 0.003
+        if at_face.any():
+            z = float(tip[int(np.argmax(at_face)), 1])
+        elif tip[-1, 0] >= self.wall_x - near:
+            z = float(tip[-1, 1])
+        else:
+            return None
+        nearest = min(SLOTS, key=lambda n: abs(self.slot_z[n] - z))
+        return nearest if abs(self.slot_z[nearest] - z) < reach or at_face.any() else None
+
 
 @dataclass(frozen=True, eq=False)
 class Observation:
@@ -200,6 +229,9 @@ class Observation:
     """Time since the trial started [s]."""
     step: int = field(default=0)
     """Control steps since the trial started."""
+    grip: float = 0.0
+    """The grip in force (1.0 closed, 0.0 open): what a supervisor that does not touch the
+    grip keeps (:attr:`teleop.sim.ArmSim.grip`)."""
 
 
 class PegTask:
@@ -280,6 +312,7 @@ class PegTask:
             slot=self.slot,
             time=sim.time,
             step=self._steps,
+            grip=sim.grip,
         )
 
     def step(self, action: np.ndarray) -> tuple[Observation, float, str | None]:
