@@ -70,6 +70,14 @@ def _int_in(text: str, lo: int, hi: int | None, what: str) -> int:
     return value
 
 
+def time_limit(text: str) -> float:
+    """argparse type: a trial's time limit, 5..600 s."""
+    value = finite_float(text)
+    if not 5.0 <= value <= 600.0:
+        raise argparse.ArgumentTypeError(f"expected a time limit of 5..600 s, got {text}")
+    return value
+
+
 def seed_int(text: str) -> int:
     """argparse type: an integer >= 0 (a seed)."""
     return _int_in(text, 0, None, "an integer >= 0")
@@ -280,6 +288,8 @@ def _add_serve(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--slot", choices=["upper", "middle", "lower"], default="upper", help="initial target slot (default upper)")
     p.add_argument("--load-learner", type=existing_file, metavar="F", default=None, help="start from a saved learner (.npz)")
     p.add_argument("--seed", type=seed_int, default=0, help="master seed (default 0)")
+    p.add_argument("--max-time", type=time_limit, default=60.0, metavar="S",
+                   help="a trial's time limit in seconds, 5..600 (default 60; the panel changes it later)")
     p.add_argument("--record", type=record_target, metavar="DIR", default=None,
                    help="record the session from the start into DIR (created if missing; one "
                         "session-YYYYmmdd-HHMMSS.mcap, closed on Ctrl-C); also the UI record toggle's directory")

@@ -105,6 +105,11 @@ class Viewer:
     def drag_end(self) -> None:
         self.page.mouse.up()
 
+    def focus_scene(self) -> None:
+        """Keyboard focus on the page, not in a text box (where hotkeys are off)."""
+        x, y = self.canvas_origin()
+        self.page.mouse.click(x + 5, y + 5, button="right")
+
     def send(self, message: dict[str, Any]) -> None:
         """Send a raw viser message from the page (what a hand-crafted client could do)."""
         self.page.evaluate("(m) => window.__viserMutable.sendMessage(m)", message)
@@ -160,8 +165,11 @@ def make_app() -> Iterator[Callable[..., Any]]:
     apps: list[Any] = []
 
     def _make(web: dict[str, Any] | None = None, **session_kwargs: Any) -> Any:
+        """``session_kwargs`` go to ``web.app.make_session``; trials start at once unless
+        ``wait_for_start=True`` (as ``teleop serve`` has it) is given."""
         from web import app as webapp
 
+        session_kwargs.setdefault("wait_for_start", False)
         session, mouse = webapp.make_session(**session_kwargs)
         config = webapp.WebConfig(host="127.0.0.1", port=0, env_map=False, shadows=False, nice=None, **(web or {}))
         a = webapp.TeleopApp(session, mouse, config)

@@ -269,19 +269,19 @@ def test_sigkill_mid_session_keeps_every_trial_before_the_last_flush(tmp_path: P
 
 
 def test_a_recording_made_through_the_browser_replays_exactly(tmp_path: Path, make_app, open_viewer) -> None:
-    """The real web app (real-time control thread, chromium dragging the gizmo): recording
+    """The real web app (real-time control thread, chromium dragging the handle): recording
     toggled on while it runs, as the UI's record toggle will, then re-simulated."""
     from conftest import wait_until
 
     app = make_app()
     v = open_viewer(app.server)
-    wait_until(lambda: app.operator_id == v.client_id and "/teleop/gizmo" in v.node_names(), timeout=15)
+    wait_until(lambda: app.operator_id == v.client_id and "/teleop/handle" in v.node_names(), timeout=15)
     session = app.session
     path = session.start_recording(tmp_path)  # mid-session, mid-trial
     with session.lock:
         start = np.asarray(session.sim.gripper_xz(), dtype=float).copy()
     panel = app._panels[app.operator_id]
-    grab = np.asarray(panel.gizmo.position, dtype=float) + app.config.gizmo_scale * (1.7 / 7.0) * np.array([1, 0, 1])
+    grab = np.asarray(panel.grip_handle.position, dtype=float)
     v.drag_start(grab)
     v.drag_path([grab + np.array([0.008 * i, 0.0, -0.006 * i]) for i in range(1, 12)])
     wait_until(lambda: app.mouse.active, timeout=5)

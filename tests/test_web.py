@@ -129,7 +129,7 @@ def test_web_config_rejects_bad_values() -> None:
 def _operator(app, open_viewer) -> Viewer:
     v = open_viewer(app.server)
     wait_until(lambda: app.operator_id == v.client_id, timeout=10)
-    wait_until(lambda: "/teleop/gizmo" in v.node_names(), timeout=15)
+    wait_until(lambda: "/teleop/handle" in v.node_names(), timeout=15)
     return v
 
 
@@ -139,10 +139,10 @@ def _gripper(app) -> np.ndarray:
 
 
 def _grab_point(app) -> np.ndarray:
-    """World point of the gizmo's x-z plane handle (drei PivotControls: 1.7/7 of the scale)."""
+    """World point on the drag handle, a little off its centre (where a hand would press)."""
     panel = app._panels[app.operator_id]
-    pos = np.asarray(panel.gizmo.position, dtype=float)
-    return pos + app.config.gizmo_scale * (1.7 / 7.0) * np.array([1.0, 0.0, 1.0])
+    pos = np.asarray(panel.grip_handle.position, dtype=float)
+    return pos + 0.3 * app.config.handle_radius * np.array([1.0, 0.0, 1.0])
 
 
 def _browser_bars(v: Viewer) -> np.ndarray:
@@ -163,11 +163,12 @@ def test_page_loads_and_scene_nodes_exist(make_app, open_viewer) -> None:
     names = v.node_names()
     assert any(n.startswith("/bodies/") for n in names), names  # mjviser's batched bodies
     assert any(n.startswith("/fixed_bodies/") for n in names), names
-    for n in ("/teleop/bars", "/teleop/gizmo", "/teleop/slot_marker", "/teleop/probe"):
+    for n in ("/teleop/bars", "/teleop/handle", "/teleop/backdrop", "/teleop/slot_marker", "/teleop/probe"):
         assert n in names
     text = v.page.inner_text("body")
-    assert "You are the operator" in text and "k in force" in text and "Learning curve" in text
-    assert " of 30 · target upper" in text  # the trial's time limit, shown beside its time
+    assert "You are the operator" in text and "Driving: the actor alone" in text and "Learning curve" in text
+    assert "Learned k here: 0.00" in text
+    assert " of 60 · target upper" in text  # the trial's time limit, shown beside its time
     assert app.curve is not None and app.curve.scales == {"x": {"time": False}, "y": {"auto": True}}
     # The probe carries the last rendered control step: the scene is live.
     probe = lambda: v.page.evaluate(  # noqa: E731
@@ -183,7 +184,7 @@ def test_k_slider_changes_k_in_the_session(make_app, open_viewer) -> None:
     app = make_app()
     v = _operator(app, open_viewer)
     assert app._settings.k_mode == "auto"
-    slider = v.page.locator("[role=slider]").first
+    slider = _slider(v, "k (slider)")
     wait_until(lambda: slider.get_attribute("aria-disabled") == "true", timeout=10)  # k is learned: no slider
     v.page.get_by_text("k from").locator("xpath=ancestor::*[.//input][1]").locator("input").first.click()
     v.page.get_by_role("option", name="slider").click()
@@ -198,12 +199,17 @@ def test_k_slider_changes_k_in_the_session(make_app, open_viewer) -> None:
         v.page.keyboard.press("ArrowRight")
     wait_until(lambda: math.isclose(app._settings.k, want, abs_tol=1e-9), timeout=10)
     wait_until(lambda: session.k_mode == "slider" and abs(session.k_slider - want) < 1e-9, timeout=10)
-    # k in force is the slider's while the person supervises (otherwise the actor
-    # drives alone, k = 1): start a drag through the callbacks' code path.
-    app.on_gizmo(v.client_id, v.client_id, "start", [*session.sim.gripper_xz()[:1], 0.0, session.sim.gripper_xz()[1]])
+    # While the person drags their command takes over (k = 0) ...
+    gx, gz = session.sim.gripper_xz()
+    app.on_drag_world(v.client_id, v.client_id, "start", [gx, 0.0, gz])
+    wait_until(lambda: session.status().supervisor_active and session.status().k == 0.0, timeout=10)
+    wait_until(lambda: "Driving: you, your weight 100 % (k = 0.00)" in v.page.inner_text("body"), timeout=10)
+    # ... unless the person lowers their weight: then the slider's k blends in.
+    app.on_min_weight(v.client_id, 0.5)
     wait_until(lambda: abs(session.status().k - want) < 1e-9, timeout=10)
-    wait_until(lambda: f"k in force: {want:.2f}" in v.page.inner_text("body"), timeout=10)
-    app.on_gizmo(v.client_id, v.client_id, "end", [0.0, 0.0, 0.0])
+    wait_until(lambda: f"you and the actor: your weight {100 * (1 - want):.0f} % (k = {want:.2f})"
+               in v.page.inner_text("body"), timeout=10)
+    app.on_drag_world(v.client_id, v.client_id, "end", [0.0, 0.0, 0.0])
 
 
 @pytest.mark.browser
@@ -220,7 +226,7 @@ def test_drag_steers_the_gripper_and_release_ends_supervision(make_app, open_vie
     offsets = np.linspace(0, 1, 15)[1:, None] * np.array([goal[0] - start[0], 0.0, goal[1] - start[1]])
     for attempt in range(2):
         # Software WebGL can lag the server by a frame or two under load: let the page
-        # draw the gizmo where the server put it, then press on its handle.
+        # draw the handle where the server put it, then press on it.
         time.sleep(1.0)
         grab = _grab_point(app)
         v.drag_start(grab)
@@ -234,7 +240,7 @@ def test_drag_steers_the_gripper_and_release_ends_supervision(make_app, open_vie
                 raise
     target = app.mouse.target
     assert target is not None
-    np.testing.assert_allclose(target, goal, atol=0.01)  # the gizmo maps to the x-z plane
+    np.testing.assert_allclose(target, goal, atol=0.01)  # the drag maps to the x-z plane
     d0 = np.linalg.norm(start - goal)
     # Held still, the drag stays live and the arm closes in on the target.
     wait_until(lambda: np.linalg.norm(_gripper(app) - goal) < 0.3 * d0, timeout=15)
@@ -243,9 +249,9 @@ def test_drag_steers_the_gripper_and_release_ends_supervision(make_app, open_vie
     v.drag_end()
     wait_until(lambda: not app.mouse.active, timeout=5)
     wait_until(lambda: not app.session.status().supervisor_active, timeout=5)
-    # Between drags the gizmo follows the gripper again.
+    # The handle stays on the gripper (it never trails it).
     wait_until(
-        lambda: np.linalg.norm(np.asarray(app._panels[op].gizmo.position)[[0, 2]] - _gripper(app)) < 0.01,
+        lambda: np.linalg.norm(np.asarray(app._panels[op].grip_handle.position)[[0, 2]] - _gripper(app)) < 0.01,
         timeout=5,
     )
 
@@ -272,26 +278,32 @@ def test_a_watching_browser_cannot_command(make_app, open_viewer) -> None:
     watcher = open_viewer(app.server)
     assert app.operator_id == op.client_id
     wait_until(lambda: "Watching" in watcher.page.inner_text("body"), timeout=10)
-    assert "/teleop/gizmo" not in watcher.node_names()
+    assert "/teleop/handle" not in watcher.node_names()
     k0 = app.session.status().k
     settings0 = (app._settings.k, app._settings.k_mode, app._settings.slot)
     # The controls are disabled in the page ...
-    thumb = watcher.page.locator("[role=slider]").first
+    thumb = _slider(watcher, "k (slider)")
     wait_until(lambda: thumb.get_attribute("aria-disabled") == "true", timeout=10)
     assert watcher.page.locator("[role=combobox][disabled]").count() >= 3  # dropdowns
     # ... and a hand-made message is ignored: a slider update on the watcher's own
-    # (disabled) slider and a gizmo drag on the operator's gizmo.
+    # (disabled) slider and a drag on the operator's handle.
     k_uuid = app._panels[watcher.client_id].handles["k"]._impl.uuid
     watcher.send({"type": "GuiUpdateMessage", "uuid": k_uuid, "updates": {"value": 0.93}})
     for owner in (str(op.client_id), ""):
-        watcher.send({"type": "TransformControlsDragStartMessage", "name": "/teleop/gizmo", "owner": owner})
-        watcher.send({"type": "TransformControlsUpdateMessage", "name": "/teleop/gizmo", "owner": owner,
-                      "wxyz": [1, 0, 0, 0], "position": [0.5, 0.0, 0.5]})
+        for phase in ("start", "update"):
+            watcher.send(_drag_message("/teleop/handle", owner, phase, (0.7, 0.3)))
     time.sleep(0.5)
     assert not app.mouse.active
     assert (app._settings.k, app._settings.k_mode, app._settings.slot) == settings0
     assert app.session.status().k == pytest.approx(k0, abs=0.2)  # only the learned schedule may move it
-    assert not app.mouse.grip
+    assert app.mouse.grip is None
+
+
+def _drag_message(name: str, owner: str, phase: str, screen_xy: Any) -> dict[str, Any]:
+    """A hand-made viser scene-node drag message (what a page sends for a drag)."""
+    return {"type": "SceneNodeDragMessage", "phase": phase, "name": name, "instance_index": None,
+            "start_position": [0.0, 0.0, 0.0], "start_screen_pos": [0.5, 0.5], "end_position": [0.0, 0.0, 0.0],
+            "end_screen_pos": list(screen_xy), "button": "left", "modifier": None, "owner": owner}
 
 
 def _operator_and_watcher(make_app, open_viewer, **web: Any) -> tuple[Any, Viewer, Viewer]:
@@ -301,6 +313,12 @@ def _operator_and_watcher(make_app, open_viewer, **web: Any) -> tuple[Any, Viewe
     watcher = open_viewer(app.server)
     wait_until(lambda: "Watching" in watcher.page.inner_text("body"), timeout=10)
     return app, op, watcher
+
+
+def _slider(v: Viewer, label: str):
+    """The slider thumb of the slider labelled ``label``."""
+    return v.page.get_by_text(label, exact=True).locator("xpath=ancestor::*[.//*[@role='slider']][1]").locator(
+        "[role=slider]").first
 
 
 def _dropdown(v: Viewer, label: str):
@@ -318,29 +336,26 @@ def test_the_operator_hands_over_control_in_the_page(make_app, open_viewer) -> N
     op.page.get_by_role("option", name=f"browser {watcher.client_id}").click()
     op.page.get_by_role("button", name="Hand over").click()
     wait_until(lambda: app.operator_id == watcher.client_id, timeout=10)
-    # Each page shows its new role; the gizmo moved from one to the other.
+    # Each page shows its new role; the handle moved from one to the other.
     wait_until(lambda: "You are the operator" in watcher.page.inner_text("body"), timeout=10)
     wait_until(lambda: "Watching" in op.page.inner_text("body"), timeout=10)
-    wait_until(lambda: "/teleop/gizmo" in watcher.node_names(), timeout=10)
-    wait_until(lambda: "/teleop/gizmo" not in op.node_names(), timeout=10)
+    wait_until(lambda: "/teleop/handle" in watcher.node_names(), timeout=10)
+    wait_until(lambda: "/teleop/handle" not in op.node_names(), timeout=10)
     # The former watcher commands from its page ...
-    assert not app.mouse.grip
+    app.on_when_released(watcher.client_id, "hold still")  # nobody else changes the grip
     watcher.page.get_by_role("button", name="Close gripper").click()
-    wait_until(lambda: app.mouse.grip, timeout=10)
+    wait_until(lambda: app.session.sim.grip == 1.0, timeout=10)
     # ... and the former operator cannot: its controls are disabled, and messages
-    # sent by hand (the k slider, a drag on the gizmo) are ignored.
-    wait_until(lambda: op.page.get_by_role("button", name="Open gripper").is_disabled(), timeout=10)
-    wait_until(lambda: op.page.locator("[role=slider]").first.get_attribute("aria-disabled") == "true", timeout=10)
+    # sent by hand (the k slider, a drag on the handle) are ignored.
+    wait_until(lambda: _slider(op, "k (slider)").get_attribute("aria-disabled") == "true", timeout=10)
     k_uuid = app._panels[op.client_id].handles["k"]._impl.uuid
     settings0 = (app._settings.k, app._settings.k_mode)
     op.send({"type": "GuiUpdateMessage", "uuid": k_uuid, "updates": {"value": 0.93}})
-    op.send({"type": "TransformControlsDragStartMessage", "name": "/teleop/gizmo", "owner": str(op.client_id)})
-    op.send({"type": "TransformControlsUpdateMessage", "name": "/teleop/gizmo", "owner": str(op.client_id),
-             "wxyz": [1, 0, 0, 0], "position": [0.5, 0.0, 0.5]})
+    for phase in ("start", "update"):
+        op.send(_drag_message("/teleop/handle", str(op.client_id), phase, (0.7, 0.3)))
     time.sleep(0.5)
-    assert not app.mouse.active
+    assert not app.mouse.dragging
     assert (app._settings.k, app._settings.k_mode) == settings0
-    assert app.mouse.grip
 
 
 @pytest.mark.browser
@@ -392,21 +407,16 @@ def test_bad_input_from_a_browser_is_clamped_or_ignored(make_app, open_viewer) -
     v = _operator(app, open_viewer)
     owner = str(v.client_id)
     x0, x1, z0, z1 = app.workspace
-    v.send({"type": "TransformControlsDragStartMessage", "name": "/teleop/gizmo", "owner": owner})
-    bad_positions = [
-        "[NaN, 0, 0.3]",
-        "[0.3, 0, Infinity]",
-        "[-Infinity, 0, 0.3]",
-        "[1e300, 0, -1e300]",  # far outside the workspace: clamped
-    ]
-    for pos in bad_positions:
+    v.send(_drag_message("/teleop/handle", owner, "start", (0.4, 0.5)))
+    for pos in ("[NaN, 0.5]", "[0.3, Infinity]", "[-Infinity, 0.3]"):  # numbers JSON cannot carry
         v.page.evaluate(
-            "(o) => window.__viserMutable.sendMessage({type: 'TransformControlsUpdateMessage',"
-            f" name: '/teleop/gizmo', owner: o, wxyz: [1, 0, 0, 0], position: {pos}}})",
-            owner,
+            "(m) => { m.end_screen_pos = " + pos + "; window.__viserMutable.sendMessage(m); }",
+            _drag_message("/teleop/handle", owner, "update", (0.0, 0.0)),
         )
     wait_until(lambda: app.rejected_inputs >= 3, timeout=5)  # NaN and the infinities
-    # The far-away target is clamped to the workspace's corner.
+    # A pointer far outside the view is clamped to the workspace's corner.
+    v.send(_drag_message("/teleop/handle", owner, "update", (5.0, 3.0)))
+
     def clamped() -> bool:
         target = app.mouse.target  # read once: a new trial clears it
         return target is not None and bool(np.allclose(target, [x1, z0])) and bool(np.all(np.isfinite(target)))
@@ -436,11 +446,14 @@ def test_bad_input_from_a_browser_is_clamped_or_ignored(make_app, open_viewer) -
     # The same code paths, called directly, with values no widget could produce.
     for value in (float("nan"), float("inf"), None, "x", 1e9):
         app.on_k(v.client_id, value)
-    app.on_gizmo(v.client_id, v.client_id, "update", [float("nan")] * 3)
-    app.on_gizmo(v.client_id, v.client_id, "update", "garbage")
+    app.on_drag_world(v.client_id, v.client_id, "update", [float("nan")] * 3)
+    app.on_drag_world(v.client_id, v.client_id, "update", "garbage")
     app.on_slot(v.client_id, "sideways")
     app.on_k_mode(v.client_id, "both")
-    v.send({"type": "TransformControlsDragEndMessage", "name": "/teleop/gizmo", "owner": owner})
+    app.on_min_weight(v.client_id, float("nan"))
+    app.on_max_time(v.client_id, "forever")
+    app.on_drag(v.client_id, v.client_id, "update", ("a", "b"))
+    v.send(_drag_message("/teleop/handle", owner, "end", (0.5, 0.5)))
     wait_until(lambda: not app.mouse.active, timeout=5)
     steps = app.loop.steps
     wait_until(lambda: app.loop.steps > steps + 5, timeout=10)
@@ -504,16 +517,23 @@ def test_teleop_serve_rejects_bad_flags_in_one_line() -> None:
 
 
 @pytest.mark.browser
-def test_grip_button_and_hotkey_toggle_the_gripper_command(make_app, open_viewer) -> None:
+def test_grip_buttons_and_hotkeys_are_commands(make_app, open_viewer) -> None:
+    """Issue: the grip toggle inverted when pressed near a trial change; G and H are commands."""
     app = make_app()
     v = _operator(app, open_viewer)
-    assert not app.mouse.grip
+    grip = lambda: app.session.sim.grip  # noqa: E731 - the grip in force on the arm
+    assert grip() == 0.0
     v.page.get_by_role("button", name="Close gripper").click()
-    wait_until(lambda: app.mouse.grip, timeout=10)
-    wait_until(lambda: v.page.get_by_role("button", name="Open gripper").count() == 1, timeout=10)
-    v.page.mouse.click(*v.canvas_origin())  # keyboard focus on the page, not in a text box
+    wait_until(lambda: grip() == 1.0, timeout=10)
+    time.sleep(1.0)  # the press is over; the actor drives again
+    v.page.get_by_role("button", name="Close gripper").click()  # twice: closed, not toggled open
+    time.sleep(0.3)
+    assert grip() == 1.0 and app.session.status().supervisor_active
+    v.focus_scene()
+    v.page.keyboard.press("h")
+    wait_until(lambda: grip() == 0.0, timeout=10)
     v.page.keyboard.press("g")
-    wait_until(lambda: not app.mouse.grip, timeout=10)
+    wait_until(lambda: grip() == 1.0, timeout=10)
 
 
 def test_learner_save_and_load_through_the_panel_code_path(make_app, tmp_path) -> None:
@@ -623,7 +643,7 @@ def test_teleop_serve_record_writes_a_closed_file_and_rejects_a_bad_dir(tmp_path
         assert "Traceback" not in r.stderr and "open http" not in r.stdout  # no server started
     target = tmp_path / "new" / "recs"
     with _serve(tmp_path, "--record", str(target)) as (proc, lines):
-        time.sleep(1.0)  # some control steps
+        time.sleep(1.0)  # no browser: no operator, so no control step either
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=20)
     assert proc.returncode == 0, err
@@ -632,7 +652,8 @@ def test_teleop_serve_record_writes_a_closed_file_and_rejects_a_bad_dir(tmp_path
     assert any(f"recording to {files[0]}" in line for line in lines)
     assert f"recording saved to {files[0]}" in out
     rec = read_recording(files[0])
-    assert not rec.truncated and len(rec.steps) > 0  # footer written on SIGTERM
+    assert not rec.truncated  # footer written on SIGTERM
+    assert len(rec.steps) == 0  # nobody's absence runs trials
 
 
 def test_the_benchmarks_renderer_gives_webgl(tmp_path) -> None:

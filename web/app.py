@@ -6,16 +6,23 @@ Threads and who touches what:
   once per control period; it is the only caller of the control step (Figure 2);
 - the *render* thread copies the MuJoCo state under ``session.lock`` and pushes
   it to the browsers through mjviser (``ViserMujocoScene``), draws the
-  predictor's bars, keeps the gizmo on the gripper and refreshes the panels;
-- viser's callbacks (GUI and gizmo) only write the mouse inbox
+  predictor's bars, keeps the drag handle on the gripper and refreshes the panels;
+- viser's callbacks (GUI, drags, hotkeys) only write the mouse inbox
   (``MouseSupervisor``) and the session's settings (``Session.set_*``); the
   record toggle only calls ``Session.start_recording``/``stop_recording``, whose
   writer thread keeps file I/O off the control thread.
 
+The person drags the gripper itself (a handle drawn on it, moved in the same
+frame as the arm) or, with orbiting off, presses anywhere in the view and drags:
+the target follows the pointer's motion projected onto the arm's plane. Keys I,
+J, K, L move the gripper, G closes and H opens it (viser's camera owns W, A, S,
+D, Q, E and the arrow keys, with no way to turn that off).
+
 The first browser to connect is the operator; later ones watch: their controls
-are per-client GUI elements created disabled, they get no gizmo, and every
+are per-client GUI elements created disabled, they get no handle, and every
 callback checks the sender's client id, so a watcher cannot command even by
 sending messages by hand. The operator may hand control to another browser.
+While no operator is connected the session takes no steps.
 """
 
 from __future__ import annotations
@@ -48,11 +55,19 @@ __all__ = [
 _log = logging.getLogger(__name__)
 
 
-_K_MODES = {"slider": "slider", "learned (visitation)": "auto"}
+_K_MODES = {"learned (visitation)": "auto", "slider": "slider"}
 _RELEASED = {"actor drives": "actor", "hold still": "hold"}
+MOVE_KEYS: dict[str, tuple[float, float]] = {"I": (0.0, 1.0), "K": (0.0, -1.0), "J": (-1.0, 0.0), "L": (1.0, 0.0)}
+"""Keyboard teleoperation: key -> direction (x, z) in the arm's plane (up, down, left, right)."""
+DEFAULT_MAX_TIME = 60.0
+"""A browser trial's time limit [s]: a person needs longer than the scripted supervisor's 30 s."""
 _FRONT = 0.07
 """Overlays (bars, target marker) sit this far in front of the arm's plane, towards
 the camera, so the gripper's fingers (3 cm either side of the plane) never hide them [m]."""
+_HANDLE_FRONT = 0.045
+"""The drag handle sits this far in front of the arm's plane, before the fingers [m]."""
+_Y_AXIS = (0.7071067811865476, 0.7071067811865476, 0.0, 0.0)
+"""Rotation taking a cylinder's axis (z) onto -y, so the disc faces the side view."""
 _SLOT_COLOURS = {"upper": (230, 80, 60), "middle": (240, 170, 30), "lower": (60, 160, 230)}
 DEFAULT_RECORD_DIR = "recordings"
 """Directory the record toggle writes to unless ``--record DIR`` chose another."""
@@ -71,7 +86,7 @@ class WebConfig:
     shadows: bool = True
     """Let the default lights cast shadows (costly in software WebGL)."""
     render_hz: float = 30.0
-    """Least overlay updates per second (target marker, gizmo) [Hz]; the arm is
+    """Least overlay updates per second (target marker, drag handle) [Hz]; the arm is
     drawn right after every control step, and only then."""
     bars_hz: float = 15.0
     """Predictor-bar updates per second [Hz]."""
@@ -90,10 +105,14 @@ class WebConfig:
     is released at once either way. A reload's new page connected 1.7–3.8 s after
     the old one left here, with software WebGL and tests running beside it; a busy
     machine takes longer."""
-    bar_half_length: float = 0.018
+    bar_half_length: float = 0.015
     """Half the length of one predictor bar, perpendicular to the path [m]."""
-    gizmo_scale: float = 0.12
-    """Size of the drag gizmo [m]."""
+    bars_horizon: float = 3.0
+    """How far ahead the bars forecast the actor alone [s]."""
+    bar_spacing: float = 0.02
+    """Arc length between two bars [m]: a slow actor gives few bars, not a blob."""
+    handle_radius: float = 0.04
+    """Radius of the disc drawn on the gripper that the person drags [m]."""
     verbose: bool = False
     """Let viser print its own banner and connection log."""
     nice: int | None = -10
@@ -120,6 +139,10 @@ class WebConfig:
             raise ConfigError(f"operator_grace must be in [0, 60] s, got {self.operator_grace!r}")
         if not (math.isfinite(self.hold_limit) and self.hold_limit > 0):
             raise ConfigError(f"hold_limit must be a positive number of seconds, got {self.hold_limit!r}")
+        for name in ("bars_horizon", "bar_spacing", "handle_radius", "bar_half_length"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"{name} must be a positive number, got {value!r}")
         for name in ("render_hz", "bars_hz", "status_hz", "keepalive_hz"):
             value = getattr(self, name)
             if not (math.isfinite(value) and 0.1 <= value <= 240):
@@ -241,24 +264,111 @@ def note_port_taken(asked: int, got: int, out: Callable[[str], None]) -> None:
         out(f"teleop: port {asked} is in use; serving on {got} instead")
 
 
-def frame_camera(server: viser.ViserServer, plane_y: float, *, distance: float = 1.0) -> None:
-    """Sets the initial camera: the arm's base, the board's face and the floor in view.
+VIEW_CENTRE = (0.30, 0.42)
+"""(x, z) the default view looks at: the middle of arm, stand and board [m]."""
 
-    It looks mostly along +y at the arm's plane, from a little above and from the
-    arm's side, so the x-z gizmo is seen nearly face-on (drags map cleanly to the
-    plane) and the board's slotted face is still visible.
+
+def view_pose(plane_y: float, *, distance: float = 1.55, elevation: float = 8.0) -> dict[str, Any]:
+    """The default camera: a side view along the arm's plane normal (+y).
+
+    It frames the arm at home (its elbow up to 0.8 m), the stand and the board,
+    whose slots show as openings through the translucent near wall, and looks a
+    few degrees down so the floor reads as a floor.
 
     Args:
-        server: The viser server.
         plane_y: y of the arm's plane of motion [m].
-        distance: Scale of the camera's offset from the look-at point (1 = the live UI's).
+        distance: Camera distance from the look-at point [m].
+        elevation: Angle above the horizontal [deg].
+
+    Returns:
+        ``position``, ``look_at``, ``up`` and ``fov`` [rad] for viser's camera.
     """
-    centre = np.array([0.34, plane_y, 0.34])
+    centre = np.array([VIEW_CENTRE[0], plane_y, VIEW_CENTRE[1]])
+    e = math.radians(elevation)
+    return {"position": centre + distance * np.array([0.0, -math.cos(e), math.sin(e)]),
+            "look_at": centre, "up": (0.0, 0.0, 1.0), "fov": math.radians(38.0)}
+
+
+def frame_camera(server: viser.ViserServer, plane_y: float, *, distance: float = 1.55) -> None:
+    """Sets every new browser's initial camera to :func:`view_pose`."""
+    pose = view_pose(plane_y, distance=distance)
     ic = server.initial_camera
-    ic.fov = np.deg2rad(40.0)
-    ic.look_at = centre
-    ic.position = centre + distance * np.array([-0.38, -1.45, 0.34])
-    ic.up = (0.0, 0.0, 1.0)
+    ic.fov = pose["fov"]
+    ic.look_at = pose["look_at"]
+    ic.position = pose["position"]
+    ic.up = pose["up"]
+
+
+def reset_camera(client: viser.ClientHandle, plane_y: float) -> None:
+    """Put one browser's camera back to the default view."""
+    pose = view_pose(plane_y)
+    with client.atomic():
+        client.camera.fov = pose["fov"]
+        client.camera.up_direction = pose["up"]
+        client.camera.look_at = pose["look_at"]
+        client.camera.position = pose["position"]
+
+
+def pointer_on_plane(camera: Any, screen_xy: Any, plane_y: float) -> np.ndarray | None:
+    """Where a pointer at ``screen_xy`` points on the plane y = ``plane_y``, as (x, z) [m].
+
+    Args:
+        camera: A viser camera (``position``, ``wxyz`` camera-to-world in OpenCV
+            convention, vertical ``fov`` [rad], ``aspect``).
+        screen_xy: The pointer in viser's OpenCV screen coordinates, [0, 1] x [0, 1]
+            from the top left.
+        plane_y: The arm plane's y [m].
+
+    Returns:
+        (x, z) [m], or None if the inputs are not finite or the ray misses the plane.
+    """
+    import viser.transforms as vtf
+
+    try:
+        u, v = (float(c) for c in screen_xy)
+        pos = np.asarray(camera.position, dtype=float).reshape(3)
+        rot = vtf.SO3(np.asarray(camera.wxyz, dtype=float).reshape(4)).as_matrix()
+        fov, aspect = float(camera.fov), float(camera.aspect)
+    except (TypeError, ValueError, AssertionError, ZeroDivisionError):  # no camera from the page yet
+        return None
+    if not all(math.isfinite(c) for c in (u, v, fov, aspect, *pos, *rot.ravel())) or fov <= 0 or aspect <= 0:
+        return None
+    t = math.tan(fov / 2.0)
+    ray = rot @ np.array([(2.0 * u - 1.0) * t * aspect, (2.0 * v - 1.0) * t, 1.0])
+    if abs(ray[1]) < 1e-9:
+        return None
+    d = (plane_y - pos[1]) / ray[1]
+    if d <= 0:
+        return None
+    p = pos + d * ray
+    return np.array([p[0], p[2]])
+
+
+def forecast_points(path_xz: np.ndarray, spacing: float, max_bars: int) -> np.ndarray:
+    """Points along a predicted path at equal arc length, for the bars (Figure 4).
+
+    Equal time steps bunch up where the actor is slow; equal arc length keeps
+    the bars apart whatever the speed.
+
+    Args:
+        path_xz: Predicted gripper positions, (H, 2) [m], starting next to the gripper.
+        spacing: Arc length between bars [m].
+        max_bars: At most this many points.
+
+    Returns:
+        (n, 2) points, n <= ``max_bars``; empty when the path is shorter than ``spacing``.
+    """
+    p = np.asarray(path_xz, dtype=float).reshape(-1, 2)
+    p = p[np.all(np.isfinite(p), axis=1)]
+    if len(p) < 2:
+        return np.zeros((0, 2))
+    seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    arc = np.concatenate(([0.0], np.cumsum(seg)))
+    n = min(int(arc[-1] // spacing), max_bars)
+    if n == 0:
+        return np.zeros((0, 2))
+    at = spacing * np.arange(1, n + 1)
+    return np.stack([np.interp(at, arc, p[:, 0]), np.interp(at, arc, p[:, 1])], axis=1)
 
 
 def bar_segments(points_xz: np.ndarray, half_length: float, plane_y: float) -> np.ndarray:
@@ -317,20 +427,49 @@ def _find_named(model: mujoco.MjModel, obj: mujoco.mjtObj, words: tuple[str, ...
     return None
 
 
+def drawing_model(model: mujoco.MjModel) -> mujoco.MjModel:
+    """A copy of the model to draw, with the board cut away on the camera's side.
+
+    Seen from the side (:func:`view_pose`), the wall on the camera's side of the
+    slots hides them; left out of the drawing (mjviser skips geoms with alpha
+    0), the slots show as openings and a peg in a slot stays visible. The far
+    wall is drawn darker so the openings read as holes. Only colours change; the
+    session simulates its own model.
+    """
+    import copy
+
+    out = copy.deepcopy(model)
+    for name, rgba in (("wall_right_visual", (0.0, 0.0, 0.0, 0.0)), ("wall_left_visual", (0.25, 0.28, 0.34, 1.0))):
+        g = mujoco.mj_name2id(out, mujoco.mjtObj.mjOBJ_GEOM, name)
+        if g >= 0:
+            out.geom_rgba[g] = rgba
+            out.geom_matid[g] = -1  # the material's colour would win over geom_rgba
+    return out
+
+
 def make_session(
     slot: str = "upper",
     *,
     seed: int = 0,
     load_learner: str | Path | None = None,
     mouse_kwargs: dict[str, Any] | None = None,
+    max_time: float = DEFAULT_MAX_TIME,
+    wait_for_start: bool = True,
 ) -> tuple[Any, Any]:
     """Build the session the browser drives, with a mouse supervisor.
+
+    The person's rule (README, "Who drives"): while the person drags or presses
+    keys their command takes over (``supervisor_min_weight`` 1: k = 0, which
+    the panel can lower), released the actor drives, and every trial waits at
+    home until the person acts or presses Start.
 
     Args:
         slot: Target slot, one of :data:`SLOTS`.
         seed: Master seed of the session.
         load_learner: Optional ``.npz`` learner to start from.
         mouse_kwargs: Extra keyword arguments of ``MouseSupervisor`` (e.g. ``stale_after``).
+        max_time: A trial's time limit [s].
+        wait_for_start: Trials wait for the person (False: they start at once, for tests).
 
     Returns:
         ``(session, mouse)``: the ``teleop.session.Session`` and its ``MouseSupervisor``.
@@ -343,6 +482,7 @@ def make_session(
     from teleop.session import Session, SessionConfig
     from teleop.sim import SimConfig
     from teleop.supervisors import MouseSupervisor
+    from teleop.tasks.peg import PegConfig
 
     sim_config = SimConfig()
     kwargs: dict[str, Any] = {"max_speed": float(sim_config.max_speed)}
@@ -350,7 +490,8 @@ def make_session(
         kwargs["workspace"] = tuple(float(v) for v in sim_config.workspace)
     kwargs.update(mouse_kwargs or {})
     mouse = MouseSupervisor(**kwargs)
-    session = Session(SessionConfig(slot=slot, seed=seed), supervisor=mouse)
+    config = SessionConfig(slot=slot, seed=seed, supervisor_min_weight=1.0, wait_for_start=wait_for_start)
+    session = Session(config, supervisor=mouse, task_config=PegConfig(max_time=max_time))
     if load_learner is not None:
         session.load_learner(load_learner)
     return session, mouse
@@ -366,17 +507,26 @@ class _Settings:
     when_released: str = "actor"
     learning: bool = True
     exploration: bool = True
+    min_weight: float = 1.0
+    stochastic_k: bool = False
+    max_time: float = DEFAULT_MAX_TIME
+    orbit: bool = False
 
 
 @dataclass
 class _Panel:
-    """One browser's controls (client-scoped GUI) and, for the operator, its gizmo."""
+    """One browser's controls (client-scoped GUI) and, for the operator, its drag handle."""
 
     client: viser.ClientHandle
     inputs: list[Any] = field(default_factory=list)
     handles: dict[str, Any] = field(default_factory=dict)
-    gizmo: Any = None
+    grip_handle: Any = None
+    """The disc on the gripper the operator drags (operator only)."""
+    backdrop: Any = None
+    """An invisible wall behind the scene that turns a press beside the handle into a drag."""
     dragging: bool = False
+    grab_offset: np.ndarray | None = None
+    """Gripper minus pointer on the arm's plane at the drag's start [m]: the target keeps it."""
     last_target: np.ndarray | None = None
     last_keepalive: float = 0.0
     last_motion: float = 0.0
@@ -409,7 +559,7 @@ class TeleopApp:
         self._shown_recording: Path | None = None
         sim_config = session.sim.config
         self.workspace = tuple(float(v) for v in sim_config.workspace)
-        self.loop = RealTimeLoop(session.step, float(sim_config.control_dt))
+        self.loop = RealTimeLoop(self._control_step, float(sim_config.control_dt))
         self.loop.realtime_priority = config.realtime_priority
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -418,11 +568,11 @@ class TeleopApp:
         self._operator: int | None = None
         self._vacated: int | None = None
         """The operator that left, while its role waits for a reload (``WebConfig.operator_grace``)."""
-        self._shown_grip = False
-        """The grip command the panels' buttons show (the command itself is ``mouse.grip``)."""
         self._settings = self._initial_settings()
         self.rejected_inputs = 0
         """Bad values from browsers that were ignored (NaN, inf, wrong type)."""
+        self._heading: str | None = None
+        """The slot the actor's forecast heads for, as last drawn (None: not clear)."""
         self.render_times: list[float] = []
         """Durations of the last frames that drew the arm [s] (bounded), for the benchmark."""
 
@@ -447,8 +597,8 @@ class TeleopApp:
         self.server.gui.configure_theme(control_width="medium", show_share_button=False, brand_color=(40, 90, 170))
         self.server.gui.main_panel.dock_right()
         self.server.gui.set_panel_label("teleop")
-        self.scene = ViserMujocoScene(self.server, model, num_envs=1)
-        # The gizmo, bars and slot marker live in world coordinates; mjviser's
+        self.scene = ViserMujocoScene(self.server, drawing_model(model), num_envs=1)
+        # The handle, bars and slot marker live in world coordinates; mjviser's
         # tracking would shift the whole scene under them.
         self.scene.camera_tracking_enabled = False
         if not config.env_map:
@@ -461,6 +611,15 @@ class TeleopApp:
         self.server.on_client_disconnect(self._on_disconnect)
 
     # -- lifecycle -----------------------------------------------------------
+    def _control_step(self) -> None:
+        """The control loop's step: the session's, while an operator is connected.
+
+        Nobody's absence runs trials: with no operator (none yet, or between a
+        reload's two pages) the world stands still, trial clock included.
+        """
+        if self._operator is not None:
+            self.session.step()
+
     @property
     def port(self) -> int:
         """The TCP port actually bound."""
@@ -522,20 +681,28 @@ class TeleopApp:
             when_released=str(getattr(st, "when_released", None) or getattr(cfg, "when_released", "actor")),
             learning=bool(getattr(st, "learning", getattr(cfg, "learning", True))),
             exploration=bool(getattr(st, "exploration", getattr(cfg, "exploration", True))),
+            min_weight=float(getattr(st, "min_weight", getattr(cfg, "supervisor_min_weight", 1.0))),
+            stochastic_k=bool(getattr(st, "stochastic_k", getattr(cfg, "stochastic_k", False))),
+            max_time=float(getattr(st, "max_time", DEFAULT_MAX_TIME)),
         )
 
     def _set_initial_camera(self) -> None:
         frame_camera(self.server, self.plane_y)
 
+    MAX_BARS = 24
+    """Bars drawn at most (the rest of the segments are parked, zero length, at the path's end)."""
+
     def _build_scene_overlays(self) -> None:
         sc = self.server.scene
-        h = 20
+        n = self.MAX_BARS + 2  # bars, then the two strokes of the end marker
+        colours = np.tile(np.array([255, 110, 0], dtype=np.uint8), (n, 2, 1))
         self.bars = sc.add_line_segments(
             "/teleop/bars",
-            points=bar_segments(np.zeros((h, 2)), self.config.bar_half_length, self.plane_y),
-            colors=(255, 110, 0),
+            points=np.zeros((n, 2, 3)),
+            colors=colours,
             thickness=0.006,
         )
+        self._bar_colours = colours
         self.target_marker = sc.add_icosphere(
             "/teleop/target", radius=0.012, color=(255, 60, 160), visible=False
         )
@@ -614,30 +781,48 @@ class TeleopApp:
         hd = p.handles
         hd["role"] = gui.add_markdown("", order=1)
         with gui.add_folder("Supervise", order=10):
-            hd["grip"] = gui.add_button(self._grip_label(self.mouse.grip), hint="Toggle the gripper (hotkey G)")
+            hd["start"] = gui.add_button("Start trial  [Space]", hint="Let the actor go from home (or just drag)")
+            hd["close"] = gui.add_button("Close gripper  [G]", hint="The fingers close and stay closed while you drag")
+            hd["open"] = gui.add_button("Open gripper  [H]", hint="The fingers open (let go of the peg)")
             hd["released"] = gui.add_dropdown(
                 "When released",
                 tuple(_RELEASED),
                 initial_value=_key_for(_RELEASED, s.when_released),
                 hint="Who drives while you are not dragging",
             )
+            hd["min_weight"] = gui.add_slider(
+                "Your weight", min=0.1, max=1.0, step=0.05, initial_value=max(s.min_weight, 0.1),
+                hint="While you drag, your command keeps at least this share (1: you drive, k = 0); "
+                     "below 1 the actor blends in with k up to 1 - your weight",
+            )
         with gui.add_folder("Gain k", order=20):
             hd["k_mode"] = gui.add_dropdown(
                 "k from", tuple(_K_MODES), initial_value=_key_for(_K_MODES, s.k_mode),
-                hint="Slider, or the learned visitation-histogram schedule (section 3.1)",
+                hint="The learned visitation histogram (section 3.1), or the slider",
             )
             hd["k"] = gui.add_slider("k (slider)", min=0.0, max=1.0, step=0.01, initial_value=s.k,
                                      hint="0: you drive; 1: the actor drives (used when k from = slider)")
+            hd["stochastic"] = gui.add_checkbox(
+                "k as probability", initial_value=s.stochastic_k,
+                hint="Footnote 2: each step the actor drives with probability k, else you do")
         with gui.add_folder("Task", order=30):
             hd["slot"] = gui.add_dropdown("Target slot", SLOTS, initial_value=s.slot,
                                           hint="Hidden from the actor")
-            hd["reset"] = gui.add_button("Reset trial", hint="Hotkey R")
+            hd["reset"] = gui.add_button("Reset trial  [R]")
+            hd["max_time"] = gui.add_number("Time limit [s]", initial_value=s.max_time, min=5.0, max=600.0,
+                                            step=5.0, hint="From the next trial on")
             hd["learning"] = gui.add_checkbox("Learning", initial_value=s.learning)
             hd["exploration"] = gui.add_checkbox("Exploration", initial_value=s.exploration)
+        with gui.add_folder("View", order=35, expand_by_default=False):
+            hd["reset_view"] = gui.add_button("Reset view", hint="Back to the side view")
+            hd["orbit"] = gui.add_checkbox("Orbit with left drag", initial_value=s.orbit,
+                                           hint="Off: a press beside the gripper drags it too, and the view stays")
         with gui.add_folder("Learner", order=40, expand_by_default=False):
             hd["path"] = gui.add_text("File", initial_value="learner.npz")
             hd["save"] = gui.add_button("Save learner")
             hd["load"] = gui.add_button("Load learner")
+            hd["new_learner"] = gui.add_button("New learner", color="red",
+                                               hint="Start over: a fresh actor and critic, no autonomy earned")
         with gui.add_folder("Operator", order=50, expand_by_default=False):
             hd["handover_to"] = gui.add_dropdown("Hand over to", ("-",), initial_value="-",
                                                  hint="Each browser's panel tells its number")
@@ -650,11 +835,16 @@ class TeleopApp:
             hd["record_dir"] = gui.add_text("Directory", initial_value=self.record_dir,
                                             hint="Each recording is a new session-YYYYmmdd-HHMMSS.mcap in here")
             hd["record_file"] = gui.add_markdown(self._recording_text(recording))
-        hd["cmd_grip"] = gui.add_command("Toggle grip", hotkey="G", description="Open/close the gripper")
+        hd["cmd_close"] = gui.add_command("Close gripper", hotkey="G")
+        hd["cmd_open"] = gui.add_command("Open gripper", hotkey="H")
         hd["cmd_reset"] = gui.add_command("Reset trial", hotkey="R")
-        p.inputs = [hd[n] for n in ("grip", "released", "k_mode", "slot", "reset", "learning",
-                                    "exploration", "path", "save", "load",
-                                    "record", "record_dir", "cmd_grip", "cmd_reset")]
+        hd["cmd_start"] = gui.add_command("Start trial", hotkey="space")
+        for key, name in zip(MOVE_KEYS, ("up", "down", "left", "right")):
+            hd[f"cmd_{key}"] = gui.add_command(f"Move {name}", hotkey=key)  # type: ignore[arg-type]
+        p.inputs = [hd[n] for n in ("start", "close", "open", "released", "min_weight", "k_mode", "stochastic", "slot",
+                                    "reset", "max_time", "learning", "exploration", "path", "save", "load",
+                                    "new_learner", "record", "record_dir", "cmd_close", "cmd_open", "cmd_reset",
+                                    "cmd_start", *(f"cmd_{key}" for key in MOVE_KEYS))]
         cid = client.client_id
 
         def op(fn: Callable[[Any], None]) -> Callable[[Any], Any]:
@@ -673,8 +863,20 @@ class TeleopApp:
 
             return cb
 
-        hd["grip"].on_click(op(lambda e: self.on_grip_toggle(cid)))
-        hd["cmd_grip"].on_trigger(op(lambda e: self.on_grip_toggle(cid)))
+        hd["start"].on_click(op(lambda e: self.on_start(cid)))
+        hd["cmd_start"].on_trigger(op(lambda e: self.on_start(cid)))
+        hd["close"].on_click(op(lambda e: self.on_grip(cid, True)))
+        hd["open"].on_click(op(lambda e: self.on_grip(cid, False)))
+        hd["cmd_close"].on_trigger(op(lambda e: self.on_grip(cid, True)))
+        hd["cmd_open"].on_trigger(op(lambda e: self.on_grip(cid, False)))
+        for key, (dx, dz) in MOVE_KEYS.items():
+            hd[f"cmd_{key}"].on_trigger(op(lambda e, dx=dx, dz=dz: self.on_key(cid, dx, dz)))
+        hd["min_weight"].on_update(op(lambda e: self.on_min_weight(cid, e.target.value)))
+        hd["stochastic"].on_update(op(lambda e: self.on_stochastic(cid, e.target.value)))
+        hd["max_time"].on_update(op(lambda e: self.on_max_time(cid, e.target.value)))
+        hd["reset_view"].on_click(lambda e: reset_camera(client, self.plane_y))  # anyone's own view
+        hd["orbit"].on_update(op(lambda e: self.on_orbit(cid, e.target.value)))
+        hd["new_learner"].on_click(op(lambda e: self.on_new_learner(cid)))
         hd["released"].on_update(op(lambda e: self.on_when_released(cid, e.target.value)))
         hd["k_mode"].on_update(op(lambda e: self.on_k_mode(cid, e.target.value)))
         hd["k"].on_update(op(lambda e: self.on_k(cid, e.target.value)))
@@ -709,10 +911,6 @@ class TeleopApp:
         hd["record_dir"].on_update(op(lambda e: self._set_record_dir(str(e.target.value))))
         return p
 
-    @staticmethod
-    def _grip_label(closed: bool) -> str:
-        return "Open gripper  [G]" if closed else "Close gripper  [G]"
-
     def _slider_disabled(self, cid: int) -> bool:
         """The k slider moves k only for the operator, and only when k comes from it
         (otherwise it would seem broken). Caller holds ``self._lock``."""
@@ -730,7 +928,7 @@ class TeleopApp:
             self.session.record_event("operator_change", client_id=cid, previous=old)
 
     def _apply_roles_locked(self) -> None:
-        """Enable the operator's inputs and gizmo; disable everybody else's."""
+        """Enable the operator's inputs and drag handle; disable everybody else's."""
         ids = sorted(self._panels)
         for cid, panel in self._panels.items():
             is_op = cid == self._operator
@@ -750,10 +948,11 @@ class TeleopApp:
                 n = len(others)
                 watching = (f" {n} other browser{'s' if n > 1 else ''} watching (hand over in the Operator folder)."
                             if n else "")
-                hd["role"].content = (f"**You are the operator** (browser {cid}). "
-                                      f"Drag the gizmo to steer the gripper.{watching}")
-                if panel.gizmo is None:
-                    panel.gizmo = self._add_gizmo(panel)
+                hd["role"].content = (f"**You are the operator** (browser {cid}). Drag the gripper (the blue disc) "
+                                      "to steer it, or move it with I J K L; G closes, H opens, Space starts "
+                                      f"a trial with the actor driving.{watching}")
+                if panel.grip_handle is None:
+                    self._add_handles(panel)
             else:
                 if self._operator is not None:
                     who = f"browser {self._operator}"
@@ -762,39 +961,85 @@ class TeleopApp:
                 else:
                     who = "nobody"
                 hd["role"].content = f"*Watching* (you are browser {cid}) — the operator is {who}."
-                if panel.gizmo is not None:
+                if panel.grip_handle is not None:
                     panel.dragging = False
-                    panel.gizmo.remove()
-                    panel.gizmo = None
+                    panel.grip_handle.remove()
+                    panel.grip_handle = None
+                    self._set_backdrop(panel, False)
 
-    def _add_gizmo(self, panel: _Panel) -> Any:
+    def _add_handles(self, panel: _Panel) -> None:
+        """The operator's drag handle on the gripper and, unless orbiting, the backdrop."""
         xz = self._gripper_xz()
-        g = panel.client.scene.add_transform_controls(
-            "/teleop/gizmo",
-            scale=self.config.gizmo_scale,
-            active_axes=(True, False, True),
-            disable_rotations=True,
-            depth_test=False,
-            position=(xz[0], self.plane_y, xz[1]),
+        r = self.config.handle_radius
+        # A thin disc facing the camera, just in front of the fingers: big enough to hit.
+        g = panel.client.scene.add_cylinder(
+            "/teleop/handle", radius=r, height=0.004, color=(70, 140, 255), opacity=0.35,
+            wxyz=_Y_AXIS, position=(xz[0], self.plane_y - _HANDLE_FRONT, xz[1]), cast_shadow=False,
+            receive_shadow=False,
         )
+        panel.grip_handle = g
+        self._bind_drag(panel, g)
+        self._set_backdrop(panel, not self._settings.orbit)
+
+    def _set_backdrop(self, panel: _Panel, on: bool) -> None:
+        """A see-through wall behind everything: a left press anywhere drags, so a missed
+        press never orbits the view away (viser orbits only on empty space)."""
+        if on and panel.backdrop is None:
+            panel.backdrop = panel.client.scene.add_box(
+                "/teleop/backdrop", dimensions=(20.0, 0.01, 20.0), color=(255, 255, 255), opacity=0.0,
+                position=(VIEW_CENTRE[0], self.plane_y + 2.0, VIEW_CENTRE[1]), cast_shadow=False,
+                receive_shadow=False,
+            )
+            self._bind_drag(panel, panel.backdrop)
+        elif not on and panel.backdrop is not None:
+            panel.backdrop.remove()
+            panel.backdrop = None
+
+    def _bind_drag(self, panel: _Panel, node: Any) -> None:
         cid = panel.client.client_id
 
-        @g.on_update
-        async def _(event: viser.TransformControlsEvent) -> None:  # async: keeps drag order
-            self.on_gizmo(cid, event.client_id, event.phase, event.target.position)
-
-        return g
+        @node.on_drag("left")
+        async def _(event: Any) -> None:  # async: phases keep their order
+            self.on_drag(cid, event.client_id, event.phase, event.end_screen_pos)
 
     # -- input handlers: they write only the mouse inbox and session settings ---
-    def on_gizmo(self, panel_id: int, client_id: int | None, phase: str, position: Any) -> None:
-        """A gizmo event from browser ``client_id`` on ``panel_id``'s gizmo.
+    def on_drag(self, panel_id: int, client_id: int | None, phase: str, screen_xy: Any) -> None:
+        """A drag on the operator's handle or backdrop from browser ``client_id``.
+
+        The target is the pointer projected onto the arm's plane plus the offset
+        from the pointer to the gripper at the drag's start, so the gripper does
+        not jump to where the press landed.
 
         Args:
-            panel_id: The browser whose gizmo moved.
+            panel_id: The browser whose handle was dragged.
             client_id: The browser that sent the event.
             phase: ``"start"``, ``"update"`` or ``"end"``.
-            position: New gizmo position, shape ``(3,)`` [m].
+            screen_xy: The pointer in viser's screen coordinates, [0, 1] x [0, 1].
         """
+        with self._lock:
+            panel = self._panels.get(panel_id)
+            if panel is None or client_id != panel_id or panel_id != self._operator:
+                return
+            if phase == "end":
+                panel.dragging = False
+                self.mouse.end_drag(client_id)
+                return
+            xz = pointer_on_plane(panel.client.camera, screen_xy, self.plane_y)
+            if xz is None:
+                self.rejected_inputs += 1
+                return
+            if phase == "start":
+                panel.dragging = True
+                panel.grab_offset = self._gripper_xz() - xz
+                self.mouse.begin_drag(client_id)
+            elif not panel.dragging or panel.grab_offset is None:
+                return
+            # After a trial ended mid-drag the inbox ignores these until the next press.
+            self._drag_to(panel, client_id, xz + panel.grab_offset)
+
+    def on_drag_world(self, panel_id: int, client_id: int | None, phase: str, position: Any) -> None:
+        """A drag given as world positions (page scripts, the benchmark): as :meth:`on_drag`
+        with the target at ``position``'s (x, z)."""
         with self._lock:
             panel = self._panels.get(panel_id)
             if panel is None or client_id != panel_id or panel_id != self._operator:
@@ -808,24 +1053,29 @@ class TeleopApp:
                 panel.dragging = True
                 self.mouse.begin_drag(client_id)
             if xz is not None and panel.dragging:
-                panel.last_target = xz
-                panel.last_keepalive = panel.last_motion = time.monotonic()
-                self.mouse.set_target(xz, client_id=client_id)
+                self._drag_to(panel, client_id, xz)
+
+    def _drag_to(self, panel: _Panel, client_id: int, xz: np.ndarray) -> None:
+        x0, x1, z0, z1 = self.workspace
+        xz = np.array([min(max(xz[0], x0), x1), min(max(xz[1], z0), z1)])
+        panel.last_target = xz
+        panel.last_keepalive = panel.last_motion = time.monotonic()
+        self.mouse.set_target(xz, client_id=client_id)
 
     def _checked_xz(self, position: Any) -> np.ndarray | None:
-        """(x, z) of a gizmo position if finite, clamped to the workspace; else None (logged)."""
+        """(x, z) of a world position if finite, clamped to the workspace; else None (logged)."""
         try:
             p = np.asarray(position, dtype=float).reshape(-1)
         except (TypeError, ValueError):
             p = np.array([np.nan])
         if p.shape != (3,) or not np.all(np.isfinite(p)):
             self.rejected_inputs += 1
-            _log.warning("ignored a gizmo position that is not three finite numbers: %r", position)
+            _log.warning("ignored a drag position that is not three finite numbers: %r", position)
             return None
         x0, x1, z0, z1 = self.workspace
         xz = np.array([min(max(p[0], x0), x1), min(max(p[2], z0), z1)])
         if xz[0] != p[0] or xz[1] != p[2]:
-            _log.info("gizmo target (%.3f, %.3f) clamped to the workspace: (%.3f, %.3f)", p[0], p[2], *xz)
+            _log.info("drag target (%.3f, %.3f) clamped to the workspace: (%.3f, %.3f)", p[0], p[2], *xz)
         return xz
 
     def on_k(self, client_id: int, value: Any) -> None:
@@ -897,10 +1147,82 @@ class TeleopApp:
         self.session.set_exploration(bool(on))
         self._sync_panels(client_id)
 
-    def on_grip_toggle(self, client_id: int) -> None:
-        """Open or close the gripper."""
-        self.mouse.toggle_grip()  # a new trial opens it again (MouseSupervisor.reset)
-        self._sync_panels(None)
+    def on_grip(self, client_id: int, closed: bool) -> None:
+        """Close (G) or open (H) the gripper: a command, so pressing twice never inverts it."""
+        self.mouse.set_grip(bool(closed))
+
+    def on_key(self, client_id: int, dx: float, dz: float) -> None:
+        """A movement key (or its auto-repeat): move the gripper in direction (dx, dz)."""
+        self.mouse.key_move(dx, dz)
+
+    def on_start(self, client_id: int) -> None:
+        """Start the waiting trial with the actor driving (until the person acts)."""
+        self.session.start_trial()
+
+    def on_min_weight(self, client_id: int, value: Any) -> None:
+        """The person's least weight while dragging (1: a drag takes over)."""
+        v = _finite_float(value)
+        if v is None:
+            self._reject("weight", value)
+            self._sync_panels(None)
+            return
+        v = min(max(v, 0.1), 1.0)  # never weighted to nothing
+        with self._lock:
+            self._settings.min_weight = v
+        self.session.set_min_weight(v)
+        self._sync_panels(client_id)
+
+    def on_stochastic(self, client_id: int, on: Any) -> None:
+        """Footnote 2's draw on or off."""
+        with self._lock:
+            self._settings.stochastic_k = bool(on)
+        self.session.set_stochastic_k(bool(on))
+        self._sync_panels(client_id)
+
+    def on_max_time(self, client_id: int, value: Any) -> None:
+        """The time limit of the next trials [s]."""
+        v = _finite_float(value)
+        if v is None:
+            self._reject("time limit", value)
+            self._sync_panels(None)
+            return
+        v = min(max(v, 5.0), 600.0)
+        with self._lock:
+            self._settings.max_time = v
+        self.session.set_max_time(v)
+        self._sync_panels(client_id)
+
+    def on_orbit(self, client_id: int, on: Any) -> None:
+        """Orbit with left drags on empty space (on), or drag the gripper from anywhere (off)."""
+        with self._lock:
+            self._settings.orbit = bool(on)
+            panel = self._panels.get(client_id)
+            if panel is not None and panel.grip_handle is not None:
+                self._set_backdrop(panel, not bool(on))
+        self._sync_panels(client_id)
+
+    def on_new_learner(self, client_id: int) -> None:
+        """Start over with a fresh learner (asks first: this throws the taught actor away)."""
+        panel = self._panels.get(client_id)
+        if panel is None:
+            return
+        client = panel.client
+        with client.gui.add_modal("Start over with a new learner?") as modal:
+            client.gui.add_markdown("The actor and critic start fresh and the autonomy earned is lost "
+                                    "(save the learner first to keep it).")
+            yes = client.gui.add_button("New learner", color="red")
+            no = client.gui.add_button("Cancel")
+
+        @yes.on_click
+        def _(event: Any) -> None:
+            modal.close()
+            if event.client_id == self.operator_id:
+                self.session.new_learner()
+                client.add_notification("New learner", "The actor starts from scratch.", auto_close_seconds=4.0)
+
+        @no.on_click
+        def _(event: Any) -> None:
+            modal.close()
 
     def on_reset(self, client_id: int) -> None:
         """Start a new trial."""
@@ -1018,13 +1340,14 @@ class TeleopApp:
         The panel an input came from already holds the value (viser stores it
         before the callback runs), so assigning it again sends nothing.
         """
-        grip = self.mouse.grip
         with self._lock:
             s = self._settings
-            self._shown_grip = grip
             for panel in self._panels.values():
                 hd = panel.handles
-                hd["grip"].label = self._grip_label(grip)
+                hd["min_weight"].value = s.min_weight
+                hd["stochastic"].value = s.stochastic_k
+                hd["max_time"].value = s.max_time
+                hd["orbit"].value = s.orbit
                 hd["k"].value = s.k
                 hd["k"].disabled = self._slider_disabled(panel.client.client_id)
                 hd["k_mode"].value = _key_for(_K_MODES, s.k_mode)
@@ -1044,7 +1367,7 @@ class TeleopApp:
         The arm's state only changes inside a step, so drawing on the step's
         event sends each new pose at once instead of up to one render period
         later, and a wake-up without a new step redraws only what a person's
-        input can change between steps (the target marker, the gizmo) and the
+        input can change between steps (the target marker, the handle) and the
         panels when they are due: drawing the unchanged arm again costs CPU
         (and the GIL the control thread needs) for nothing.
         """
@@ -1088,7 +1411,7 @@ class TeleopApp:
                 mocap_quat = data.mocap_quat.copy()
             gripper = np.asarray(s.sim.gripper_xz(), dtype=float).copy()
             step = self.loop.steps
-            bars = np.asarray(s.predict(), dtype=float) if do_bars else None
+            forecast = self._forecast_locked() if do_bars else None
         active = bool(self.mouse.active)
         target = self.mouse.target
         with self.server.atomic():
@@ -1097,12 +1420,14 @@ class TeleopApp:
                     xpos[None], xmat.reshape(1, -1, 3, 3), mocap_pos[None], mocap_quat[None]
                 )
                 self.clock_probe.position = (float(step), 0.0, 0.0)
-            if bars is not None:
-                self.bars.points = bar_segments(bars, self.config.bar_half_length, self.plane_y - _FRONT)
-            if active and target is not None:
+            # The handle moves in the same batch as the arm: it never trails the gripper.
+            self._update_handles(gripper)
+            if forecast is not None:
+                self._draw_bars(*forecast)
+            dragged = active and target is not None and self.mouse.dragging
+            if dragged:
                 self.target_marker.position = (float(target[0]), self.plane_y - _FRONT, float(target[1]))
-            self.target_marker.visible = active
-        self._update_gizmos(gripper)
+            self.target_marker.visible = dragged
         if do_status:
             self._update_status(active)
             if self.session.recording != self._shown_recording:  # e.g. stopped by a failed write
@@ -1112,14 +1437,49 @@ class TeleopApp:
             if len(self.render_times) > 2000:
                 del self.render_times[:1000]
 
-    def _update_gizmos(self, gripper: np.ndarray) -> None:
+    def _forecast_locked(self) -> tuple[np.ndarray, np.ndarray, str | None]:
+        """(gripper, predicted path, slot it heads for) of the actor alone; caller holds session.lock."""
+        s = self.session
+        obs = s.task.observe()
+        horizon = max(1, round(self.config.bars_horizon / s.sim.config.control_dt))
+        path = np.asarray(s.predict_from(obs.s, horizon), dtype=float)
+        heading = None
+        if obs.held:
+            tip = np.asarray(obs.peg_tip, dtype=float)[[0, 2]] - np.asarray(obs.gripper_xz, dtype=float)
+            heading = s.task.geometry.heading_slot(path, tip)
+        self._heading = heading
+        return np.asarray(obs.gripper_xz, dtype=float), path, heading
+
+    def _draw_bars(self, gripper: np.ndarray, path: np.ndarray, heading: str | None) -> None:
+        """Bars at equal arc length along the forecast (Figure 4), and an X at its end
+        coloured by the slot it heads for (grey: not clear yet)."""
+        n = self.MAX_BARS
+        y = self.plane_y - _FRONT
+        pts = forecast_points(np.vstack([gripper, path]), self.config.bar_spacing, n)
+        segs = np.zeros((n + 2, 2, 3))
+        end = path[-1] if len(path) and np.all(np.isfinite(path[-1])) else gripper
+        if len(pts):
+            segs[: len(pts)] = bar_segments(pts, self.config.bar_half_length, y)
+        segs[len(pts):n] = [end[0], y, end[1]]  # parked: zero length at the end, out of sight under the X
+        r = self.config.bar_half_length * 0.8
+        for i, (dx, dz) in enumerate(((1.0, 1.0), (1.0, -1.0))):
+            segs[n + i] = [[end[0] - r * dx, y, end[1] - r * dz], [end[0] + r * dx, y, end[1] + r * dz]]
+        colours = self._bar_colours
+        colours[n:] = _SLOT_COLOURS.get(heading or "", (120, 120, 120))
+        self.bars.points = segs
+        self.bars.colors = colours
+
+    def _update_handles(self, gripper: np.ndarray) -> None:
         now = time.monotonic()
         live = self.server.get_clients()
         with self._lock:
             for cid, panel in self._panels.items():
-                g = panel.gizmo
+                g = panel.grip_handle
                 if g is None or cid not in live:  # gone: its disconnect callback is on the way
                     continue
+                want = np.array([gripper[0], self.plane_y - _HANDLE_FRONT, gripper[1]])
+                if np.all(np.isfinite(want)) and np.max(np.abs(np.asarray(g.position) - want)) > 5e-4:
+                    g.position = want
                 if panel.dragging:
                     # The person holds the button still: nothing arrives from the
                     # browser, yet the drag is live. Re-send the held target so the
@@ -1131,12 +1491,6 @@ class TeleopApp:
                     ):
                         panel.last_keepalive = now
                         self.mouse.set_target(panel.last_target, client_id=cid)
-                    continue
-                # Between drags the gizmo sits on the gripper, so the next drag
-                # starts where the arm is.
-                want = np.array([gripper[0], self.plane_y, gripper[1]])
-                if np.all(np.isfinite(want)) and np.max(np.abs(np.asarray(g.position) - want)) > 5e-4:
-                    g.position = want
 
     def _update_status(self, active: bool) -> None:
         st = self.session.status()
@@ -1144,37 +1498,39 @@ class TeleopApp:
         trial = getattr(st, "trial", "?")
         t = _finite_float(getattr(st, "t", float("nan")))
         k = _finite_float(getattr(st, "k", float("nan")))
+        k_learned = _finite_float(getattr(st, "k_learned", float("nan")))
         share = _finite_float(getattr(st, "supervisor_share", float("nan")))
         outcomes = getattr(st, "outcomes", None) or getattr(st, "last_outcomes", ()) or ()
+        waiting = bool(getattr(st, "waiting", False))
         with self._lock:
-            mode = "slider" if self._settings.k_mode == "slider" else "learned schedule"
             slot = self._settings.slot
             released = self._settings.when_released
-            k_slider = self._settings.k
-            regrip = self.mouse.grip != self._shown_grip  # a new trial opened the grip command
-        if regrip:
-            self._sync_panels(None)
-        # One short line each, so the panel below does not jump as the numbers change.
-        if active:
-            k_why = "slider" if mode == "slider" else "learned"
-        elif released == "actor":
-            k_why = "released: actor drives"
-        else:
-            k_why = "released: hold still"
-        sup = ("**active** (dragging)" if self.mouse.dragging else "**active** (grip press)") if active else "inactive"
+            heading = self._heading
+            operator = self._operator
         cap = _finite_float(getattr(st, "max_time", float("nan")))
-        lines = [
-            (f"**Trial {trial}** · {t:.1f} s" + (f" of {cap:.0f}" if cap is not None else "") + f" · target **{slot}**")
-            if t is not None else f"**Trial {trial}**",
-            (f"k in force: **{k:.2f}** ({k_why})" if k is not None else f"k in force: ? ({k_why})")
-            + (f" · slider {k_slider:.2f}" if mode == "slider" and not active else ""),
-            f"Supervisor: {sup}",
-            f"Supervised: {100 * share:.0f} % of this trial" if share is not None else "Supervised: —",
-            "Outcomes, newest first: " + (", ".join(str(o) for o in reversed(list(outcomes)[-3:])) or "—"),
+        # One short line each, so the panel below does not jump as the numbers change.
+        if waiting:
+            head = f"**Trial {trial}** waits at home · target **{slot}**"
+        elif t is not None:
+            head = f"**Trial {trial}** · {t:.1f} s" + (f" of {cap:.0f}" if cap is not None else "") + f" · target **{slot}**"
+        else:
+            head = f"**Trial {trial}**"
+        lines = [head, "Driving: " + self.driver_text(active, k, waiting, released, operator)]
+        if k_learned is not None:
+            lines.append(f"Learned k here: **{k_learned:.2f}** (the actor's earned share at this state)")
+        if heading is None:
+            lines.append("Actor heads for: — (no peg in hand, or not clear yet)")
+        elif heading == slot:
+            lines.append(f"Actor heads for: **{heading}** slot, the target")
+        else:
+            lines.append(f"Actor heads for: **{heading}** slot, **not the target**")
+        lines += [
+            (f"Supervised: {100 * share:.0f} % of this trial" if share is not None else "Supervised: —")
+            + " · outcomes: " + (", ".join(str(o) for o in reversed(list(outcomes)[-3:])) or "—"),
             f"Real time: {100 * loop.overrun_fraction:.1f} % late or missed ({loop.missed_periods} of {loop.periods})",
         ]
         if getattr(st, "awaiting_release", False):
-            lines.insert(1, "**Peg in the slot:** open the gripper [G] to finish the trial")
+            lines.insert(1, "**Peg in the slot:** open the gripper [H] to finish the trial")
         if loop.error:
             lines.append(f"**Control loop stopped:** {loop.error}")
         self.status_md.content = "  \n".join(lines)
@@ -1185,6 +1541,24 @@ class TeleopApp:
             self.curve.data = (arr[:, 0], arr[:, 1])
             self.curve.visible = len(arr) > 0
             self._curve_hint.visible = len(arr) == 0
+
+    def driver_text(self, active: bool, k: float | None, waiting: bool, released: str,
+                    operator: int | None) -> str:
+        """Who drives now and with what weight, for the status line."""
+        if operator is None:
+            return "**nobody**: no operator is connected, the arm stands still"
+        if waiting:
+            return "**waiting for you**: drag the gripper, press I J K L or G, or Start [Space] to let the actor go"
+        if active:
+            k = 0.0 if k is None else k
+            if self.mouse.dragging or self.mouse.keys:
+                if k <= 0.0:
+                    return f"**you**, your weight **100 %** (k = {k:.2f})"
+                return f"**you and the actor**: your weight **{100 * (1 - k):.0f} %** (k = {k:.2f})"
+            return "**you**: grip command (k = 0)"
+        if released == "actor":
+            return "**the actor** alone (k = 1)"
+        return "**nobody**: the arm holds still"
 
 
 def _key_for(table: dict[str, str], value: str) -> str:
@@ -1208,6 +1582,7 @@ def serve(
     record: str | Path | None = None,
     until: Callable[[], bool] | None = None,
     out: Callable[[str], None] = print,
+    max_time: float = DEFAULT_MAX_TIME,
 ) -> int:
     """Serve the teleoperation app until Ctrl-C (or ``until()`` turns true).
 
@@ -1223,6 +1598,7 @@ def serve(
             toggle's directory. None: not recording until the toggle is turned on.
         until: Polled twice a second; True stops the server (tests, benchmarks).
         out: Where the URL and status lines go.
+        max_time: A trial's time limit [s] (the panel changes it for later trials).
 
     Returns:
         Exit status 0. Apart from closing a running recording (so the file gets
@@ -1238,7 +1614,7 @@ def serve(
     if load_learner is not None and not Path(load_learner).is_file():
         raise ConfigError(f"--load-learner: no such file {str(load_learner)!r}")
     cfg = replace(web_config or WebConfig(), host=host, port=port)  # validates the port
-    session, mouse = make_session(slot, seed=seed, load_learner=load_learner)
+    session, mouse = make_session(slot, seed=seed, load_learner=load_learner, max_time=max_time)
     if record is not None:
         # Before the server starts: a bad directory is one error line, no server.
         rec_dir = Path(record).expanduser()
@@ -1349,4 +1725,5 @@ def cli_main(args: Any) -> int:
         load_learner=args.load_learner,
         seed=args.seed,
         record=getattr(args, "record", None),
+        max_time=getattr(args, "max_time", DEFAULT_MAX_TIME),
     )

@@ -17,7 +17,7 @@ the floor grid; ``--disable-frame-rate-limit --disable-gpu-vsync`` makes the
 GPU process draw flat out on a whole core.
 
 1. **Latency** (server and browser in this process, one operator page):
-   *mouse -> inbox*: from ``page.mouse.move`` during a gizmo drag to the new
+   *mouse -> inbox*: from ``page.mouse.move`` during a drag of the handle to the new
    target in the mouse inbox (``MouseSupervisor.set_target``; the app's
    re-sends of a held target do not count), and on to the end of the first
    control step that started after it; *step -> scene*: from the end of a
@@ -87,8 +87,8 @@ class LatencyResult:
     step_to_scene: np.ndarray
     """End of a control step -> first animation frame whose scene graph holds it."""
     message_to_inbox: np.ndarray
-    """A gizmo message sent by page script -> target in the inbox (no pointer, no
-    gizmo: the websocket and server part of mouse -> inbox)."""
+    """A drag message sent by page script -> target in the inbox (no pointer, no
+    raycast: the websocket and server part of mouse -> inbox)."""
     end_to_end: np.ndarray
     """Mouse move in the page -> first animation frame whose scene holds the first
     control step that read the new target (per move, not a sum of percentiles)."""
@@ -145,8 +145,7 @@ def _wait(pred: Callable[[], Any], timeout: float, what: str) -> Any:
 
 def _grab_and_client(app: Any, page_client: Any) -> tuple[np.ndarray, Any]:
     panel = app._panels[page_client.client_id]
-    pos = np.asarray(panel.gizmo.position, dtype=float)
-    return pos + app.config.gizmo_scale * (1.7 / 7.0) * np.array([1.0, 0.0, 1.0]), page_client
+    return np.asarray(panel.grip_handle.position, dtype=float), page_client
 
 
 def measure_latency(
@@ -196,7 +195,8 @@ def measure_latency(
             client = app.server.get_clients()[max(cid)]
             _wait(lambda: app.operator_id == client.client_id, 10, "operator role")
             _wait(lambda: client.camera.update_timestamp > 0, 10, "the page's camera")
-            _wait(lambda: page.evaluate("() => !!window.__viserMutable.nodeRefFromName['/teleop/gizmo']"), 15, "gizmo")
+            _wait(lambda: page.evaluate("() => !!window.__viserMutable.nodeRefFromName['/teleop/handle']"), 15,
+                  "drag handle")
             app.on_when_released(client.client_id, "hold still")
             app.on_k_mode(client.client_id, "slider")
             app.on_k(client.client_id, 0.0)
@@ -267,29 +267,29 @@ def measure_latency(
                 if len(seen):
                     e2e.append(seen[0, 1] / 1000.0 - offset - t0)
 
-            # -- page message -> inbox: the same path without pointer and gizmo.
-            x0, _, z0 = (float(v) for v in np.asarray(app._panels[client.client_id].gizmo.position))
-            x0 = min(max(x0, app.workspace[0]), app.workspace[1] - 0.02)
+            # -- page message -> inbox: the same path without pointer and raycast; each
+            # message moves the pointer a little, so each gives a new target.
             n_in = len(inbox)
             sent = page.evaluate(
-                """async ([name, owner, x0, z0, n]) => { const m = window.__viserMutable; const out = [];
-                   m.sendMessage({type: 'TransformControlsDragStartMessage', name, owner});
+                """async ([name, owner, n]) => { const m = window.__viserMutable; const out = [];
+                   const msg = (phase, u) => ({type: 'SceneNodeDragMessage', phase, name, instance_index: null,
+                     start_position: [0, 0, 0], start_screen_pos: [0.4, 0.5], end_position: [0, 0, 0],
+                     end_screen_pos: [u, 0.5], button: 'left', modifier: null, owner});
+                   m.sendMessage(msg('start', 0.4));
                    for (let i = 0; i < n; i++) { await new Promise(r => setTimeout(r, 100));
                      out.push(performance.timeOrigin + performance.now());
-                     m.sendMessage({type: 'TransformControlsUpdateMessage', name, owner,
-                                    wxyz: [1, 0, 0, 0], position: [x0 + i * 1e-4, 0, z0]}); }
-                   m.sendMessage({type: 'TransformControlsDragEndMessage', name, owner});
+                     m.sendMessage(msg('update', 0.4 + (i + 1) * 1e-3)); }
+                   m.sendMessage(msg('end', 0.4));
                    return out; }""",
-                ["/teleop/gizmo", str(client.client_id), x0, z0, n_moves],
+                ["/teleop/handle", str(client.client_id), n_moves],
             )
             time.sleep(0.5)
-            msg_lat = []
-            got_in = inbox[n_in:]
-            for i, t_ms in enumerate(sent):
-                x = x0 + i * 1e-4
-                hits = [t for t, xi, _ in got_in if abs(xi - x) < 3e-5]
-                if hits:
-                    msg_lat.append(min(hits) - (t_ms / 1000.0 - offset))
+            arrivals: list[float] = []  # the first arrival of each new target, in order
+            for t, x, z in inbox[n_in:]:
+                if not arrivals or abs(x - last[0]) + abs(z - last[1]) > 1e-9:
+                    arrivals.append(t)
+                last = (x, z)
+            msg_lat = [t_in - (t_ms / 1000.0 - offset) for t_in, t_ms in zip(arrivals[1:], sent)]
             browser.close()
     finally:
         app.stop()
@@ -514,7 +514,7 @@ def measure_load(
             time.sleep(1.0)
             others = [_open(browser, server.port, viewport) for _ in range(watchers)]
             time.sleep(1.0)
-            uv = _press_gizmo(op)
+            uv = _press_handle(op)
             c0, f0 = server.mark(), floor.mark()
             t_end = time.monotonic() + seconds
             while time.monotonic() < t_end:  # the operator keeps dragging the whole phase
@@ -530,24 +530,24 @@ def measure_load(
     return LoadRun(baseline=_phase(a, b), loaded=_phase(c0, c), floor=_phase(f0, f))
 
 
-def _press_gizmo(page: Any, gizmo_scale: float = 0.12) -> list[float]:
-    """Press the mouse on the operator page's gizmo plane handle; returns its page pixel.
+def _press_handle(page: Any, offset: float = 0.01) -> list[float]:
+    """Press the mouse on the operator page's drag handle; returns its page pixel.
 
-    The gizmo is found in the page's own scene graph and projected with the
+    The handle is found in the page's own scene graph and projected with the
     page's three.js camera, so no server state from the child process is needed.
     """
     uv = page.evaluate(
-        """(s) => { const m = window.__viserMutable; const r = m.nodeRefFromName['/teleop/gizmo'];
+        """(s) => { const m = window.__viserMutable; const r = m.nodeRefFromName['/teleop/handle'];
              const o = r && (r.current || r); if (!o) return null;
              // Offset in viser's (z-up) frame, then to three.js world coordinates.
              const p = o.position.clone(); p.x += s; p.z += s;
              o.parent.updateMatrixWorld(); o.parent.localToWorld(p); p.project(m.camera);
              const c = m.canvas.getBoundingClientRect();
              return [c.x + (p.x + 1) / 2 * c.width, c.y + (1 - p.y) / 2 * c.height]; }""",
-        gizmo_scale * 1.7 / 7,
+        offset,
     )
     if uv is None:
-        raise RuntimeError("bench web: the operator page has no gizmo")
+        raise RuntimeError("bench web: the operator page has no drag handle")
     page.mouse.move(uv[0], uv[1])
     page.mouse.down()
     return uv

@@ -30,7 +30,7 @@ RENDER_ARGS: tuple[str, ...] = ("--use-angle=swiftshader", "--enable-unsafe-swif
 
 ``--disable-gpu`` also draws WebGL in SwiftShader but composites in software, so
 every frame is read back into the page's main thread, which then holds pointer
-events: a mouse move reached the gizmo's handler 71 ms after it was sent (p50),
+events: a mouse move reached the drag handler 71 ms after it was sent (p50),
 against 30 ms with these flags (``teleop bench web`` measures it end to end).
 """
 CHROMIUM_ARGS: tuple[str, ...] = OFFLINE_ARGS + RENDER_ARGS

@@ -1,7 +1,7 @@
 """A screenshot of the running teleoperation UI (``python -m web.screenshot docs/ui.png``).
 
 Starts the app on a free loopback port, opens it in headless chromium, holds a
-drag on the gizmo for a moment (so the supervisor, target marker and bars are
+drag on the gripper's handle for a moment (so the supervisor, target marker and bars are
 all on show), and saves the page.
 """
 
@@ -32,7 +32,7 @@ def take_screenshot(path: str | Path, *, width: int = 1280, height: int = 800, e
     from playwright.sync_api import sync_playwright
 
     from web.app import TeleopApp, WebConfig
-    from web.bench_web import _READY_JS, _factory, _press_gizmo
+    from web.bench_web import _READY_JS, _factory, _press_handle
     from web.browser import launch
 
     session, mouse = _factory(factory)()
@@ -57,7 +57,7 @@ def take_screenshot(path: str | Path, *, width: int = 1280, height: int = 800, e
             while app.operator_id is None and time.monotonic() < deadline:
                 time.sleep(0.05)
             page.wait_for_function(
-                "() => !!window.__viserMutable.nodeRefFromName['/teleop/gizmo']", timeout=20_000
+                "() => !!window.__viserMutable.nodeRefFromName['/teleop/handle']", timeout=20_000
             )
             time.sleep(2.0)
             # The software-WebGL warning is for us, not for the picture.
@@ -67,7 +67,7 @@ def take_screenshot(path: str | Path, *, width: int = 1280, height: int = 800, e
                 " n.style.display = 'none'; })"
             )
             time.sleep(0.5)
-            uv = _press_gizmo(page, app.config.gizmo_scale)
+            uv = _press_handle(page)
             for i in range(1, 6):  # a small drag: the arm stays near home, where the actor has a plan
                 page.mouse.move(uv[0] + 2 * i, uv[1] + 1 * i)
                 page.wait_for_timeout(40)
