@@ -839,10 +839,18 @@ class Session:
         return self._k_mode
 
     def set_slot(self, slot: str) -> None:
-        """Target slot for the next trial (the current one keeps its slot)."""
+        """Target slot for the next trial (the current one keeps its slot), or for the
+        trial that waits at home, which has not begun."""
         if slot not in SLOTS:
             raise ConfigError(f"unknown slot {slot!r}; valid slots: {', '.join(SLOTS)}")
         with self.lock:
+            if self._waiting and self._trial_steps == 0:
+                self.task.slot = slot
+                if self.supervisor is not None:
+                    _reset(self.supervisor, slot)
+                if self.recorder is not None:
+                    self._record_trial_start()  # the same state, the new slot (the last start counts)
+                return
             self._pending_slot = slot
 
     def set_learning(self, on: bool) -> None:

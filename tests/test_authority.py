@@ -177,3 +177,14 @@ def test_footnote_2_draws_k_as_a_probability():
     session.set_stochastic_k(False)
     mouse.set_target(session.sim.gripper_xz() + [0.02, 0.0], client_id=1)
     assert tick(session, clock).k == 0.5
+
+
+def test_a_target_chosen_while_the_trial_waits_is_that_trials():
+    clock = [0.0]
+    session, mouse = browser_session(clock)
+    session.set_slot("lower")
+    assert session.status().slot == "lower" and session.status().waiting
+    session.start_trial()
+    assert tick(session, clock).trial == 1 and session.task.slot == "lower"
+    session.set_slot("middle")  # mid-trial: from the next one on
+    assert session.task.slot == "lower"
