@@ -80,6 +80,7 @@ from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from teleop.errors import ConfigError, RecordingError
+from teleop.paths import read_regular
 
 __all__ = [
     "CHANNEL_FIELDS",
@@ -104,6 +105,24 @@ SUPPORTED_FORMAT_VERSIONS = frozenset({1})
 """The ``format_version`` values :func:`read_recording` accepts."""
 
 _MAGIC = b"\x89MCAP0\r\n"
+
+# Limits on what is read from a file, so that a damaged or hostile length field costs an
+# error, not gigabytes. Each is far above what a session writes (a message is a few
+# hundred bytes, a chunk at most about chunk_size, the metadata a few kB).
+MAX_RECORDING_BYTES = 1 << 30
+"""Largest recording file read [bytes] (it is read whole)."""
+MAX_CHUNK_BYTES = 64 << 20
+"""Largest chunk, compressed or not [bytes]; the Recorder's ``chunk_size`` is kept below it."""
+MAX_DECODED_BYTES = 4 << 30
+"""Largest total of decompressed chunk content in one file [bytes] (a zstd bomb stops here)."""
+MAX_MESSAGE_BYTES = 1 << 20
+"""Largest JSON message [bytes]; the Recorder drops (and notes) a larger one instead of writing it."""
+MAX_METADATA_BYTES = 16 << 20
+"""Largest metadata record [bytes] (parameters, initial state)."""
+MAX_ATTACHMENT_BYTES = 256 << 20
+"""Largest attachment [bytes] (an MJCF file or mesh, the learner snapshot)."""
+MAX_OTHER_RECORD_BYTES = 64 << 20
+"""Largest record of any other kind (schemas, channels, indexes, summary) [bytes]."""
 
 FieldKind = Literal["int", "float", "bool", "str", "floats", "any"]
 
@@ -483,14 +502,19 @@ class Recorder:
                  flush_interval: float = 0.5, chunk_size: int = 1 << 20) -> None:
         if not (isinstance(flush_interval, (int, float)) and 0.0 < flush_interval < math.inf):
             raise ConfigError(f"flush_interval must be a positive number of seconds, got {flush_interval!r}")
-        if not (isinstance(chunk_size, int) and chunk_size >= 1):
-            raise ConfigError(f"chunk_size must be a positive number of bytes, got {chunk_size!r}")
+        if not (isinstance(chunk_size, int) and 1 <= chunk_size <= MAX_CHUNK_BYTES // 2):
+            # A chunk ends one message past chunk_size: half the reader's limit leaves room.
+            raise ConfigError(f"chunk_size must be a number of bytes in [1, {MAX_CHUNK_BYTES // 2}], "
+                              f"got {chunk_size!r}")
         state = np.asarray(initial_state)
         if state.ndim != 1 or state.dtype != np.float64:
             raise ValueError(f"initial_state must be a 1-D float64 array, got shape {state.shape} {state.dtype}")
         for name, blob in attachments.items():
             if not isinstance(name, str) or not isinstance(blob, (bytes, bytearray, memoryview)):
                 raise ValueError(f"attachments must map str to bytes, got {name!r}: {type(blob).__name__}")
+            if len(blob) > MAX_ATTACHMENT_BYTES - (1 << 16):  # what read_recording would refuse
+                raise RecordingError(f"attachment {name!r} is {len(blob)} bytes; a recording holds at most "
+                                     f"{MAX_ATTACHMENT_BYTES - (1 << 16)}")
         self.path = Path(path)
         self.flush_interval = float(flush_interval)
         self._period = 0.8 * self.flush_interval
@@ -509,6 +533,10 @@ class Recorder:
 
         params_json = {str(k): json.dumps(_plain(v), sort_keys=True) for k, v in metadata.items()}
         raw_state = state.astype("<f8").tobytes()
+        md_size = max(sum(len(k) + len(v) for k, v in params_json.items()), 4 * len(raw_state) // 3)
+        if md_size > MAX_METADATA_BYTES - (1 << 16):
+            raise RecordingError(f"the session's metadata is {md_size} bytes; a recording holds at most "
+                                 f"{MAX_METADATA_BYTES - (1 << 16)}")
         att = {name: bytes(blob) for name, blob in attachments.items()}
         software = _software_versions()
         teleop_md = {
@@ -799,6 +827,10 @@ class Recorder:
         self._write("/state", t_after, pub_ns, _mono, {"t": t_after, "step": step, "qpos": qpos, "qvel": qvel})
 
     def _add(self, topic: str, t: float, pub_ns: int, payload: bytes) -> None:
+        if len(payload) > MAX_MESSAGE_BYTES:  # read_recording would refuse the file for it
+            payload = self._encoder.encode({"t": t, "kind": "note", "text": f"message on {topic} dropped: "
+                                            f"{len(payload)} bytes, above {MAX_MESSAGE_BYTES}"})
+            topic = "/events"
         seq = self._sequence[topic]
         self._sequence[topic] = seq + 1
         try:
@@ -910,9 +942,22 @@ class _Records(StreamReader):
     """
 
     def _read_record(self, opcode: int, length: int) -> Any:
+        if opcode == 0:  # reserved by the MCAP spec: zeros where a record should start
+            raise _ZeroFill()
+        limit = _RECORD_LIMITS.get(opcode, MAX_OTHER_RECORD_BYTES)
+        if length > limit:
+            raise _TooLarge(f"a record (opcode {opcode:#04x}) of {length} bytes, above the {limit} teleop reads")
         if opcode == _OP_MESSAGE_INDEX:
             return _SKIPPED
         return super()._read_record(opcode, length)
+
+
+class _ZeroFill(Exception):
+    """A record starts with opcode 0: zero bytes (a file system's fill after a crash, or damage)."""
+
+
+class _TooLarge(Exception):
+    """A length field above the limit teleop reads (:data:`MAX_CHUNK_BYTES` and the others)."""
 
 
 class _Skipped:
@@ -920,6 +965,9 @@ class _Skipped:
 
 
 _SKIPPED = _Skipped()
+
+_RECORD_LIMITS = {int(Opcode.CHUNK): MAX_CHUNK_BYTES, int(Opcode.MESSAGE): MAX_MESSAGE_BYTES,
+                  int(Opcode.METADATA): MAX_METADATA_BYTES, int(Opcode.ATTACHMENT): MAX_ATTACHMENT_BYTES}
 
 
 _RECORD_HEAD = struct.Struct("<BQ")  # opcode, record length
@@ -938,8 +986,17 @@ def _chunk_records(chunk: Chunk) -> list[Any]:
         ValueError: The CRC does not match, or a record runs past the chunk's end.
         zstandard.ZstdError: The data does not decompress.
     """
+    if chunk.uncompressed_size > MAX_CHUNK_BYTES:
+        raise ValueError(f"it claims {chunk.uncompressed_size} bytes of content, above the {MAX_CHUNK_BYTES} "
+                         "teleop reads")
     if chunk.compression == "zstd":
+        # zstd allocates what the frame header claims, whatever the output limit: check it first.
+        claimed = zstandard.frame_content_size(chunk.data)
+        if claimed not in (-1, chunk.uncompressed_size):
+            raise ValueError(f"its zstd frame claims {claimed} bytes, the chunk {chunk.uncompressed_size}")
         data = zstandard.decompress(chunk.data, chunk.uncompressed_size)
+        if len(data) != chunk.uncompressed_size:
+            raise ValueError(f"it decompresses to {len(data)} bytes, not the {chunk.uncompressed_size} it claims")
     elif chunk.compression == "":
         data = chunk.data
     else:  # not written by the Recorder; mcap knows how
@@ -985,16 +1042,17 @@ def read_recording(path: str | Path, *, topics: Collection[str] | None = None) -
     """
     path = Path(path)
     name = str(path)
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise RecordingError(f"cannot read recording {name!r}: {exc.strerror or exc}") from None
-    if not data:
-        raise RecordingError(f"{name!r} is empty, not a recording")
-    if len(data) < 8 and _MAGIC.startswith(data):
-        raise RecordingError(f"{name!r} was cut off before its metadata; nothing recorded")
-    if data[:8] != _MAGIC:
-        raise RecordingError(f"{name!r} is not an MCAP recording (it starts with {data[:8]!r})")
+
+    def check_head(head: bytes) -> None:
+        if not head:
+            raise RecordingError(f"{name!r} is empty, not a recording")
+        if len(head) < 8 and _MAGIC.startswith(head):
+            raise RecordingError(f"{name!r} was cut off before its metadata; nothing recorded")
+        if head != _MAGIC:
+            raise RecordingError(f"{name!r} is not an MCAP recording (it starts with {head!r})")
+
+    # Only a regular file, its magic checked before the rest is read (teleop.paths).
+    data = read_regular(path, "recording", RecordingError, MAX_RECORDING_BYTES, check_head, len(_MAGIC))
     finished = len(data) >= 16 and data[-8:] == _MAGIC
 
     def corrupt(pos: int, why: str) -> RecordingError:
@@ -1002,6 +1060,7 @@ def read_recording(path: str | Path, *, topics: Collection[str] | None = None) -
 
     buf = io.BytesIO(data)
     reader = _Records(buf, emit_chunks=True, validate_crcs=True, record_size_limit=len(data))
+    decoded = 0  # bytes of chunk content so far (MAX_DECODED_BYTES)
     records = reader.records
     md: dict[str, dict[str, str]] = {}
     md_at: dict[str, int] = {}  # where each metadata and attachment record starts
@@ -1052,6 +1111,9 @@ def read_recording(path: str | Path, *, topics: Collection[str] | None = None) -
         n_messages += 1
         if wanted is not None and topic not in wanted:
             return
+        if len(payload) > MAX_MESSAGE_BYTES:
+            raise corrupt(at, f"a message on {topic} of {len(payload)} bytes, above the {MAX_MESSAGE_BYTES} "
+                              "teleop reads")
         try:
             obj = decode(payload)
         except msgspec.DecodeError as exc:
@@ -1085,11 +1147,20 @@ def read_recording(path: str | Path, *, topics: Collection[str] | None = None) -
         except Exception as exc:  # noqa: BLE001 - parsing damaged bytes can raise anything
             if footer is not None and len(data) - pos == 8:
                 raise corrupt(pos, "the closing MCAP magic is damaged") from None
+            if isinstance(exc, _ZeroFill):
+                if not finished and data.count(0, pos) == len(data) - pos:
+                    truncated = True  # a zero-filled tail, as a crash can leave: cut off there
+                    break
+                raise corrupt(pos, "zero bytes where a record should start") from None
             if _torn(data, pos) and not finished:
                 truncated = True
                 break
-            raise corrupt(pos, _reason(exc)) from None
+            raise corrupt(pos, str(exc) if isinstance(exc, _TooLarge) else _reason(exc)) from None
         if isinstance(rec, Chunk):
+            decoded += rec.uncompressed_size
+            if decoded > MAX_DECODED_BYTES:
+                raise corrupt(pos, f"its chunks hold more than the {MAX_DECODED_BYTES} bytes of messages "
+                                   "teleop reads from one file")
             try:
                 inner = _chunk_records(rec)
             except Exception as exc:  # noqa: BLE001 - CRC, zstd or parse errors of a damaged chunk
