@@ -29,6 +29,9 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
+import math
+import os
+import stat
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,13 +42,27 @@ from numpy.typing import ArrayLike
 
 from teleop.errors import ConfigError
 from teleop.kernels import np_rows_sum, td_update
-from teleop.paths import write_together
+from teleop.paths import file_kind, open_regular, write_together
 from teleop.tiles import TileCoder, TileSpec
 
 __all__ = ["LearnerConfig", "SupervisedActorCritic"]
 
 _FORMAT = "teleop-learner-1"
 _RULES = ("eq1", "eq2")
+
+# Limits on what a learner file may claim, so that a damaged or hostile one is refused
+# before anything is allocated for it; a learner of this project is about 1 MB.
+MAX_LEARNER_BYTES = 1 << 30
+"""Largest learner file read [bytes]."""
+MAX_META_BYTES = 1 << 20
+"""Largest header (``meta``: config, tile specs, rng state) [bytes]."""
+MAX_TILINGS = 1024
+"""Most tilings a saved tile coder may have (the paper uses 25)."""
+MAX_WEIGHT = 1e9
+"""Largest magnitude of a saved weight: far beyond any return or action of the tasks
+(the ship's critic starts at -1000); beyond it the sums over tilings lose all meaning."""
+BIT_GENERATORS = ("MT19937", "PCG64", "PCG64DXSM", "Philox", "SFC64")
+"""numpy's concrete bit generators, the ones a learner file may name."""
 
 
 @dataclass(frozen=True)
@@ -150,19 +167,26 @@ def check_replaceable(path: str | Path) -> None:
     if path.is_dir():
         raise ConfigError(f"{str(path)!r} is a directory; give a file name for the learner")
     try:
-        with open(path, "rb") as f:
-            head = f.read(8)
+        mode = os.stat(path).st_mode
     except OSError:  # missing, or unreadable: then writing reports what is wrong
         return
+    if not stat.S_ISREG(mode):  # a FIFO would block the open, a device take the learner away
+        raise ConfigError(f"will not save a learner to {str(path)!r}: it is {file_kind(mode)}; "
+                          "give a new file or a learner file")
+    try:
+        with open_regular(path, "learner file", ConfigError) as f:
+            head = f.read(8)
+            if head.startswith(b"PK\x03\x04"):  # a zip, as np.savez writes
+                try:
+                    with zipfile.ZipFile(f) as z:
+                        if "meta.npy" in z.namelist():
+                            return
+                except (zipfile.BadZipFile, OSError, ValueError):
+                    pass
+    except ConfigError:
+        return  # unreadable: writing reports what is wrong
     if not head:
         return
-    if head.startswith(b"PK\x03\x04"):  # a zip, as np.savez writes
-        try:
-            with zipfile.ZipFile(path) as z:
-                if "meta.npy" in z.namelist():
-                    return
-        except (zipfile.BadZipFile, OSError):
-            pass
     what = "an MCAP recording" if head.startswith(b"\x89MCAP") else "not a learner file"
     raise ConfigError(f"will not replace {str(path)!r}: it is {what}; give a new file or a learner file")
 
@@ -173,11 +197,93 @@ def load_extra(path: str | Path) -> dict[str, np.ndarray]:
     Raises:
         ConfigError: The file cannot be read as a learner file.
     """
+    where = f"learner file {str(path)!r}"
+    with _open_npz(path, where) as z:
+        names = [n[: -len(".npy")] for n in z.namelist() if n.startswith("extra_") and n.endswith(".npy")]
+        out = {k[len("extra_"):]: v for k, v in _npz_arrays(z, names, where).items()}
+    for key, value in out.items():
+        if value.dtype.kind == "f" and not np.all(np.isfinite(value)):
+            raise ConfigError(f"{where}: extra_{key} holds NaN or infinite values")
+    return out
+
+
+class _Npz:
+    """A learner file opened as a zip (:func:`_open_npz`), closed with its file."""
+
+    def __init__(self, f: Any, z: zipfile.ZipFile) -> None:
+        self._f, self.z = f, z
+
+    def __enter__(self) -> zipfile.ZipFile:
+        return self.z
+
+    def __exit__(self, *exc: Any) -> None:
+        self.z.close()
+        self._f.close()
+
+
+def _open_npz(path: str | Path, where: str) -> _Npz:
+    """``path`` as a zip archive if it is a regular file of at most :data:`MAX_LEARNER_BYTES`.
+
+    Raises:
+        ConfigError: Missing, not a regular file (a FIFO or a device is never opened
+            for real: :func:`teleop.paths.open_regular`), too large, or not a zip.
+    """
     try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k[len("extra_"):]: z[k] for k in z.files if k.startswith("extra_")}
-    except (OSError, ValueError, zipfile.BadZipFile) as exc:
-        raise ConfigError(f"cannot read learner file {str(path)!r}: {exc}") from None
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        raise ConfigError(f"{where} does not exist") from None
+    except OSError as exc:
+        raise ConfigError(f"cannot read {where}: {exc.strerror or exc}") from None
+    if stat.S_ISDIR(mode):
+        raise ConfigError(f"{where} is a directory, not a saved learner")
+    f = open_regular(path, "learner file", ConfigError)
+    try:
+        size = os.fstat(f.fileno()).st_size
+        head = f.read(4)
+        if head != b"PK\x03\x04":  # np.load would try unpickling anything that is not .npy or .npz
+            raise ConfigError(f"{where} is not a teleop learner file (not an .npz archive)")
+        if size > MAX_LEARNER_BYTES:
+            raise ConfigError(f"{where} is {size} bytes; teleop reads learner files of at most {MAX_LEARNER_BYTES}")
+        f.seek(0)
+        return _Npz(f, zipfile.ZipFile(f))
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        f.close()
+        raise ConfigError(f"{where} is not a readable .npz file: {exc}") from None
+    except BaseException:
+        f.close()
+        raise
+
+
+def _npz_arrays(z: zipfile.ZipFile, names: Any, where: str, limits: dict[str, int] | None = None
+                ) -> dict[str, np.ndarray]:
+    """The arrays ``names`` of an opened ``.npz``, each header checked before its data is read.
+
+    An ``.npy`` header names a shape, and numpy allocates it before reading: an array
+    must hold the bytes its header claims, within the member's stored size (itself
+    within the file's), and within ``limits[name]`` [bytes] where given. No pickles.
+    """
+    from numpy.lib import format as npy
+
+    out: dict[str, np.ndarray] = {}
+    try:
+        for key in names:
+            info = z.getinfo(f"{key}.npy")
+            limit = (limits or {}).get(key, MAX_LEARNER_BYTES)
+            with z.open(info) as m:
+                version = npy.read_magic(m)
+                read_header = npy.read_array_header_1_0 if version == (1, 0) else npy.read_array_header_2_0
+                shape, _fortran, dtype = read_header(m)
+                claimed = math.prod(shape) * dtype.itemsize
+                if dtype.hasobject or claimed > min(info.file_size, limit):
+                    raise ConfigError(f"{where}: {key} claims {claimed} bytes of {dtype}, above the "
+                                      f"{min(info.file_size, limit)} it may hold")
+            with z.open(info) as m:
+                out[key] = npy.read_array(m, allow_pickle=False)
+    except ConfigError:
+        raise
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, NotImplementedError) as exc:
+        raise ConfigError(f"{where} is not a readable .npz file: {exc}") from None
+    return out
 
 
 class SupervisedActorCritic:
@@ -563,50 +669,49 @@ class SupervisedActorCritic:
         """
         where = f"learner file {str(path)!r}"
         names = ("meta", "critic_weights", "actor_weights", "traces", "live")
-        try:
-            with open(path, "rb") as f:
-                head = f.read(4)
-            if head != b"PK\x03\x04":  # np.load would try unpickling anything that is not .npy or .npz
-                raise ConfigError(f"{where} is not a teleop learner file (not an .npz archive)")
-            with np.load(path, allow_pickle=False) as z:
-                missing = [k for k in names if k not in z.files]
-                if missing:
-                    raise ConfigError(f"{where} is an .npz archive but not a teleop learner file "
-                                      f"(no {', '.join(missing)})")
-                arrays = {k: z[k] for k in names}
-        except FileNotFoundError:
-            raise ConfigError(f"{where} does not exist") from None
-        except IsADirectoryError:
-            raise ConfigError(f"{where} is a directory, not a saved learner") from None
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-            raise ConfigError(f"{where} is not a readable .npz file: {exc}") from None
+        with _open_npz(path, where) as z:
+            missing = [k for k in names if f"{k}.npy" not in z.namelist()]
+            if missing:
+                raise ConfigError(f"{where} is an .npz archive but not a teleop learner file "
+                                  f"(no {', '.join(missing)})")
+            arrays = _npz_arrays(z, names, where, {"meta": MAX_META_BYTES})
         try:
             meta = json.loads(str(arrays["meta"]))
             if meta.get("format") != _FORMAT:
                 raise ConfigError(f"{where} has format {meta.get('format')!r}, expected {_FORMAT!r}")
             config = LearnerConfig(**meta["config"])
-            critic = TileCoder.from_spec(TileSpec(**meta["critic_tiles"]))
-            actor = critic if meta["same_tiles"] else TileCoder.from_spec(TileSpec(**meta["actor_tiles"]))
-            gen = rng if rng is not None else _rng_from_state(meta["rng"])
+            # The tile coders are built, and the learner's tables allocated, only once
+            # their sizes match the arrays the file really holds.
+            critic = _tile_coder(meta["critic_tiles"], arrays["critic_weights"].shape[:1], where)
+            actor = critic if meta["same_tiles"] else _tile_coder(meta["actor_tiles"],
+                                                                  arrays["actor_weights"].shape[:1], where)
+            gen = rng if rng is not None else _rng_from_state(meta["rng"], where)
         except ConfigError:
             raise
-        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
             raise ConfigError(f"{where} has a malformed header: {exc}") from None
-        learner = cls(critic, actor, config, gen)
         expected = {
-            "critic_weights": learner._theta.shape,
-            "actor_weights": learner._w.shape,
-            "traces": learner._e.shape,
+            "critic_weights": (critic.n_features,),
+            "actor_weights": (actor.n_features, config.n_actions),
+            "traces": (critic.n_features,),
         }
         for key, shape in expected.items():
             if arrays[key].shape != shape or arrays[key].dtype != np.float64:
                 raise ConfigError(
                     f"{where}: {key} has shape {arrays[key].shape} {arrays[key].dtype}, expected {shape} float64"
                 )
+        for key in ("critic_weights", "actor_weights"):
+            _check_weights(arrays[key], key, where)
+        traces = arrays["traces"]
+        if not np.all((traces >= 0.0) & (traces <= 1.0)):  # also refuses NaN
+            raise ConfigError(f"{where}: traces must be in [0, 1] (replacing traces); the file holds others")
+        if arrays["live"].dtype.kind not in "iu" or arrays["live"].ndim != 1:
+            raise ConfigError(f"{where}: live has {arrays['live'].ndim} dimensions of {arrays['live'].dtype}, "
+                              "expected one of integers")
+        learner = cls(critic, actor, config, gen)
         live = arrays["live"].astype(np.int64)
         if live.size and (live.min() < 0 or live.max() >= critic.n_features):
             raise ConfigError(f"{where}: trace indices out of range")
-        traces = arrays["traces"]
         if np.count_nonzero(traces) != live.size or not np.all(traces[live] != 0.0):
             # update() relies on it: a trace is nonzero exactly while it is in the live list.
             raise ConfigError(f"{where}: the nonzero traces and the live trace indices disagree")
@@ -638,17 +743,44 @@ def _float_tuple(name: str, value: Any) -> tuple[float, ...]:
     return tuple(float(v) for v in arr)
 
 
+def _tile_coder(spec: Any, n_weights: tuple[int, ...], where: str) -> TileCoder:
+    """A saved tile coder, its size checked against the weights saved with it before it is built."""
+    spec = TileSpec(**spec)
+    n_tilings, memory_size = spec.n_tilings, spec.memory_size
+    if isinstance(n_tilings, bool) or not isinstance(n_tilings, int) or not 1 <= n_tilings <= MAX_TILINGS:
+        raise ConfigError(f"{where}: a tile coder with n_tilings {n_tilings!r}; allowed: an integer "
+                          f"in [1, {MAX_TILINGS}]")
+    if memory_size is not None and (isinstance(memory_size, bool) or not isinstance(memory_size, int)
+                                    or (memory_size,) != n_weights):
+        raise ConfigError(f"{where}: a tile coder with memory_size {memory_size!r}, but "
+                          f"{n_weights[0] if n_weights else 0} weights")
+    coder = TileCoder.from_spec(spec)
+    if (coder.n_features,) != n_weights:
+        raise ConfigError(f"{where}: its tile coder has {coder.n_features} features, but "
+                          f"{n_weights[0] if n_weights else 0} weights are saved")
+    return coder
+
+
+def _check_weights(w: np.ndarray, key: str, where: str) -> None:
+    """Refuse NaN, inf and absurd magnitudes (:data:`MAX_WEIGHT`): such an actor never succeeds."""
+    if not np.all(np.isfinite(w)):
+        bad = int(np.count_nonzero(~np.isfinite(w)))
+        raise ConfigError(f"{where}: {key} holds {bad} NaN or infinite values; a learner's weights must be finite")
+    top = float(np.abs(w).max()) if w.size else 0.0
+    if top > MAX_WEIGHT:
+        raise ConfigError(f"{where}: {key} holds a weight of magnitude {top:.3g}; allowed: at most {MAX_WEIGHT:g}")
+
+
 def _rng_state(rng: np.random.Generator) -> dict[str, Any]:
     """The bit generator's state (JSON-safe: Python ints are unbounded)."""
     return rng.bit_generator.state
 
 
-def _rng_from_state(state: dict[str, Any]) -> np.random.Generator:
+def _rng_from_state(state: dict[str, Any], where: str) -> np.random.Generator:
     """A Generator whose bit generator continues from ``state``."""
     name = state["bit_generator"]
-    kind = getattr(np.random, name, None)
-    if kind is None or not isinstance(kind, type) or not issubclass(kind, np.random.BitGenerator):
-        raise ConfigError(f"unknown bit generator {name!r} in learner file")
-    bit = kind()
+    if name not in BIT_GENERATORS:  # the abstract BitGenerator, or anything else numpy exports, is refused
+        raise ConfigError(f"{where} names an unknown bit generator {name!r}; allowed: {', '.join(BIT_GENERATORS)}")
+    bit = getattr(np.random, name)()
     bit.state = state
     return np.random.Generator(bit)
