@@ -43,6 +43,7 @@ import tempfile
 import threading
 import time
 import xml.etree.ElementTree as ET
+import zlib
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass, field, fields
@@ -53,7 +54,7 @@ import mujoco
 import numpy as np
 
 from teleop.errors import ConfigError, ModelError, RecordingError
-from teleop.paths import scene_path
+from teleop.paths import read_regular, scene_path, write_files
 
 if TYPE_CHECKING:
     from teleop.learner import SupervisedActorCritic
@@ -88,6 +89,11 @@ LEARNER_ATTACHMENT = "learner.npz.gz"
 
 _STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
 
+MAX_MODEL_FILE_BYTES = 128 << 20
+"""Largest MJCF file (or mesh, texture) read into a recording or checked against one [bytes]."""
+MAX_LEARNER_SNAPSHOT_BYTES = 1 << 30
+"""Largest learner snapshot decompressed from a recording [bytes] (a gzip bomb stops here)."""
+
 
 # ====================================================================== model identity
 
@@ -114,10 +120,8 @@ def model_files(scene: str | Path | None = None) -> dict[str, bytes]:
         name = path.relative_to(root_dir).as_posix() if path.is_relative_to(root_dir) else path.name
         if name in out:
             continue
-        try:
-            blob = path.read_bytes()
-        except OSError as exc:
-            raise ModelError(f"model file {str(path)!r} cannot be read: {exc.strerror or exc}") from None
+        # A regular file only (an include naming a FIFO or /dev/zero would hang here).
+        blob = read_regular(path, "model file", ModelError, MAX_MODEL_FILE_BYTES)
         out[name] = blob
         if path.suffix.lower() != ".xml":
             continue
@@ -212,19 +216,16 @@ def extract_model(path: str | Path, directory: str | Path) -> Path:
         if target.exists():
             raise RecordingError(f"{str(target)!r} exists already; extract into an empty folder")
         targets.append(target)
-    written: list[Path] = []
-    try:
-        for name, target in zip(names, targets):
-            target.parent.mkdir(parents=True, exist_ok=True)
-            with open(target, "xb") as f:
-                written.append(target)
-                f.write(rec.attachments[name])
+    def writer(blob: bytes) -> Callable[[Path], None]:
+        return lambda p: p.write_bytes(blob)
+
+    try:  # whole files or none, whatever signal arrives; never over an existing file
+        write_files({target: writer(rec.attachments[name]) for name, target in zip(names, targets)},
+                    replace=False)
     except OSError as exc:
-        for t in written:
-            t.unlink(missing_ok=True)
         why = "exists already; extract into an empty folder" if isinstance(exc, FileExistsError) \
             else f"cannot be written: {exc.strerror or exc}"
-        raise RecordingError(f"{str(exc.filename or out)!r} {why}") from None
+        raise RecordingError(f"{str(exc.filename2 or exc.filename or out)!r} {why}") from None
     return out / names[0]
 
 
@@ -979,6 +980,15 @@ def train(paths: Sequence[str | Path], save: str | Path, *, model_path: str | Pa
 # ====================================================================== playback data
 
 
+def _gunzip(blob: bytes, limit: int) -> bytes:
+    """gzip-decompressed ``blob``, or OSError if it would exceed ``limit`` bytes."""
+    d = zlib.decompressobj(wbits=31)
+    out = d.decompress(blob, limit + 1)
+    if len(out) > limit or d.unconsumed_tail:
+        raise OSError(f"the learner snapshot decompresses to more than {limit} bytes")
+    return out
+
+
 def recorded_bars(rs: RecordedSession, horizon: int | None = None) -> tuple[np.ndarray, int]:
     """The bars the person saw at every step, rebuilt from the learner snapshot.
 
@@ -1009,9 +1019,9 @@ def recorded_bars(rs: RecordedSession, horizon: int | None = None) -> tuple[np.n
     with tempfile.TemporaryDirectory() as tmp:
         p = Path(tmp) / "learner.npz"
         try:
-            p.write_bytes(gzip.decompress(blob))
+            p.write_bytes(_gunzip(blob, MAX_LEARNER_SNAPSHOT_BYTES))
             learner = SupervisedActorCritic.load(p)
-        except (ConfigError, OSError, EOFError):
+        except (ConfigError, OSError, EOFError, zlib.error):
             return bars, 0
     trans = {st.step: (s_next, terminal) for st, s_next, terminal, _ in _transitions(rs)}
     valid = 0
