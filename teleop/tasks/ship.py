@@ -65,6 +65,11 @@ __all__ = [
 ]
 
 
+MAX_TOTAL_TRIALS = 10_000_000
+"""Most trials one experiment runs, over all cases and runs (seed trials included): each
+keeps about 200 bytes of results until results.json is written (2 GB at the limit)."""
+
+
 @dataclass(frozen=True)
 class ShipConfig:
     """Every parameter of the ship experiment (defaults: section 3.1 and the project's choices)."""
@@ -607,6 +612,7 @@ def run_experiment(
         raise ConfigError(f"ship: runs must be >= 1, got {runs}")
     for c in cases:
         _check_run_args(c, trials, seed)
+    check_total_trials(config, cases, runs, trials)
     jobs = [(c, r) for c in cases for r in range(runs)]
     n_workers = workers if workers is not None else min(2, os.cpu_count() or 1)
 
@@ -618,7 +624,13 @@ def run_experiment(
 
     if n_workers > 1 and len(jobs) > 1:
         with ThreadPoolExecutor(max_workers=n_workers) as pool:
-            results = list(pool.map(job, jobs))
+            futures = [pool.submit(job, j) for j in jobs]
+            try:
+                results = [f.result() for f in futures]
+            except BaseException:  # Ctrl-C: the jobs not started yet are dropped, not waited for
+                for f in futures:
+                    f.cancel()
+                raise
     else:
         results = [job(j) for j in jobs]
     by_case: dict[str, list[RunResult]] = {c: [] for c in cases}
@@ -627,6 +639,17 @@ def run_experiment(
     optimal = zermelo.solve(config.start, config.speed, config.goal_radius)
     sup_time, sup_path = supervisor_rollout(config)
     return ExperimentResult(config, runs, trials, seed, by_case, optimal, sup_time, sup_path)
+
+
+def check_total_trials(config: ShipConfig, cases: Sequence[str], runs: int, trials: int) -> int:
+    """The trials an experiment runs (seed trials included), or a ConfigError if above
+    :data:`MAX_TOTAL_TRIALS`: refused before anything is allocated for them."""
+    total = sum(runs * (trials + (config.n_seed_trials if CASES[c].seeded else 0)) for c in cases)
+    if total > MAX_TOTAL_TRIALS:
+        raise ConfigError(f"ship: {len(cases)} case{'s' if len(cases) != 1 else ''} x {runs} runs x {trials} "
+                          f"trials (with seed trials) is {total} trials; at most {MAX_TOTAL_TRIALS} fit in "
+                          "memory (about 200 bytes of results each): lower --runs or --trials")
+    return total
 
 
 def _summary(runs: list[RunResult], window: int = 100) -> dict[str, Any]:
@@ -794,7 +817,7 @@ def cli_main(args: argparse.Namespace) -> int:
     if td_scale is not None and not (math.isfinite(td_scale) and td_scale >= 0.0):
         raise ConfigError(f"ship: --td-scale must be a finite number >= 0, got {td_scale}")
     config = ShipConfig() if td_scale is None else ShipConfig(td_scale=td_scale)
-    total = sum(args.runs * (args.trials + (config.n_seed_trials if CASES[c].seeded else 0)) for c in cases)
+    total = check_total_trials(config, cases, args.runs, args.trials)
     with tqdm(total=total, desc="ship", unit="trial", file=sys.stderr, leave=False) as bar:
         res = run_experiment(config, cases, args.runs, args.trials, args.seed, progress=bar.update)
     out = Path(args.out)
