@@ -2,7 +2,8 @@
 
 Argument parsing happens here and only here; each subcommand turns its flags
 into the frozen config of the module that does the work. Errors a user can
-cause are one line on stderr and exit status 2.
+cause are one line on stderr and exit status 2; Ctrl-C is 130; a closed stdout
+pipe ends the command quietly with 141 (see docs/robustness.md).
 """
 
 from __future__ import annotations
@@ -57,6 +58,16 @@ def plural(n: int, one: str, many: str | None = None) -> str:
 def positive_int(text: str) -> int:
     """argparse type: an integer >= 1."""
     return _int_in(text, 1, None, "a positive integer")
+
+
+MAX_RUN_TRIALS = 1_000_000
+"""Most trials one ``teleop run`` runs: results.json keeps every one (and at a few
+tenths of a second each, a million trials is days of work)."""
+
+
+def run_trials_int(text: str) -> int:
+    """argparse type: a number of ``teleop run`` trials, 1..:data:`MAX_RUN_TRIALS`."""
+    return _int_in(text, 1, MAX_RUN_TRIALS, f"a positive integer up to {MAX_RUN_TRIALS}")
 
 
 def _int_in(text: str, lo: int, hi: int | None, what: str) -> int:
@@ -223,12 +234,23 @@ def sigma_triple(text: str) -> tuple[float, float, float]:
 
 
 def existing_file(text: str) -> Path:
-    """argparse type: a path to an existing file."""
+    """argparse type: a path to an existing regular file (never a FIFO or a device, whose
+    reading can block or never end)."""
+    import stat
+
+    from teleop.paths import file_kind
+
     path = Path(text)
-    if path.is_dir():
+    try:
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        raise argparse.ArgumentTypeError(f"no such file: {text}") from None
+    except OSError as exc:
+        raise argparse.ArgumentTypeError(f"cannot read {text!r}: {exc.strerror or exc}") from None
+    if stat.S_ISDIR(mode):
         raise argparse.ArgumentTypeError(f"{text!r} is a directory, not a file")
-    if not path.is_file():
-        raise argparse.ArgumentTypeError(f"no such file: {text}")
+    if not stat.S_ISREG(mode):
+        raise argparse.ArgumentTypeError(f"{text!r} is {file_kind(mode)}; only a regular file is read")
     return path
 
 
@@ -237,8 +259,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--supervisor", default=None, help="scripted (default), intermittent, none, or replay:FILE")
     p.add_argument("--slot", default=None, choices=["upper", "middle", "lower", "random"],
                    help="target slot, hidden from the actor (default upper; with replay:FILE the recorded one)")
-    p.add_argument("--trials", type=positive_int, default=None,
-                   help="trials to run (default 10; with replay:FILE the recorded ones)")
+    p.add_argument("--trials", type=run_trials_int, default=None,
+                   help=f"trials to run, at most {MAX_RUN_TRIALS} (default 10; with replay:FILE the recorded ones)")
     p.add_argument("--k", type=k_value, default=None,
                    help="gain while the supervisor acts: auto (visitation histogram) or a value in [0, 1]; "
                         "default auto, but 0 with --supervisor intermittent (it takes over when it steps in)")
@@ -429,8 +451,47 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+EXIT_PIPE_CLOSED = 141
+"""Exit status when the reader of stdout went away (``teleop inspect F | head -1``):
+128 + SIGPIPE, what a shell reports for any tool that a closed pipe ends."""
+
+
+def _pipe_closed() -> bool:
+    """Whether stdout or stderr is a pipe whose reader has gone (poll says POLLERR)."""
+    import select
+
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            poller = select.poll()
+            poller.register(stream.fileno(), select.POLLOUT)
+            if any(ev & (select.POLLERR | select.POLLHUP) for _, ev in poller.poll(0)):
+                return True
+        except (AttributeError, ValueError, OSError):
+            continue
+    return False
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``teleop`` console script."""
+    try:
+        code = _main(argv)
+        sys.stdout.flush()  # a closed pipe shows here, not as an error at the interpreter's exit
+        return code
+    except BrokenPipeError:
+        if not _pipe_closed():
+            raise  # a socket's, say: a bug, with its traceback
+        # The reader went away: nothing more can be said. Point both streams at
+        # /dev/null so the interpreter's own flush at exit is quiet too.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                os.dup2(devnull, stream.fileno())
+            except (AttributeError, ValueError, OSError):
+                pass
+        return EXIT_PIPE_CLOSED
+
+
+def _main(argv: Sequence[str] | None) -> int:
     try:
         parser = build_parser()
         args, extra = parser.parse_known_args(argv)
