@@ -14,8 +14,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from teleop.errors import ConfigError
-from teleop.paths import write_together
+from teleop.errors import ConfigError, RecordingError
+from teleop.paths import signals_deferred, write_files
 from teleop.session import Session, SessionConfig, TrialResult
 from teleop.tasks.peg import SLOTS
 
@@ -138,11 +138,21 @@ def evaluate(session: Session, cfg: RunConfig, after_trial: int) -> Evaluation:
 
 
 def run(cfg: RunConfig, *, progress: bool = True, on_trial: Callable[[TrialResult], None] | None = None,
-        evaluations: list[Evaluation] | None = None) -> tuple[Session, list[TrialResult]]:
+        evaluations: list[Evaluation] | None = None, recording_faults: list[str] | None = None,
+        save: bool = True) -> tuple[Session, list[TrialResult]]:
     """Run ``cfg.trials`` trials headless; returns the session and its trial results.
 
     With ``cfg.eval_every`` > 0 the actor alone is evaluated every that many trials
     and after the last; the evaluations are appended to ``evaluations``.
+
+    A recording that fails (a full disk) does not stop the run: one line on stderr
+    as soon as it is seen (after the trial in which it failed), and the run goes
+    on unrecorded. Its message is appended to ``recording_faults`` if given; else
+    the RecordingError is raised at the end, after the learner is saved.
+
+    Args:
+        save: Save the learner to ``cfg.save_learner`` at the end (False: the caller
+            writes it, with its other results, as one set).
     """
     from tqdm import tqdm
 
@@ -153,6 +163,19 @@ def run(cfg: RunConfig, *, progress: bool = True, on_trial: Callable[[TrialResul
         if cfg.record is not None and Path(cfg.record).absolute() == Path(cfg.save_learner).absolute():
             raise ConfigError(f"the recording and the saved learner name the same file {str(cfg.record)!r}")
     session = _build_session(cfg)
+    # numba compiles the learner's kernels at their first call: a Ctrl-C raised inside
+    # its compiler is swallowed (the run went on), so they are compiled here, on a
+    # copy, with the signal held back until the compiler is done.
+    with signals_deferred():
+        session.warm_up()
+    faults: list[str] = []
+
+    def check_recording(bar: Any) -> None:
+        rec = session.recorder
+        if rec is not None and rec.error is not None and not faults:
+            faults.append(f"recording {str(rec.path)!r} failed: {rec.error}")
+            bar.write(f"teleop run: error: {faults[0]}; the run goes on unrecorded", file=sys.stderr)
+
     if cfg.record is not None:
         # Built after the session exists, between trials: the first trial is recorded
         # whole (metadata, MJCF, learner snapshot, initial state; see teleop.replay).
@@ -163,6 +186,7 @@ def run(cfg: RunConfig, *, progress: bool = True, on_trial: Callable[[TrialResul
         try:
             for _ in range(cfg.trials):
                 result = session.run_trial()
+                check_recording(bar)
                 results.append(result)
                 if on_trial is not None:
                     on_trial(result)
@@ -180,9 +204,17 @@ def run(cfg: RunConfig, *, progress: bool = True, on_trial: Callable[[TrialResul
             bar.close()
     finally:
         if cfg.record is not None:
-            session.stop_recording()
-    if cfg.save_learner is not None:
+            try:
+                session.stop_recording()
+            except RecordingError as exc:  # the learner and the results are still saved
+                if not faults:
+                    faults.append(str(exc))
+    if cfg.save_learner is not None and save:
         session.save_learner(cfg.save_learner)
+    if faults and recording_faults is None:
+        raise RecordingError(faults[0])
+    if recording_faults is not None:
+        recording_faults.extend(faults)
     return session, results
 
 
@@ -367,7 +399,8 @@ def cli_run(args) -> int:
     if not cfg.eval:
         check_supervisor_name(cfg.supervisor)  # before any work
     evaluations: list[Evaluation] = []
-    session, results = run(cfg, evaluations=evaluations)
+    faults: list[str] = []
+    session, results = run(cfg, evaluations=evaluations, recording_faults=faults, save=False)
     times = supervisor_times(args.model, seed=seed)
     out: Path = args.out
     payload = {
@@ -399,11 +432,21 @@ def cli_run(args) -> int:
         "run": {
             "load_learner": cfg.load_learner, "save_learner": cfg.save_learner,
             "record": cfg.record, "model": cfg.model_path,
+            "recording_error": faults[0] if faults else None,
         },
     }
     title = f"teleop run: {payload['supervisor']} supervisor, slot {cfg.session.slot}, seed {cfg.session.seed}"
-    write_together(out, {"results.json": lambda p: write_json(p, payload),
-                         "learning.png": lambda p: plot_learning(results, times, p, title, evaluations)})
+    # One set: the learner, the figure, then results.json, which names the others; an
+    # interrupt anywhere leaves all three old or all three new (teleop.paths.write_files).
+    writers: dict[Path, Callable[[Path], None]] = {}
+    if cfg.save_learner is not None:
+        writers[Path(cfg.save_learner)] = session.save_learner
+    writers[out / "learning.png"] = lambda p: plot_learning(results, times, p, title, evaluations)
+    writers[out / "results.json"] = lambda p: write_json(p, payload)
+    try:
+        write_files(writers)
+    except OSError as exc:
+        raise ConfigError(f"cannot write the results to {str(exc.filename or out)!r}: {exc.strerror or exc}") from None
     s = payload["summary"]
     mean_time = "n/a" if s["mean_success_time_s"] is None else f"{s['mean_success_time_s']:.2f} s"
     print(
@@ -412,6 +455,11 @@ def cli_run(args) -> int:
         f"supervisor active {100 * s['mean_supervisor_share']:.0f}% of steps, "
         f"actor in full control (k = 1) {100 * s['mean_k1_share']:.0f}%  -> {out / 'results.json'}"
     )
+    if faults:
+        # Exit 1: the work is saved, the recording is not whole (it holds what was written before).
+        print(f"teleop: error: {faults[0]}; results.json{' and the learner' if cfg.save_learner else ''} "
+              "were written all the same", file=sys.stderr)
+        return 1
     if session.last_recording is not None:
         print(f"recording -> {session.last_recording}")
     if evaluations:
