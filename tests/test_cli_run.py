@@ -177,6 +177,21 @@ def test_negative_values_in_any_notation_are_values(tmp_path):
     assert r.returncode == 2 and "expected a number >= 0, got -1" in r.stderr  # not "expected one argument"
 
 
+def _read_until(proc: subprocess.Popen, marker: bytes, timeout: float) -> bytes:
+    """What ``proc`` wrote to stderr up to and including ``marker`` (the test fails after ``timeout`` [s])."""
+    import os
+    import select
+
+    got, deadline = b"", time.monotonic() + timeout
+    fd = proc.stderr.fileno()
+    while marker not in got:
+        left = deadline - time.monotonic()
+        assert left > 0 and proc.poll() is None, got.decode(errors="replace")
+        if select.select([fd], [], [], min(left, 1.0))[0]:
+            got += os.read(fd, 65536)
+    return got
+
+
 def test_results_and_figure_are_replaced_together(tmp_path):
     """A run's results.json and learning.png are one set: an interrupted run leaves the old pair."""
     out = tmp_path / "o"
@@ -185,11 +200,14 @@ def test_results_and_figure_are_replaced_together(tmp_path):
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     assert set(before) == {"results.json", "learning.png"}
     proc = subprocess.Popen([sys.executable, "-m", "teleop.cli", "run", "--trials", "2000", "--seed", "2",
-                             "--out", str(out)], cwd=tmp_path, stderr=subprocess.PIPE, text=True)
-    time.sleep(4.0)  # past the start, long before the end of 2000 trials
+                             "--out", str(out)], cwd=tmp_path, stderr=subprocess.PIPE)
+    # Interrupt once the run has really started (its first trial is on the progress bar),
+    # not after a guess at how long imports and numba's first compile take.
+    err = _read_until(proc, b"1/2000", timeout=120)
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err
+    _, rest = proc.communicate(timeout=60)
+    err = (err + rest).decode()
+    assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err, err
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
 
 
