@@ -273,6 +273,9 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                    help="gain while the supervisor acts: auto (visitation histogram) or a value in [0, 1]; "
                         "default auto, but 0 with --supervisor intermittent (it takes over when it steps in)")
     p.add_argument("--seed", type=seed_int, default=None, help="master seed (default 0; with replay:FILE the recorded one)")
+    p.add_argument("--stochastic-k", action="store_true", default=None,
+                   help="footnote 2: k is the probability of the actor's action (with exploration) instead "
+                        "of a blend; the update uses the k drawn, 0 or 1")
     p.add_argument("--eval", action="store_true", help="actor alone: no supervisor, exploration or learning")
     p.add_argument("--eval-every", type=positive_int, default=None, metavar="N",
                    help="every N trials and after the last, run one trial of the actor alone "

@@ -331,7 +331,8 @@ def cli_run(args) -> int:
         # The actor alone: no supervisor, no exploration, no learning. A flag for any of
         # them would be ignored without a word, so it is refused.
         moot = [f"--{name.replace('_', '-')}" for name in ("supervisor", "k", "eval_every", *_LEARNING_FLAGS,
-                                                            "failure_cut") if getattr(args, name, None) is not None]
+                                                            "failure_cut", "stochastic_k")
+                if getattr(args, name, None) is not None]
         if moot:
             raise ConfigError(f"{moot[0]} does not apply with --eval (the actor alone: no supervisor, "
                               "exploration or learning)")
@@ -374,7 +375,8 @@ def cli_run(args) -> int:
                               "keeps the parameters it was trained with")
     if getattr(args, "failure_cut", None) is not None:
         learner_overrides["histogram_failure_cut"] = args.failure_cut
-    given = {name: getattr(args, name) for name in ("slot", "seed") if getattr(args, name, None) is not None}
+    given = {name: getattr(args, name) for name in ("slot", "seed", "stochastic_k")
+             if getattr(args, name, None) is not None}
     if recorded:
         taken = [f"{name} {recorded[name]}" for name in ("slot", "seed") if name in recorded and name not in given]
         if start is not None and len(set(start.slots)) > 1 and "slot" not in given:

@@ -289,3 +289,16 @@ def test_a_loaded_learner_keeps_its_parameters_and_run_checks_the_save_before_wo
         run(RunConfig(session=SessionConfig(), trials=1, save_learner=rec), progress=False,
             on_trial=trials.append)
     assert trials == [] and rec.read_bytes() == b"\x89MCAP0\r\n a recording"
+
+
+def test_footnote_2_is_selectable_in_run(tmp_path):
+    """Issue: footnote 2's stochastic k was implemented but no command could select it."""
+    r = teleop("run", "--trials", "2", "--k", "0.5", "--seed", "4", "--stochastic-k", "--out", str(tmp_path / "o"),
+               cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    d = json.loads((tmp_path / "o" / "results.json").read_text())
+    assert d["parameters"]["session"]["stochastic_k"] is True
+    # Each step's k is 0 or 1 drawn with probability 0.5: the mean is near 0.5, never a blend.
+    assert all(0.3 < t["mean_k"] < 0.7 and 0.3 < t["k1_share"] < 0.7 for t in d["trials"])
+    r = teleop("run", "--eval", "--stochastic-k", "--trials", "1", "--out", str(tmp_path / "e"), cwd=tmp_path)
+    assert r.returncode == 2 and "--stochastic-k does not apply with --eval" in r.stderr

@@ -1,24 +1,40 @@
 """A screenshot of the running teleoperation UI (``python -m web.screenshot docs/ui.png``).
 
-Starts the app on a free loopback port, opens it in headless chromium, holds a
-drag on the gripper's handle for a moment (so the supervisor, target marker and bars are
-all on show), and saves the page.
+Starts the app on a free loopback port with an actor taught by a dozen scripted
+trials into the upper slot, opens it in headless chromium, lets the actor carry
+the peg (Start), then takes over with a drag on the gripper's handle, so the
+person driving, the actor's forecast bars and the slot it heads for are all on
+show, and saves the page.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import tempfile
 import time
 from pathlib import Path
 
-__all__ = ["main", "take_screenshot"]
+__all__ = ["main", "take_screenshot", "taught_learner"]
+
+
+def taught_learner(path: Path, trials: int = 12, slot: str = "upper", seed: int = 0) -> Path:
+    """Save a learner taught by ``trials`` fully supervised scripted trials (k = 0)."""
+    from teleop.session import Session, SessionConfig
+    from teleop.supervisors import ScriptedSupervisor
+
+    session = Session(SessionConfig(slot=slot, k=0.0, seed=seed), visual=False)
+    session.set_supervisor(ScriptedSupervisor(session.task.geometry, session.sim.config))
+    for _ in range(trials):
+        session.run_trial()
+    session.save_learner(path)
+    return path
 
 
 def take_screenshot(path: str | Path, *, width: int = 1280, height: int = 800, env_map: bool = True,
                     shadows: bool = True, factory: str = "web.app:make_session",
                     load_learner: str | None = None) -> Path:
-    """Save a PNG of the UI with an operator mid-drag.
+    """Save a PNG of the UI with the actor carrying the peg and the operator taking over.
 
     Args:
         path: Output PNG.
@@ -27,7 +43,7 @@ def take_screenshot(path: str | Path, *, width: int = 1280, height: int = 800, e
         env_map: Draw with the environment map.
         shadows: Draw shadows.
         factory: ``module:function`` returning ``(session, mouse)``.
-        load_learner: Optional ``.npz`` learner, so the bars show a trained actor.
+        load_learner: A saved learner; None teaches one (:func:`taught_learner`).
     """
     from playwright.sync_api import sync_playwright
 
@@ -36,13 +52,9 @@ def take_screenshot(path: str | Path, *, width: int = 1280, height: int = 800, e
     from web.browser import launch
 
     session, mouse = _factory(factory)()
-    if load_learner:
-        session.load_learner(load_learner)
-    # The arm holds at home until the drag, so the bars show the actor's plan from
-    # there. Learning is off: at k = 0 a drag that barely moves would teach the actor
-    # to stand still within a second (Eq. 1), and the bars would collapse.
-    session.set_when_released("hold")
-    session.set_learning(False)
+    with tempfile.TemporaryDirectory() as tmp:
+        session.load_learner(load_learner or taught_learner(Path(tmp) / "learner.npz"))
+    session.set_learning(False)  # the picture shows the taught actor, unchanged by the drag
     app = TeleopApp(session, mouse, WebConfig(port=0, env_map=env_map, shadows=shadows))
     app.start()
     out = Path(path)
@@ -59,19 +71,30 @@ def take_screenshot(path: str | Path, *, width: int = 1280, height: int = 800, e
             page.wait_for_function(
                 "() => !!window.__viserMutable.nodeRefFromName['/teleop/handle']", timeout=20_000
             )
-            time.sleep(2.0)
+            time.sleep(6.0)  # the environment map fades in
             # The software-WebGL warning is for us, not for the picture.
             page.evaluate(
                 "() => document.querySelectorAll('.mantine-Notification-closeButton')"
                 ".forEach(b => { const n = b.closest('[class*=Notification-root]') || b.parentElement;"
                 " n.style.display = 'none'; })"
             )
-            time.sleep(0.5)
+            app.on_start(app.operator_id)  # the actor picks up the peg and carries it
+            deadline = time.monotonic() + 40
+            while time.monotonic() < deadline:
+                with session.lock:
+                    obs = session.task.observe()
+                if obs.held and obs.gripper_xz[0] > 0.38:
+                    break
+                time.sleep(0.02)
+            # The arm holds there (a slow software-rendered page must not miss the moment),
+            # and the person takes over.
+            app.on_when_released(app.operator_id, "hold still")
+            time.sleep(1.0)
             uv = _press_handle(page)
-            for i in range(1, 6):  # a small drag: the arm stays near home, where the actor has a plan
+            for i in range(1, 4):  # a small drag: the actor's plan from here stays in view
                 page.mouse.move(uv[0] + 2 * i, uv[1] + 1 * i)
                 page.wait_for_timeout(40)
-            page.wait_for_timeout(1000)
+            page.wait_for_timeout(1200)
             page.screenshot(path=str(out))
             page.mouse.up()
             browser.close()
@@ -87,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--width", type=int, default=1280)
     p.add_argument("--height", type=int, default=800)
     p.add_argument("--no-env-map", action="store_true")
-    p.add_argument("--load-learner", default=None, help="a saved learner, so the bars show a trained actor")
+    p.add_argument("--load-learner", default=None, help="a saved learner (default: one taught by 12 scripted trials)")
     p.add_argument("--factory", default="web.app:make_session", help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     path = take_screenshot(a.out, width=a.width, height=a.height, env_map=not a.no_env_map, factory=a.factory,

@@ -185,6 +185,8 @@ class ShipCase:
     """Whether a supervisor exists (False: a_S is None, k_used = 1)."""
     seeded: bool
     """Whether the run starts with config.n_seed_trials supervised seed trials."""
+    stochastic: bool = False
+    """Footnote 2: k is the probability of the actor's heading instead of a blend."""
 
 
 CASES: dict[str, ShipCase] = {
@@ -198,6 +200,9 @@ CASES: dict[str, ShipCase] = {
                  "constant", "eq1", False, False),
         ShipCase("eq2", "as sac but Eq. 2 (delta modulates the supervisory error)",
                  "visitation", "eq2", True, False),
+        ShipCase("sac_stochastic", "as sac but footnote 2: each decision takes the actor's heading (with "
+                 "exploration) with probability k, else the supervisor's, and learns with that k (0 or 1)",
+                 "visitation", "eq1", True, False, stochastic=True),
     )
 }
 """The experiment's cases, by name."""
@@ -234,6 +239,9 @@ def interpretations(config: ShipConfig) -> list[str]:
         f"{c.n_tilings} active weights).",
         "rl_alone: no supervisor at all (a_S is None), so k = 1 always and the supervisory term is 0.",
         "eq2: identical to sac (same k schedule, same noise) except the actor update is Eq. 2.",
+        "sac_stochastic (footnote 2): at each decision, after the exploration draw, one uniform draw u "
+        "from the same generator; k_used = 1 if u < k else 0, and both the heading and the update use "
+        "k_used (so a decision is either the actor's heading with exploration or the supervisor's).",
         f"two_phase: the {c.n_seed_trials} seed trials start uniformly in the seed region {c.seed_region} "
         f"(x_min, x_max, y_min, y_max; a start inside the goal disc is redrawn) with k = 0; the RL "
         f"trials then start at {c.start} with k = 1. Seed trials learn exactly like other trials "
@@ -422,7 +430,7 @@ def run_case(config: ShipConfig, case: str, run: int, n_trials: int, seed: int) 
         np.array(config.region, dtype=np.float64), config.max_steps,
         config.alpha / n_t, config.beta / n_t, config.gamma, config.gamma * config.lam,
         config.td_scale, config.sigma_rad, config.trace_cutoff,
-        spec.rule == "eq2", spec.supervised, gain_mode,
+        spec.rule == "eq2", spec.supervised, spec.stochastic, gain_mode,
         1.0, config.n_seed_trials if spec.seeded else 0, 1.0,
         config.k_increment, config.k_decay, config.k_max,
         time_s, success, returns, decisions, path,
@@ -463,7 +471,7 @@ def run_reference(config: ShipConfig, case: str, run: int, n_trials: int, seed: 
         LearnerConfig(alpha=config.alpha, beta=config.beta, gamma=config.gamma, lam=config.lam,
                       sigma=(config.sigma_rad,), td_scale=config.td_scale, rule=spec.rule,
                       critic_init=config.critic_init, actor_init=(config.actor_init,),
-                      trace_cutoff=config.trace_cutoff),
+                      trace_cutoff=config.trace_cutoff, stochastic_k=spec.stochastic),
         rng,
     )  # fmt: skip
     n_seed = config.n_seed_trials if spec.seeded else 0
@@ -782,10 +790,11 @@ def plot_figure3(res: ExperimentResult, path: Path) -> None:
     ax0.set_title(f"k map (white 0, black 1) and paths, run 0 of {left_case}")
     ax0.legend(loc="lower left", fontsize=8, framealpha=0.9)
 
-    colors = {"sac": "tab:red", "two_phase": "tab:purple", "rl_alone": "tab:gray", "eq2": "tab:brown"}
+    colors = {"sac": "tab:red", "two_phase": "tab:purple", "rl_alone": "tab:gray", "eq2": "tab:brown",
+              "sac_stochastic": "tab:green"}
     labels = {"sac": "supervised actor-critic", "two_phase": f"two-phase (after {cfg.n_seed_trials} seed trials)",
-              "rl_alone": "RL alone", "eq2": "Eq. 2"}
-    for name in ("sac", "two_phase"):
+              "rl_alone": "RL alone", "eq2": "Eq. 2", "sac_stochastic": "footnote 2: k as a probability"}
+    for name in ("sac", "two_phase", "sac_stochastic"):
         if name not in res.cases:
             continue
         t = np.array([r.time_s[r.n_seed:] for r in res.cases[name]])

@@ -92,6 +92,7 @@ def run_trials(
     trace_cutoff: float,
     rule_eq2: bool,
     has_super: bool,
+    stochastic: bool,
     gain_mode: int,
     k_const: float,
     n_sched: int,
@@ -136,6 +137,8 @@ def run_trials(
         trace_cutoff: Traces below it are zeroed (learner's cutoff; 0 = exact).
         rule_eq2: Eq. 2 instead of Eq. 1.
         has_super: Whether a supervisor exists (False: k_used = 1, no a_S term).
+        stochastic: Footnote 2: k_used is 1 with probability k, else 0 (one ``rng.random()``
+            per decision, after the exploration draw, as ``SupervisedActorCritic.composite``).
         gain_mode: GAIN_VISITATION, GAIN_CONSTANT or GAIN_SCHEDULE.
         k_const: k of GAIN_CONSTANT.
         n_sched: Supervised trials of GAIN_SCHEDULE.
@@ -203,7 +206,10 @@ def run_trials(
                 d = math.atan2(-y, -x) - a_actor
                 d = d - _TWO_PI * math.floor((d + math.pi) / _TWO_PI)
                 a_super = a_actor + d
-                k_used = k
+                if stochastic:
+                    k_used = 1.0 if rng.random() < k else 0.0
+                else:
+                    k_used = k
                 heading = k_used * mine + (1.0 - k_used) * a_super
             else:
                 k_used = 1.0
