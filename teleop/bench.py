@@ -12,14 +12,29 @@ of Figure 2 (25 Euler steps of Eq. 3 plus one learning update).
 
 from __future__ import annotations
 
-import argparse
+import functools
+import hashlib
+import math
+import multiprocessing
+import tempfile
+import threading
 import time
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import mujoco
+import numpy as np
 
 from teleop.errors import ConfigError
+from teleop.paths import scene_path
+from teleop.recording.writer import Recorder
+from teleop.replay import _STATE_SPEC, _Segment, _start_segment, _worker_sim
+from teleop.sim import SimConfig
 from teleop.tasks import ship
 
-__all__ = ["PegBench", "ShipBench", "bench_peg", "bench_ship", "cli_main"]
+__all__ = ["BENCHMARKS", "PegBench", "ShipBench", "bench_peg", "bench_recording_overhead", "bench_replay", "bench_ship",
+           "main"]
 
 
 @dataclass(frozen=True)
@@ -185,17 +200,19 @@ def bench_peg(control_steps: int = 1500, repeats: int = 5, seed: int = 0) -> Peg
 
     from teleop.session import Session, SessionConfig
     from teleop.supervisors import ScriptedSupervisor
+    from teleop.tasks.peg import peg_session
 
     spec = mujoco.mjtState.mjSTATE_INTEGRATION
 
     def session_run() -> tuple[float, np.ndarray, np.ndarray, dict[int, np.ndarray], Session]:
         # As `teleop run` builds it: without what only draws (the same physics).
-        session = Session(SessionConfig(slot="random", k="auto", seed=seed), visual=False)
-        session.set_supervisor(ScriptedSupervisor(session.task.geometry, session.sim.config))
+        session = peg_session(SessionConfig(slot="random", k="auto", seed=seed), visual=False)
+        sim = session.task.sim
+        session.set_supervisor(ScriptedSupervisor(session.task.geometry, sim.config))
         for _ in range(200):  # warm caches and the learner's tables
             session.step()
-        d = session.sim.data
-        start = session.sim_state()
+        d = sim.data
+        start = sim.integration_state()
         ctrls = np.empty((control_steps, d.ctrl.size))
         resets: dict[int, np.ndarray] = {}
         t0 = time.perf_counter()
@@ -203,7 +220,7 @@ def bench_peg(control_steps: int = 1500, repeats: int = 5, seed: int = 0) -> Peg
             record = session.step()
             ctrls[i] = d.ctrl  # as set for this step (after a reset: the keyframe's, replaced by the reset state)
             if record.outcome is not None:
-                resets[i + 1] = session.sim_state()
+                resets[i + 1] = sim.integration_state()
         elapsed = time.perf_counter() - t0
         return elapsed, start, ctrls, resets, session
 
@@ -222,7 +239,8 @@ def bench_peg(control_steps: int = 1500, repeats: int = 5, seed: int = 0) -> Peg
     n_sub = dt = 0
     for _ in range(repeats):
         elapsed, start, ctrls, resets, session = session_run()
-        model, n_sub, dt = session.sim.model, session.sim.n_substeps, session.sim.config.control_dt
+        sim = session.task.sim
+        model, n_sub, dt = sim.model, sim.n_substeps, sim.config.control_dt
         sessions.append(elapsed)
         raws.append(raw_run(model, start, ctrls, resets, n_sub))
     physics = control_steps * n_sub
@@ -240,50 +258,341 @@ def _print_peg(b: PegBench) -> None:
     print(f"  real-time factor   {b.realtime:10.0f}x  (median {med_rt:.0f}x)   aim >= 100x")
 
 
-def cli_main(args: argparse.Namespace) -> int:
-    """``teleop bench <which>``: runs one benchmark and prints its ratio to the baseline."""
-    which = args.which
+def _print_replay(r: dict[str, float]) -> None:
+    print(f"teleop bench replay: scripted session, {int(r['steps'])} steps per run, "
+          f"medians of {int(r['repeats'])} alternating runs (plain, recording); --verify: medians of 5")
+    print(f"  session step, wall:  plain {r['step_us_plain']:5.0f} us, recording {r['step_us_recording']:5.0f} us,"
+          f" ratio {r['recording_ratio']:.3f}x (+{100 * (r['recording_ratio'] - 1):.1f} %;"
+          f" fastest runs {r['recording_ratio_best']:.3f}x; pairs {r['recording_ratio_pairs_min']:.2f}"
+          f"-{r['recording_ratio_pairs_max']:.2f}x)   target <= 1.10x")
+    print(f"  session step, CPU:   plain {r['cpu_us_plain']:5.0f} us, recording {r['cpu_us_recording']:5.0f} us,"
+          f" ratio {r['cpu_ratio']:.3f}x (+{100 * (r['cpu_ratio'] - 1):.1f} %): control thread"
+          f" {r['control_us_recording'] - r['control_us_plain']:+.0f} us, writer thread {r['writer_us']:.0f} us")
+    print(f"  --verify, 1 process:  {r['verify_speed_1']:5.0f}x real time, fastest run"
+          f" {r['verify_speed_1_best']:.0f}x (sim-s per wall-s, reading included)")
+    print(f"  --verify, {int(r['jobs'])} processes: {r['verify_speed_all']:5.0f}x real time, fastest run"
+          f" {r['verify_speed_all_best']:.0f}x (re-simulation alone {r['verify_resim_speed_all']:.0f}x;"
+          f" reading {r['verify_read_ms']:.0f} ms; a fresh process first loads the model,"
+          f" {r['model_load_ms']:.0f} ms)   target >= 200x")
+    print(f"  one core, per CPU-s:  re-simulation {r['verify_speed_cpu']:.0f}x, its physics alone "
+          f"{r['physics_speed_cpu']:.0f}x (the controller is {100 * r['controller_share']:.0f} % of it)")
+    print(f"  the machine's ceiling: the physics alone in {int(r['jobs'])} processes {r['physics_speed_all']:.0f}x,"
+          f" fastest run {r['physics_speed_all_best']:.0f}x (recorded ctrl, no controller, nothing read);"
+          f" --verify reaches {r['verify_speed_all'] / r['physics_speed_all']:.2f} of it")
+    print(f"  max |qpos deviation|: {r['max_deviation']:.3g}")
+
+
+BENCHMARKS = ("ship", "peg", "replay")
+"""The benchmarks of the headless core; ``teleop bench web`` and ``soak`` live in ``web/``."""
+
+
+def main(which: str) -> int:
+    """Run one benchmark of the headless core and print its ratio to the baseline."""
     if which == "ship":
-        b = bench_ship()
-        _print_ship(b, 10, 1000)
-        return 0
-    if which == "peg":
+        _print_ship(bench_ship(), 10, 1000)
+    elif which == "peg":
         _print_peg(bench_peg())
-        return 0
-    if which == "web":
-        import importlib.util
+    elif which == "replay":
+        _print_replay(bench_replay())
+    else:
+        raise ConfigError(f"unknown benchmark {which!r}; valid: {', '.join(BENCHMARKS)}")
+    return 0
 
-        if importlib.util.find_spec("playwright") is None:
-            raise ConfigError("bench web drives a real chromium through playwright, which is not installed: "
-                              "pip install -e '.[test]' (and Debian's chromium: apt-get install chromium)")
-        from web.bench_web import bench_web
 
-        return bench_web()
-    if which == "replay":
-        from teleop.replay import bench_replay
+# ---------------------------------------------------------------- recording and replay
 
-        r = bench_replay()
-        print(f"teleop bench replay: scripted session, {int(r['steps'])} steps per run, "
-              f"medians of {int(r['repeats'])} alternating runs (plain, recording); --verify: medians of 5")
-        print(f"  session step, wall:  plain {r['step_us_plain']:5.0f} us, recording {r['step_us_recording']:5.0f} us,"
-              f" ratio {r['recording_ratio']:.3f}x (+{100 * (r['recording_ratio'] - 1):.1f} %;"
-              f" fastest runs {r['recording_ratio_best']:.3f}x; pairs {r['recording_ratio_pairs_min']:.2f}"
-              f"-{r['recording_ratio_pairs_max']:.2f}x)   target <= 1.10x")
-        print(f"  session step, CPU:   plain {r['cpu_us_plain']:5.0f} us, recording {r['cpu_us_recording']:5.0f} us,"
-              f" ratio {r['cpu_ratio']:.3f}x (+{100 * (r['cpu_ratio'] - 1):.1f} %): control thread"
-              f" {r['control_us_recording'] - r['control_us_plain']:+.0f} us, writer thread {r['writer_us']:.0f} us")
-        print(f"  --verify, 1 process:  {r['verify_speed_1']:5.0f}x real time, fastest run"
-              f" {r['verify_speed_1_best']:.0f}x (sim-s per wall-s, reading included)")
-        print(f"  --verify, {int(r['jobs'])} processes: {r['verify_speed_all']:5.0f}x real time, fastest run"
-              f" {r['verify_speed_all_best']:.0f}x (re-simulation alone {r['verify_resim_speed_all']:.0f}x;"
-              f" reading {r['verify_read_ms']:.0f} ms; a fresh process first loads the model,"
-              f" {r['model_load_ms']:.0f} ms)   target >= 200x")
-        print(f"  one core, per CPU-s:  re-simulation {r['verify_speed_cpu']:.0f}x, its physics alone "
-              f"{r['physics_speed_cpu']:.0f}x (the controller is {100 * r['controller_share']:.0f} % of it)")
-        print(f"  the machine's ceiling: the physics alone in {int(r['jobs'])} processes {r['physics_speed_all']:.0f}x,"
-              f" fastest run {r['physics_speed_all_best']:.0f}x (recorded ctrl, no controller, nothing read);"
-              f" --verify reaches {r['verify_speed_all'] / r['physics_speed_all']:.2f} of it")
-        print(f"  max |qpos deviation|: {r['max_deviation']:.3g}")
-        return 0
-    print(f"teleop bench {which}: not available yet")
-    return 2
+def _physics_alone(model_path: str, sim_config: SimConfig, item: tuple[_Segment, np.ndarray, np.ndarray]) -> bool:
+    """Re-simulate one segment with its recorded ``ctrl`` (``item`` = segment, the ctrl
+    the controller set at each step, the final qpos), without the controller: the
+    physics alone. Returns whether it ended in the same state."""
+    seg, ctrl, end = item
+    sim = _worker_sim(model_path, sim_config)
+    m, d = sim.model, sim.data
+    mujoco.mj_setState(m, d, seg.state, _STATE_SPEC)
+    mujoco.mj_forward(m, d)
+    for c in ctrl:
+        d.ctrl[:] = c
+        mujoco.mj_step(m, d, sim.n_substeps)
+    return bool(np.array_equal(d.qpos, end))
+
+
+def _controller_and_physics(model_path: str, sim_config: SimConfig, segs: list[_Segment]
+                            ) -> tuple[float, float, list[tuple[_Segment, np.ndarray, np.ndarray]]]:
+    """CPU time [s] of re-simulating ``segs`` as :func:`verify` does, and of the physics alone.
+
+    The first pass is :func:`_resimulate`'s loop (``ArmSim.step``: the controller,
+    then ``mj_step``) and keeps the ``ctrl`` the controller set at every step. The
+    second restores the same start states and only sets those ``ctrl`` before each
+    ``mj_step`` (:func:`_physics_alone`): the very same trajectory without the
+    controller's Python (checked: both passes end in the same states; NaN times if
+    not). Also returns the items for :func:`_physics_alone`.
+    """
+    sim = _worker_sim(model_path, sim_config)
+    m, d = sim.model, sim.data
+    items = []
+    c0 = time.process_time()
+    for seg in segs:
+        _start_segment(sim, seg)
+        ctrl = np.empty((len(seg.actions), m.nu))
+        for i, a in enumerate(seg.actions):
+            sim.step(a)
+            ctrl[i] = d.ctrl
+        items.append((seg, ctrl, d.qpos.copy()))
+    full = time.process_time() - c0
+    c0 = time.process_time()
+    same = all([_physics_alone(model_path, sim_config, item) for item in items])
+    physics = time.process_time() - c0
+    return (full, physics, items) if same else (math.nan, math.nan, items)
+
+
+def bench_replay(*, trials: int = 4, repeats: int = 30, verify_trials: int = 8, verify_repeats: int = 5,
+                 seed: int = 0, directory: str | Path | None = None) -> dict[str, float]:
+    """``teleop bench replay``: what recording costs a session, and how fast ``--verify`` is.
+
+    Recording overhead: the same headless session (scripted supervisor, same
+    seed, so the very same steps) is run ``repeats`` times without and with
+    recording, alternating (against drift of the machine's load); the ratio of
+    the median step times is the overhead. Many short pairs rather than a few
+    long ones: on a shared machine the speed of the same run drifts by 10-20 %
+    within seconds, which a median over many alternations cancels (30 pairs: with 15,
+    single runs of the benchmark gave 0.94-1.16 where 45 pairs gave 1.074). Wall time (the writer thread runs
+    concurrently) is what a session sees but is noisy on a shared machine;
+    process CPU time (both threads) is the steadier measure of the same cost.
+    It is split into the control thread's CPU time and the rest (the writer thread).
+
+    Verify speed: re-simulating a recording of ``verify_trials`` trials, in one process and in
+    every core, as simulated seconds per wall second (reading included; the median
+    and the fastest of ``verify_repeats`` alternating runs: the fastest is what the
+    software does when others leave the machine alone), with the time of reading
+    the file and laying out the trials. The model is loaded once per process (``teleop replay --verify`` pays
+    that too; the medians do not, it is reported apart). Then, in this process,
+    the CPU time of the re-simulation alone and of its physics alone (``mj_step``
+    on the same controls, without the controller), fastest of 3: the speed of one
+    free core, and the ceiling that physics sets. And that physics alone in as many
+    processes as ``--verify`` uses, alternating with the verify runs (wall time, median
+    and fastest): the machine's ceiling for ``--verify``.
+
+    Returns:
+        ``step_us_plain``/``step_us_recording``/``recording_ratio`` (wall; the ratio of
+        the fastest runs ``recording_ratio_best``, the range over alternating pairs
+        ``recording_ratio_pairs_min``/``_max``),
+        ``cpu_us_plain``/``cpu_us_recording``/``cpu_ratio`` (process CPU),
+        ``control_us_plain``/``control_us_recording`` (control-thread CPU),
+        ``writer_us`` (the rest of the process CPU, per step), ``verify_speed_1``,
+        ``verify_speed_all`` (and their fastest, ``_best``), ``verify_resim_speed_all``, ``verify_read_ms``,
+        ``verify_speed_cpu`` (re-simulation per CPU second), ``physics_speed_cpu``
+        (its physics alone), ``physics_speed_all`` (and ``_best``: the physics alone in
+        ``jobs`` processes, wall), ``controller_share`` (of the re-simulation's CPU time),
+        ``model_load_ms``, ``jobs``, ``max_deviation``, ``steps`` (per overhead run), ``repeats``
+        [µs per step, x real time].
+    """
+    from teleop.recording import read_recording
+    from teleop.recording.session import start_recording, stop_recording
+    from teleop.replay import _VERIFY_TOPICS, _fork_map, _segments, _worker_sim, sim_config_of, verify
+    from teleop.session import SessionConfig
+    from teleop.supervisors import ScriptedSupervisor
+    from teleop.tasks.peg import peg_session
+
+    def one(path: Path | None, n_trials: int = trials) -> tuple[float, float, float, int]:
+        s = peg_session(SessionConfig(slot="upper", seed=seed))
+        s.set_supervisor(ScriptedSupervisor(s.task.geometry, s.task.sim.config))
+        if path is not None:
+            start_recording(s, path)
+        w0, c0, th0 = time.perf_counter(), time.process_time(), time.thread_time()
+        for _ in range(n_trials):
+            s.run_trial()
+        th = time.thread_time() - th0
+        if path is not None:
+            # Counted in: the writer's work still queued (the last chunk's compression)
+            # is part of what recording these steps costs.
+            stop_recording(s)
+        w, c, n = time.perf_counter() - w0, time.process_time() - c0, s.steps
+        return w / n * 1e6, c / n * 1e6, th / n * 1e6, n
+
+    plain, recorded = [], []
+    with tempfile.TemporaryDirectory(dir=directory) as tmp:
+        for rep in range(repeats):
+            plain.append(one(None))
+            recorded.append(one(Path(tmp) / f"bench{rep}.mcap"))
+        v_file = Path(tmp) / "verify.mcap"
+        one(v_file, verify_trials)
+        rec = read_recording(v_file, topics=_VERIFY_TOPICS)
+        mp, sim_config = str(scene_path()), sim_config_of(rec)
+        segs, _ = _segments(rec, _worker_sim(mp, sim_config).model.nq)
+        split = [_controller_and_physics(mp, sim_config, segs)]
+        # The machine's ceiling for --verify: the physics alone (recorded ctrl, no
+        # controller, nothing read) in as many processes, longest trials first.
+        items = sorted(split[0][2], key=lambda it: -len(it[1]))
+        physics_alone = functools.partial(_physics_alone, mp, sim_config)
+        v1s, vas, ceiling = [], [], []
+        for _ in range(verify_repeats):
+            v1s.append(verify(v_file, jobs=1))
+            vas.append(verify(v_file))
+            t0 = time.perf_counter()
+            forkable = "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1
+            same = all(_fork_map(physics_alone, items, vas[-1].jobs if forkable else 1))
+            ceiling.append(vas[-1].sim_seconds / (time.perf_counter() - t0) if same else math.nan)
+        split += [_controller_and_physics(mp, sim_config, segs) for _ in range(2)]
+        from teleop.sim import ArmSim
+
+        t0 = time.perf_counter()
+        ArmSim(mp, sim_config, visual=False)  # what a fresh process pays once; the medians above do not
+        model_ms = 1e3 * (time.perf_counter() - t0)
+    med = lambda xs: float(np.median(xs))  # noqa: E731
+    pw, rw = med([x[0] for x in plain]), med([x[0] for x in recorded])
+    pc, rc = med([x[1] for x in plain]), med([x[1] for x in recorded])
+    best = min(x[0] for x in recorded) / min(x[0] for x in plain)
+    pairs = [r[0] / p[0] for p, r in zip(plain, recorded)]  # each recording run over the plain run before it
+    sim_s = v1s[0].sim_seconds
+    # The fastest of the three: on a shared machine a median of a few sub-second CPU
+    # times still carries others' load (the controller's share came out negative).
+    full, physics = min(x[0] for x in split), min(x[1] for x in split)
+    return {
+        "steps": float(plain[0][3]), "repeats": float(repeats), "step_us_plain": pw, "step_us_recording": rw, "recording_ratio": rw / pw,
+        "recording_ratio_best": best, "recording_ratio_pairs_min": min(pairs),
+        "recording_ratio_pairs_max": max(pairs),
+        "cpu_us_plain": pc, "cpu_us_recording": rc, "cpu_ratio": rc / pc,
+        "control_us_plain": med([x[2] for x in plain]), "control_us_recording": med([x[2] for x in recorded]),
+        "writer_us": med([x[1] - x[2] for x in recorded]),
+        "verify_speed_1": med([v.speed for v in v1s]), "verify_speed_all": med([v.speed for v in vas]),
+        "verify_speed_1_best": max(v.speed for v in v1s), "verify_speed_all_best": max(v.speed for v in vas),
+        "jobs": float(vas[0].jobs),
+        "verify_resim_speed_all": med([v.sim_seconds / v.resim_seconds for v in vas]),
+        "physics_speed_all": med(ceiling), "physics_speed_all_best": max(ceiling),
+        "verify_read_ms": med([1e3 * (v.wall_seconds - v.resim_seconds) for v in v1s + vas]),
+        "verify_speed_cpu": sim_s / full, "physics_speed_cpu": sim_s / physics,
+        "controller_share": 1.0 - physics / full,
+        "max_deviation": max(v.max_deviation for v in v1s + vas), "model_load_ms": model_ms,
+    }
+
+
+def _busy(n: int) -> int:
+    """Fixed GIL-holding work standing in for a control step (sim + learner)."""
+    acc = 0
+    for i in range(n):
+        acc += i * i
+    return acc
+
+
+def bench_recording_overhead(n_steps: int = 2000, *, work_us: float = 300.0,
+                             gil_free_fraction: float = 0.8, repeats: int = 5,
+                             directory: str | Path | None = None) -> dict[str, float]:
+    """Measure what recording adds to a control step, against a baseline from the same run.
+
+    Each fake step does a fixed amount of work (about ``work_us``, standing in
+    for a headless session's step): the fraction ``gil_free_fraction`` without
+    the GIL (``mj_step`` releases it, and physics is most of a headless step;
+    stood in for by hashing a buffer), the rest GIL-holding Python (the
+    learner, the session logic). It builds session-sized
+    messages (/inputs, /step with 3-vectors, /state with nq = 16, nv = 15); the
+    baseline hands them to a no-op, the recording run to a :class:`Recorder`
+    (``inputs`` + ``step`` + ``state``, then ``close``). The writer thread runs
+    concurrently and competes for the GIL, so its work shows in the step time.
+    Wall time is what a session sees but is noisy on a shared machine; process
+    CPU time (both threads) is the steadier measure of the same cost. Medians
+    over ``repeats`` alternating runs.
+
+    Args:
+        n_steps: Control steps per run.
+        work_us: Approximate work per step [µs].
+        gil_free_fraction: Share of ``work_us`` done without the GIL, in [0, 1]; 0 is
+            the worst case, where every µs the writer thread spends is taken from the step.
+        repeats: Alternating baseline/recording runs; medians are reported.
+        directory: Where to write the temporary recordings; a temporary folder when None.
+
+    Returns:
+        ``baseline_us_per_step`` and ``recording_us_per_step`` (wall [µs]),
+        ``overhead_ratio`` (their ratio), ``cpu_baseline_us_per_step``,
+        ``cpu_recording_us_per_step``, ``cpu_overhead_ratio`` (process CPU),
+        ``caller_us_per_step`` (CPU of the control thread in the three calls),
+        ``writer_us_per_message`` (CPU of the writer thread per message: encode,
+        chunk, compress, write), ``writer_messages_per_s`` (its reciprocal), ``bytes_per_step``.
+    """
+    if n_steps < 1 or repeats < 1:
+        raise ConfigError(f"n_steps and repeats must be >= 1, got {n_steps} and {repeats}")
+    if not 0.0 <= gil_free_fraction <= 1.0:
+        raise ConfigError(f"gil_free_fraction must be in [0, 1], got {gil_free_fraction}")
+    rng = np.random.default_rng(0)
+    # A pool of distinct values, so compression sees data like a session's, not one repeated vector.
+    pool = 64
+    qpos, qvel = rng.standard_normal((pool, 16)), rng.standard_normal((pool, 15))
+    vec = rng.standard_normal((pool, 5, 3))
+    blob = rng.bytes(1 << 16)
+    per_py = per_hash = math.inf
+    for _ in range(5):  # calibrate both kinds of work (fastest of five)
+        t0 = time.perf_counter()
+        _busy(2000)
+        per_py = min(per_py, (time.perf_counter() - t0) / 2000)
+        t0 = time.perf_counter()
+        hashlib.sha256(blob).digest()  # hashlib releases the GIL for large buffers
+        per_hash = min(per_hash, time.perf_counter() - t0)
+    n_py = int((1.0 - gil_free_fraction) * work_us * 1e-6 / per_py)
+    n_hash = int(round(gil_free_fraction * work_us * 1e-6 / per_hash))
+    work_buf = blob * max(1, n_hash)
+
+    def work() -> None:
+        _busy(n_py)
+        if n_hash:
+            hashlib.sha256(work_buf).digest()
+
+    def messages(i: int) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
+        j = i % pool
+        v = vec[j]
+        return (
+            {"step": i, "a": v[0], "reset": i == 0, "slot": "middle"},
+            {"step": i, "s": v[1], "aS": v[2], "aA": v[3], "aE": v[4], "k": 0.5, "a": v[0],
+             "r": -1.0, "delta": 0.25, "supervisor_active": True},
+            {"step": i, "qpos": qpos[j], "qvel": qvel[j]},
+        )
+
+    def noop(t: float, msg: Mapping[str, Any]) -> None:
+        return None
+
+    def run(rec: Recorder | None, do_work: bool) -> tuple[float, float, float]:
+        """(wall, process CPU, control-thread CPU) per step [µs], including close()."""
+        f_in, f_step, f_state = (rec.inputs, rec.step, rec.state) if rec else (noop, noop, noop)
+        w0, c0, th0 = time.perf_counter(), time.process_time(), time.thread_time()
+        for i in range(n_steps):
+            if do_work:
+                work()
+            m_in, m_step, m_state = messages(i)
+            t = i * 0.05
+            f_in(t, m_in)
+            f_step(t, m_step)
+            f_state(t, m_state)
+        th = time.thread_time() - th0
+        if rec is not None:
+            rec.close()
+        scale = 1e6 / n_steps
+        return ((time.perf_counter() - w0) * scale, (time.process_time() - c0) * scale, th * scale)
+
+    with tempfile.TemporaryDirectory(dir=directory) as tmp:
+        def recorder(name: str) -> Recorder:
+            return Recorder(Path(tmp) / name, metadata={"bench": True}, attachments={},
+                            initial_state=np.zeros(4))
+        base, recd, calls, bytes_per_step = [], [], [], 0.0
+        for rep in range(repeats):  # alternate, against drift of the machine's load
+            base.append(run(None, True))
+            recd.append(run(recorder(f"work{rep}.mcap"), True))
+            bytes_per_step = (Path(tmp) / f"work{rep}.mcap").stat().st_size / n_steps
+            empty = run(None, False)
+            calls.append((run(recorder(f"calls{rep}.mcap"), False), empty))
+    med = lambda xs: float(np.median(xs))  # noqa: E731
+    b_wall, r_wall = med([x[0] for x in base]), med([x[0] for x in recd])
+    b_cpu, r_cpu = med([x[1] for x in base]), med([x[1] for x in recd])
+    caller = med([c[2] - e[2] for c, e in calls])
+    writer = max(0.0, med([c[1] - c[2] for c, _ in calls]) / 3)  # CPU outside the control thread
+    return {
+        "n_steps": float(n_steps),
+        "gil_free_fraction": float(gil_free_fraction),
+        "baseline_us_per_step": b_wall,
+        "recording_us_per_step": r_wall,
+        "overhead_ratio": r_wall / b_wall,
+        "cpu_baseline_us_per_step": b_cpu,
+        "cpu_recording_us_per_step": r_cpu,
+        "cpu_overhead_ratio": r_cpu / b_cpu,
+        "caller_us_per_step": caller,
+        "writer_us_per_message": writer,
+        "writer_messages_per_s": 1e6 / writer if writer > 0 else math.inf,
+        "bytes_per_step": bytes_per_step,
+    }

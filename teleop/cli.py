@@ -176,21 +176,22 @@ def _add_ship(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--runs", type=positive_int, default=10, help="independent runs per case (default 10)")
     p.add_argument("--trials", type=positive_int, default=1000, help="RL trials per run (default 1000)")
     p.add_argument("--seed", type=seed_int, default=0, help="master seed (default 0)")
-    p.add_argument("--cases", default="sac,two_phase,rl_alone,eq2", help="comma-separated cases (default: all four, sac,two_phase,rl_alone,eq2)")
+    from teleop.learner import LearnerConfig
+    from teleop.tasks.ship import CASES, SHIP_LEARNER
+
+    p.add_argument("--cases", default="sac,two_phase,rl_alone,eq2",
+                   help=f"comma-separated cases of {', '.join(CASES)} (default sac,two_phase,rl_alone,eq2)")
     p.add_argument("--out", type=out_dir, default="out/ship", help="output directory (default out/ship)")
-    p.add_argument(
-        "--td-scale",
-        type=float,
-        default=None,
-        help="footnote 3's scale on the TD error in the actor update (default 0.04 = 1/25; 1 diverges)",
-    )
+    p.add_argument("--td-scale", type=nonneg_float, default=None,
+                   help=_help(LearnerConfig, "td_scale", SHIP_LEARNER.td_scale) + "; 1 diverges")
     p.set_defaults(func=_cmd_ship)
 
 
 def _cmd_ship(args: argparse.Namespace) -> int:
-    from teleop.tasks import ship
+    from teleop.tasks import ship, ship_report
 
-    return ship.cli_main(args)
+    return ship_report.main(cases=ship.parse_cases(args.cases), runs=args.runs, trials=args.trials, seed=args.seed,
+                            out=args.out, td_scale=args.td_scale)
 
 
 def k_value(text: str) -> float | str:
@@ -285,17 +286,15 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--record", type=record_target, default=None, metavar="FILE",
                    help="record the session to a new .mcap file (an existing folder: a session-YYYYmmdd-HHMMSS.mcap in it)")
     p.add_argument("--model", type=existing_file, default=None, metavar="XML", help="an MJCF scene other than the built-in one")
-    p.add_argument("--lam", type=unit_float, default=None, help="eligibility-trace decay λ (default 0.7, section 3)")
-    p.add_argument("--td-scale", type=nonneg_float, default=None, help="footnote 3: scale on δ in the actor update (default 0.05)")
-    p.add_argument("--critic-init", type=finite_float, default=None, help="initial V(s) (default -150)")
-    p.add_argument("--failure-cut", type=unit_float, default=None,
-                   help="beyond the paper: a failed trial cuts its states' autonomy by this fraction (default 0)")
-    p.add_argument("--sigma", type=sigma_triple, default=None, metavar="VX,VZ,GRIP",
-                   help="exploration std of vx, vz [m/s] and grip (default 0.005,0.005,0.02)")
-    p.add_argument("--actor-delta-clip", type=nonneg_float, default=None, metavar="C",
-                   help="beyond the paper: the actor learns from clip(δ, -C, C), the critic from δ (default 0: off)")
+    from teleop.gain import HistogramConfig, StallConfig
+    from teleop.tasks.peg import PEG_LEARNER, PegSetup
+
+    _add_learner_flags(p, PEG_LEARNER)
+    setup = PegSetup()
+    p.add_argument("--failure-cut", type=unit_float, default=None, metavar="F",
+                   help=_help(HistogramConfig, "failure_cut", setup.histogram.failure_cut))
     p.add_argument("--stall-cut", type=unit_float, default=None, metavar="C",
-                   help="beyond the paper: where the actor stalls 2 s at k >= 0.5, cut its autonomy by C (default 0)")
+                   help=_help(StallConfig, "cut", setup.stall.cut))
     p.add_argument("--out", type=out_dir, default="out/run", help="output directory (default out/run)")
     p.set_defaults(func=_cmd_run)
 
@@ -303,7 +302,58 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
 def _cmd_run(args: argparse.Namespace) -> int:
     from teleop import headless
 
-    return headless.cli_run(args)
+    learner = {name: getattr(args, name) for name in _LEARNER_FLAGS if getattr(args, name, None) is not None}
+    return headless.main(headless.RunFlags(
+        out=args.out, supervisor=args.supervisor, slot=args.slot, trials=args.trials, k=args.k, seed=args.seed,
+        stochastic_k=args.stochastic_k, eval=args.eval, eval_every=args.eval_every, load_learner=args.load_learner,
+        save_learner=args.save_learner, record=args.record, model=args.model, learner=learner,
+        failure_cut=args.failure_cut, stall_cut=args.stall_cut))
+
+
+_LEARNER_FLAGS = ("alpha", "beta", "gamma", "lam", "sigma", "td_scale", "rule", "critic_init", "actor_delta_clip")
+"""The ``LearnerConfig`` fields ``teleop run`` takes as flags (``--td-scale`` for ``td_scale``)."""
+
+
+def field_docs(cls: type) -> dict[str, str]:
+    """The first line of each field's docstring in a dataclass's source (attribute docstrings)."""
+    import ast
+    import inspect
+
+    try:
+        tree = ast.parse(inspect.getsource(cls))
+    except (OSError, TypeError, SyntaxError):
+        return {}
+    body = tree.body[0].body if tree.body and isinstance(tree.body[0], ast.ClassDef) else []
+    out: dict[str, str] = {}
+    for a, b in zip(body, body[1:]):
+        if (isinstance(a, ast.AnnAssign) and isinstance(a.target, ast.Name) and isinstance(b, ast.Expr)
+                and isinstance(b.value, ast.Constant) and isinstance(b.value.value, str)):
+            out[a.target.id] = b.value.value.strip().split("\n")[0].rstrip(".")
+    return out
+
+
+def _help(cls: type, name: str, default: object) -> str:
+    """A flag's help: the field's docstring and the default in force."""
+    if isinstance(default, tuple):
+        default = ",".join(f"{v:g}" for v in default)
+    return f"{field_docs(cls).get(name, name)} (default {default})".replace("%", "%%")
+
+
+def _add_learner_flags(p: argparse.ArgumentParser, defaults: object) -> None:
+    """Flags for Figure 2's parameters, their help and defaults from ``LearnerConfig`` and ``defaults``."""
+    from teleop.learner import LearnerConfig
+
+    types = {"alpha": nonneg_float, "beta": nonneg_float, "gamma": unit_float, "lam": unit_float,
+             "sigma": sigma_triple, "td_scale": nonneg_float, "critic_init": finite_float,
+             "actor_delta_clip": nonneg_float}
+    for name in _LEARNER_FLAGS:
+        flag = "--" + name.replace("_", "-")
+        default = getattr(defaults, name)
+        if name == "rule":
+            p.add_argument(flag, choices=["eq1", "eq2"], default=None, help=_help(LearnerConfig, name, default))
+        else:
+            p.add_argument(flag, type=types[name], default=None, metavar="VX,VZ,GRIP" if name == "sigma" else None,
+                           help=_help(LearnerConfig, name, default))
 
 
 def _add_serve(sub: argparse._SubParsersAction) -> None:
@@ -324,7 +374,8 @@ def _add_serve(sub: argparse._SubParsersAction) -> None:
 def _cmd_serve(args: argparse.Namespace) -> int:
     from web import app
 
-    return app.cli_main(args)
+    return app.serve(host=args.host, port=args.port, slot=args.slot, load_learner=args.load_learner, seed=args.seed,
+                     record=args.record, max_time=args.max_time)
 
 
 def _add_bench(sub: argparse._SubParsersAction) -> None:
@@ -334,9 +385,18 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
+    if args.which == "web":  # the browser's benchmarks live with the browser app
+        import importlib.util
+
+        if importlib.util.find_spec("playwright") is None:
+            raise ConfigError("bench web drives a real chromium through playwright, which is not installed: "
+                              "pip install -e '.[test]' (and Debian's chromium: apt-get install chromium)")
+        from web.bench_web import bench_web
+
+        return bench_web()
     from teleop import bench
 
-    return bench.cli_main(args)
+    return bench.main(args.which)
 
 
 def _add_replay(sub: argparse._SubParsersAction) -> None:
@@ -367,7 +427,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     if args.serve:
         from web import playback
 
-        return playback.cli_main(args)
+        return playback.serve(args.file, model_path=args.model, host=args.host, port=args.port)
     from teleop import replay
 
     # Exit 0: complete file, re-simulated exactly. 1: a deviation, or a file cut off

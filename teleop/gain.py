@@ -9,19 +9,75 @@ control step and ``end_trial()`` once per trial.
 * :class:`VisitationGain` — section 3.1's state-visitation histogram.
 * :class:`TrialSchedule` — the two-phase baseline of section 3.1 (k = 0 for the
   first N trials, then k = 1).
+
+:class:`HistogramConfig` holds the histogram's parameters; :class:`StallCut`
+(beyond the paper) takes autonomy back where the actor is stuck.
 """
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from teleop.errors import ConfigError
+from teleop.errors import ConfigError, check_number
 from teleop.tiles import TileCoder
 
-__all__ = ["ConstantGain", "GainScheduler", "TrialSchedule", "VisitationGain"]
+__all__ = ["ConstantGain", "GainScheduler", "HistogramConfig", "StallConfig", "StallCut", "TrialSchedule",
+           "VisitationGain"]
+
+
+@dataclass(frozen=True)
+class HistogramConfig:
+    """Parameters of section 3.1's state-visitation histogram (:class:`VisitationGain`)."""
+
+    increment: float = 0.0008
+    """Added once per trial to every tile visited in it (section 3.1: 0.0008)."""
+    decay: float = 0.999
+    """Per-trial decay of every tile (section 3.1: 0.999)."""
+    k_max: float = 1.0
+    """Cap on k."""
+    failure_cut: float = 0.0
+    """Beyond the paper: a failed or timed-out trial cuts the weights of the tiles it visited
+    by this fraction instead of adding the increment (autonomy taken back where the actor
+    fails); 0 = the paper."""
+
+    def __post_init__(self) -> None:
+        check_number("histogram increment", self.increment, lo=0)
+        check_number("histogram decay", self.decay, lo=0, hi=1)
+        if self.decay == 0:
+            raise ConfigError("histogram decay must be in (0, 1], got 0")
+        check_number("k_max", self.k_max, lo=0, hi=1)
+        check_number("failure_cut", self.failure_cut, lo=0, hi=1)
+
+    def build(self, tiles: TileCoder) -> VisitationGain:
+        """The histogram over ``tiles``."""
+        return VisitationGain(tiles, increment=self.increment, decay=self.decay, k_max=self.k_max,
+                              failure_cut=self.failure_cut)
+
+
+@dataclass(frozen=True)
+class StallConfig:
+    """Beyond the paper: where the actor stalls under autonomy, the supervisor takes over (:class:`StallCut`)."""
+
+    cut: float = 0.0
+    """Fraction of the histogram weights at a stuck state removed at once; 0 = off (the paper)."""
+    window: float = 2.0
+    """The window of gripper positions [s]."""
+    distance: float = 0.01
+    """Net displacement over the window below which the actor is stuck [m]."""
+    k_min: float = 0.5
+    """Only where the histogram's k(s) is at least this."""
+
+    def __post_init__(self) -> None:
+        check_number("stall_cut", self.cut, lo=0, hi=1)
+        check_number("stall_k", self.k_min, lo=0, hi=1)
+        check_number("stall_window", self.window, positive=True)
+        check_number("stall_distance", self.distance, lo=0)
 
 
 @runtime_checkable
@@ -36,8 +92,8 @@ class GainScheduler(Protocol):
         """Called once per control step with the state, shape ``(D,)``."""
         ...
 
-    def end_trial(self) -> None:
-        """Trial bookkeeping (histogram update, trial count)."""
+    def end_trial(self, success: bool = True) -> None:
+        """Trial bookkeeping (histogram update, trial count); ``success``: the trial reached its goal."""
         ...
 
     def state_dict(self) -> dict[str, np.ndarray]:
@@ -93,7 +149,7 @@ class ConstantGain:
     def observe(self, s: ArrayLike) -> None:
         """Nothing to record."""
 
-    def end_trial(self) -> None:
+    def end_trial(self, success: bool = True) -> None:
         """Nothing to count."""
 
     def state_dict(self) -> dict[str, np.ndarray]:
@@ -267,7 +323,7 @@ class TrialSchedule:
     def observe(self, s: ArrayLike) -> None:
         """Nothing to record."""
 
-    def end_trial(self) -> None:
+    def end_trial(self, success: bool = True) -> None:
         """Counts the trial."""
         self.n_trials += 1
 
@@ -281,3 +337,49 @@ class TrialSchedule:
 
     def __repr__(self) -> str:
         return f"TrialSchedule(n_supervised={self.n_supervised}, k_after={self.k_after})"
+
+
+class StallCut:
+    """Beyond the paper: take autonomy back where the actor is stuck (a session observer).
+
+    A supervised step at a state the histogram hands to the actor (k(s) >=
+    ``k_min``) where the position (the first two state entries) moved less than
+    ``distance`` (net) over the last ``window`` seconds means the actor is stuck
+    there: every later trial would time out at the same place, because visiting it
+    keeps raising k. The tiles active there lose ``cut`` of their weight at once and
+    the supervisor takes over; autonomy grows back at the normal rate. Only while
+    learning with k from the histogram.
+
+    Attributes:
+        cuts: How often autonomy was taken back.
+    """
+
+    def __init__(self, gain: VisitationGain, config: StallConfig, control_dt: float) -> None:
+        self.gain, self.config = gain, config
+        self._track: deque[tuple[float, float]] = deque(maxlen=max(1, round(config.window / control_dt)))
+        self.cuts = 0
+
+    def on_trial_start(self, session: Any) -> None:
+        self._track.clear()
+
+    def on_step(self, session: Any, record: Any) -> None:
+        settings = session.settings
+        if not (record.learned and record.supervisor_active and settings.k_mode == "auto"):
+            return
+        s, track, cfg = record.s, self._track, self.config
+        track.append((float(s[0]), float(s[1])))
+        if len(track) == track.maxlen and record.k_schedule >= cfg.k_min:
+            (x0, z0), (x1, z1) = track[0], track[-1]
+            if math.hypot(x1 - x0, z1 - z0) < cfg.distance:
+                self.gain.cut(s, cfg.cut)
+                self.cuts += 1
+                track.clear()
+
+    def on_trial_end(self, session: Any, result: Any) -> None:
+        pass
+
+    def on_event(self, session: Any, kind: str, fields: dict[str, Any]) -> None:
+        pass
+
+    def on_settings(self, session: Any, settings: Any) -> None:
+        pass

@@ -1,7 +1,7 @@
-"""Headless sessions: ``teleop run`` and ``teleop train``.
+"""Headless sessions: ``teleop run``.
 
-Drives :class:`teleop.session.Session` trial by trial with a progress bar,
-then writes ``results.json`` and ``learning.png``.
+Drives a session on the peg task trial by trial with a progress bar, then
+writes ``results.json`` and ``learning.png`` (and the learner) as one set.
 """
 
 from __future__ import annotations
@@ -15,12 +15,16 @@ from typing import Any, Callable
 import numpy as np
 
 from teleop.errors import ConfigError, RecordingError
+from teleop.gain import StallCut
 from teleop.paths import signals_deferred, write_files
+from teleop.recording.session import recording_of, start_recording, stop_recording
 from teleop.session import Session, SessionConfig, TrialResult
-from teleop.tasks.peg import SLOTS
+from teleop.tasks.peg import SLOTS, PegSetup, peg_session, recorded_configs
 
 __all__ = [
     "RunConfig",
+    "RunFlags",
+    "main",
     "make_supervisor",
     "run",
     "supervisor_times",
@@ -38,6 +42,8 @@ class RunConfig:
 
     session: SessionConfig
     """The session's parameters."""
+    setup: PegSetup = PegSetup()
+    """How the learner and the gain are built."""
     supervisor: str = "scripted"
     """scripted, intermittent, replay:FILE, or none (actor alone)."""
     trials: int = 10
@@ -92,8 +98,10 @@ def make_supervisor(name: str, session: Session):
         return None
     path = _replay_file(name)
     if path is not None:
-        return supervisors.ReplayedSupervisor.from_file(path)
-    scripted = supervisors.ScriptedSupervisor(session.task.geometry, session.sim.config)
+        from teleop.replay import replayed_supervisor
+
+        return replayed_supervisor(path)
+    scripted = supervisors.ScriptedSupervisor(session.task.geometry, session.task.sim.config)
     if name == "scripted":
         return scripted
     return supervisors.IntermittentSupervisor(scripted)
@@ -104,7 +112,7 @@ def _alone(config: SessionConfig) -> SessionConfig:
     return replace(config, learning=False, exploration=False, k=1.0)
 
 
-def _build_session(cfg: RunConfig, *, recorder=None) -> Session:
+def _build_session(cfg: RunConfig) -> Session:
     from teleop.learner import SupervisedActorCritic
 
     session_config = cfg.session
@@ -116,7 +124,7 @@ def _build_session(cfg: RunConfig, *, recorder=None) -> Session:
             raise ConfigError(f"--load-learner: no such file: {cfg.load_learner}")
         learner = SupervisedActorCritic.load(cfg.load_learner)
     # Headless: nobody draws, so the model leaves out what only draws (the same physics).
-    session = Session(session_config, learner=learner, model_path=cfg.model_path, recorder=recorder, visual=False)
+    session = peg_session(session_config, cfg.setup, learner=learner, model_path=cfg.model_path, visual=False)
     if cfg.load_learner is not None:
         session.load_gain(cfg.load_learner)  # where the saved session had handed over control
     if not cfg.eval:
@@ -132,14 +140,14 @@ def evaluate(session: Session, cfg: RunConfig, after_trial: int) -> Evaluation:
     """
     import copy
 
-    alone = Session(_alone(cfg.session), learner=copy.deepcopy(session.learner), model_path=cfg.model_path,
-                    visual=False)
+    alone = peg_session(_alone(cfg.session), cfg.setup, learner=copy.deepcopy(session.learner),
+                        model_path=cfg.model_path, visual=False)
     return Evaluation(after_trial, alone.run_trial())
 
 
 def run(cfg: RunConfig, *, progress: bool = True, on_trial: Callable[[TrialResult], None] | None = None,
         evaluations: list[Evaluation] | None = None, recording_faults: list[str] | None = None,
-        save: bool = True) -> tuple[Session, list[TrialResult]]:
+        save: bool = True, recorded: list[Path] | None = None) -> tuple[Session, list[TrialResult]]:
     """Run ``cfg.trials`` trials headless; returns the session and its trial results.
 
     With ``cfg.eval_every`` > 0 the actor alone is evaluated every that many trials
@@ -153,6 +161,7 @@ def run(cfg: RunConfig, *, progress: bool = True, on_trial: Callable[[TrialResul
     Args:
         save: Save the learner to ``cfg.save_learner`` at the end (False: the caller
             writes it, with its other results, as one set).
+        recorded: The recording's file is appended to it once closed.
     """
     from tqdm import tqdm
 
@@ -171,15 +180,15 @@ def run(cfg: RunConfig, *, progress: bool = True, on_trial: Callable[[TrialResul
     faults: list[str] = []
 
     def check_recording(bar: Any) -> None:
-        rec = session.recorder
-        if rec is not None and rec.error is not None and not faults:
-            faults.append(f"recording {str(rec.path)!r} failed: {rec.error}")
+        rec = recording_of(session)
+        if rec is not None and rec.recorder.error is not None and not faults:
+            faults.append(f"recording {str(rec.path)!r} failed: {rec.recorder.error}")
             bar.write(f"teleop run: error: {faults[0]}; the run goes on unrecorded", file=sys.stderr)
 
     if cfg.record is not None:
         # Built after the session exists, between trials: the first trial is recorded
-        # whole (metadata, MJCF, learner snapshot, initial state; see teleop.replay).
-        session.start_recording(cfg.record)
+        # whole (metadata, MJCF, learner snapshot, initial state; see teleop.recording).
+        start_recording(session, cfg.record)
     try:
         bar = tqdm(total=cfg.trials, unit="trial", disable=not progress, dynamic_ncols=True, leave=True)
         results: list[TrialResult] = []
@@ -205,7 +214,9 @@ def run(cfg: RunConfig, *, progress: bool = True, on_trial: Callable[[TrialResul
     finally:
         if cfg.record is not None:
             try:
-                session.stop_recording()
+                path = stop_recording(session)
+                if recorded is not None and path is not None:
+                    recorded.append(path)
             except RecordingError as exc:  # the learner and the results are still saved
                 if not faults:
                     faults.append(str(exc))
@@ -300,39 +311,60 @@ def plot_learning(results: list[TrialResult], supervisor_time: dict[str, float],
     plt.close(fig)
 
 
-def _recorded_config(args) -> tuple[dict[str, Any], Any]:
-    """With ``--supervisor replay:FILE``: the recorded session's parameters, its first
-    trial's slot as ``slot``, for whatever the command line leaves out, and the
-    :class:`teleop.replay.RecordedStart`; else ``({}, None)``."""
-    path = _replay_file(args.supervisor or "")
-    if args.eval or not path:
-        return {}, None
-    from dataclasses import fields
+@dataclass(frozen=True)
+class RunFlags:
+    """``teleop run``'s flags as given (None: not given), parsed by :mod:`teleop.cli`."""
 
+    out: Path
+    supervisor: str | None = None
+    slot: str | None = None
+    trials: int | None = None
+    k: float | str | None = None
+    seed: int | None = None
+    stochastic_k: bool | None = None
+    eval: bool = False
+    eval_every: int | None = None
+    load_learner: Path | None = None
+    save_learner: Path | None = None
+    record: Path | None = None
+    model: Path | None = None
+    learner: dict[str, Any] | None = None
+    """Figure 2's parameters given (``LearnerConfig`` fields)."""
+    failure_cut: float | None = None
+    stall_cut: float | None = None
+
+
+def _recorded_config(flags: RunFlags) -> tuple[dict[str, Any], PegSetup | None, Any]:
+    """With ``--supervisor replay:FILE``: the recorded session's parameters (its first
+    trial's slot as ``slot``) and setup, for whatever the command line leaves out, and the
+    :class:`teleop.replay.RecordedStart`; else ``({}, None, None)``."""
+    path = _replay_file(flags.supervisor or "")
+    if flags.eval or not path:
+        return {}, None, None
     from teleop.replay import recorded_start
 
-    start = recorded_start(path, args.model)
-    known = {f.name for f in fields(SessionConfig)}
-    base = {k: (tuple(v) if isinstance(v, list) else v) for k, v in start.params.items() if k in known}
+    start = recorded_start(path, flags.model)
+    try:
+        base, setup = recorded_configs(start.parameters)
+    except (KeyError, TypeError, ValueError, ConfigError) as exc:
+        raise RecordingError(f"{path!r} has unusable session parameters: {exc}") from None
     if start.slot is not None:
         base["slot"] = start.slot
-    return base, start
+    return base, setup, start
 
 
-_LEARNING_FLAGS = ("lam", "td_scale", "critic_init", "sigma", "actor_delta_clip", "stall_cut")
-"""``teleop run`` flags that set the learning (SessionConfig fields of the same names)."""
-
-
-def cli_run(args) -> int:
-    """``teleop run``: parse-level values in, results.json and learning.png out."""
+def main(flags: RunFlags) -> int:
+    """``teleop run``: the flags in, results.json and learning.png out."""
     from teleop.cli import plural
 
+    args = flags
     if args.eval:
         # The actor alone: no supervisor, no exploration, no learning. A flag for any of
         # them would be ignored without a word, so it is refused.
-        moot = [f"--{name.replace('_', '-')}" for name in ("supervisor", "k", "eval_every", *_LEARNING_FLAGS,
-                                                            "failure_cut", "stochastic_k")
+        moot = [f"--{name.replace('_', '-')}" for name in ("supervisor", "k", "eval_every", "failure_cut",
+                                                            "stall_cut", "stochastic_k")
                 if getattr(args, name, None) is not None]
+        moot += [f"--{name.replace('_', '-')}" for name in (args.learner or {})]
         if moot:
             raise ConfigError(f"{moot[0]} does not apply with --eval (the actor alone: no supervisor, "
                               "exploration or learning)")
@@ -340,8 +372,8 @@ def cli_run(args) -> int:
             print("teleop run: --eval without --load-learner evaluates a fresh actor, which has learnt nothing "
                   "(it will not insert the peg)", file=sys.stderr)
     if args.supervisor is None:
-        args.supervisor = "scripted"
-    recorded, start = _recorded_config(args)
+        args = replace(args, supervisor="scripted")
+    recorded, recorded_setup, start = _recorded_config(args)
     trials = args.trials
     if start is not None:
         file = _replay_file(args.supervisor)
@@ -363,36 +395,35 @@ def cli_run(args) -> int:
         # An intervention is a takeover (section 2: the supervisor "can set k = 0 whenever
         # it loses confidence"); a blend at the histogram's k would not correct anything.
         k = recorded.get("k", 0.0 if args.supervisor == "intermittent" else "auto")
-    learner_overrides = {
-        name: getattr(args, name)
-        for name in _LEARNING_FLAGS
-        if getattr(args, name, None) is not None
-    }
-    if args.load_learner is not None:
-        own = [n for n in learner_overrides if n not in ("stall_cut",)]
-        if own:
-            raise ConfigError(f"--{own[0].replace('_', '-')} does not apply with --load-learner: a saved learner "
-                              "keeps the parameters it was trained with")
-    if getattr(args, "failure_cut", None) is not None:
-        learner_overrides["histogram_failure_cut"] = args.failure_cut
+    learner_overrides = dict(args.learner or {})
+    if args.load_learner is not None and learner_overrides:
+        own = next(iter(learner_overrides))
+        raise ConfigError(f"--{own.replace('_', '-')} does not apply with --load-learner: a saved learner "
+                          "keeps the parameters it was trained with")
+    setup = recorded_setup or PegSetup()
+    setup = replace(setup, learner=replace(setup.learner, **learner_overrides))
+    if args.failure_cut is not None:
+        setup = replace(setup, histogram=replace(setup.histogram, failure_cut=args.failure_cut))
+    if args.stall_cut is not None:
+        setup = replace(setup, stall=replace(setup.stall, cut=args.stall_cut))
     given = {name: getattr(args, name) for name in ("slot", "seed", "stochastic_k")
              if getattr(args, name, None) is not None}
     if recorded:
         taken = [f"{name} {recorded[name]}" for name in ("slot", "seed") if name in recorded and name not in given]
         if start is not None and len(set(start.slots)) > 1 and "slot" not in given:
             taken[0] = f"slots {', '.join(start.slots[:trials])}"  # the replayed supervisor sets each trial's slot
-        others = sorted(set(recorded) - {"slot", "seed", "k"} - set(learner_overrides))
-        print(f"teleop run: {', '.join(taken + ['the other session parameters'] if others else taken)}"
+        print(f"teleop run: {', '.join(taken + ['the other session parameters'])}"
               f" as recorded in {_replay_file(args.supervisor)}", file=sys.stderr)
-    config = {"slot": "upper", "seed": 0, **recorded, **given, "k": k, **learner_overrides}
+    config = {"slot": "upper", "seed": 0, **recorded, **given, "k": k}
     session_config = SessionConfig(**config)
     seed = session_config.seed
     cfg = RunConfig(
         session=session_config,
+        setup=setup,
         supervisor=args.supervisor,
         trials=trials,
         eval=args.eval,
-        eval_every=getattr(args, "eval_every", None) or 0,
+        eval_every=args.eval_every or 0,
         load_learner=args.load_learner,
         save_learner=args.save_learner,
         record=args.record,
@@ -402,7 +433,8 @@ def cli_run(args) -> int:
         check_supervisor_name(cfg.supervisor)  # before any work
     evaluations: list[Evaluation] = []
     faults: list[str] = []
-    session, results = run(cfg, evaluations=evaluations, recording_faults=faults, save=False)
+    recorded: list[Path] = []
+    session, results = run(cfg, evaluations=evaluations, recording_faults=faults, save=False, recorded=recorded)
     times = supervisor_times(args.model, seed=seed)
     out: Path = args.out
     payload = {
@@ -418,7 +450,8 @@ def cli_run(args) -> int:
             }
             for r in results
         ],
-        "summary": {**_summary(results), "stall_cuts": session.stalls},
+        "summary": {**_summary(results),
+                    "stall_cuts": sum(o.cuts for o in session.observers if isinstance(o, StallCut))},
         "evaluations": [
             {
                 "after_trial": e.after_trial, "slot": e.result.slot, "outcome": e.result.outcome,
@@ -462,8 +495,8 @@ def cli_run(args) -> int:
         print(f"teleop: error: {faults[0]}; results.json{' and the learner' if cfg.save_learner else ''} "
               "were written all the same", file=sys.stderr)
         return 1
-    if session.last_recording is not None:
-        print(f"recording -> {session.last_recording}")
+    if recorded:
+        print(f"recording -> {recorded[0]}")
     if evaluations:
         last = payload["evaluations"][-1]
         ratio = "" if last["ratio_to_supervisor"] is None else f" = {last['ratio_to_supervisor']:.2f} of the supervisor's"

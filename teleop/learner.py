@@ -1,4 +1,4 @@
-"""Supervised actor-critic learner: Figure 2 of the paper, numpy only.
+"""Supervised actor-critic learner: Figure 2 of the paper in one plain NumPy reading.
 
 Critic: ``V(s) = sum(theta[active(s)])`` over a CMAC, trained by TD(lambda)
 with replacing eligibility traces (section 3: "each tile acts as a binary
@@ -16,12 +16,12 @@ One step of Figure 2, as the session drives it::
     ...apply a, observe r, s_next...
     delta = learner.update(s, a_A, a_E, a_S, k_used, r, s_next, terminal)
 
-Eligibility traces: a dense trace vector plus the list of its nonzero entries,
-so a step touches only those. Traces that decay below ``trace_cutoff``
-(default 1e-4) are set to exactly 0 and leave the list; with gamma*lambda = 0.7
-that is about 26 steps after a tile was last active. The cut is deterministic
-(same inputs, same weights bit for bit); ``trace_cutoff = 0`` keeps every trace
-until it underflows, which is exact TD(lambda).
+:meth:`SupervisedActorCritic._figure2` is the update as the paper prints it.
+On unhashed tiles the same operations run compiled (``teleop.kernels``), which
+keeps the list of nonzero traces so a step touches only those; tests hold the
+two bit-identical. Traces that decay below ``trace_cutoff`` (default 1e-4) are
+set to exactly 0; with gamma*lambda = 0.7 that is about 26 steps after a tile
+was last active. The cut is deterministic; ``trace_cutoff = 0`` is exact TD(lambda).
 """
 
 from __future__ import annotations
@@ -114,7 +114,7 @@ class LearnerConfig:
             if not np.isfinite(value):
                 raise ConfigError(f"learner: {name} must be finite, got {value!r}")
             object.__setattr__(self, name, float(value))
-        for name in ("alpha", "beta"):
+        for name in ("alpha", "beta", "td_scale"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"learner: {name} must be >= 0, got {getattr(self, name)}")
         for name in ("gamma", "lam"):
@@ -366,6 +366,10 @@ class SupervisedActorCritic:
             critic_tiles.n_tilings, actor_tiles.n_tilings) <= 128
         self._no_action = np.zeros(self.n_actions)
 
+    def fresh(self, rng: np.random.Generator) -> SupervisedActorCritic:
+        """A learner with these tile coders and parameters, as it was before any learning."""
+        return SupervisedActorCritic(self.critic_tiles, self.actor_tiles, self.config, rng)
+
     # -------------------------------------------------------------- access
     @property
     def _live(self) -> np.ndarray:
@@ -540,62 +544,43 @@ class SupervisedActorCritic:
                               f"a_E {np.shape(a_explore)}, a_S {None if a_super is None else np.shape(a_super)}")
         if not 0.0 <= k_used <= 1.0:
             raise ConfigError(f"learner update: k_used must be in [0, 1], got {k_used!r}")
-        cfg = self.config
         # act() encoded s already, and s_next is the next step's s: TileCoder.active
         # remembers its last two inputs, so a control step encodes each state once.
-        idx = self.critic_tiles.active(s)
-        a_idx = idx if self.actor_tiles is self.critic_tiles else self.actor_tiles.active(s)
+        phi = self.critic_tiles.active(s)
+        phi_actor = phi if self.actor_tiles is self.critic_tiles else self.actor_tiles.active(s)
         if self._compiled:
-            return self._update_compiled(idx, a_idx, a_actor, a_explore, a_super, k_used, r, s_next, terminal)
-        theta = self._theta
-        # np.add.reduce is ndarray.sum without its Python wrapper (the same pairwise sum).
-        v_next = 0.0 if terminal else float(np.add.reduce(theta[self.critic_tiles.active(s_next)]))
-        delta = float(r) + cfg.gamma * v_next - float(np.add.reduce(theta[idx]))
+            return self._update_compiled(phi, phi_actor, a_actor, a_explore, a_super, k_used, r, s_next, terminal)
+        return self._figure2(phi, phi_actor, a_actor, a_explore, a_super, k_used, r, s_next, terminal)
 
-        # Replacing traces: decay the live ones, drop the negligible, set active(s) to 1.
-        # A trace is nonzero exactly while its index is in the live list, so e itself
-        # tells which of active(s) are new.
-        e, live = self._e, self._live
-        if live.size:
-            decayed = e[live] * self._gl
-            keep = decayed >= cfg.trace_cutoff if cfg.trace_cutoff > 0 else decayed != 0.0
-            if np.count_nonzero(keep) == live.size:  # all kept (cheaper than keep.all())
-                e[live] = decayed
-            else:
-                e[live] = decayed * keep  # the dropped become exactly 0, the kept stay as they are
-                live = live[keep]
-        new = idx[e[idx] == 0.0]
-        if new.size:
-            if self._critic_hashed:
-                new = np.unique(new)
-            live = np.concatenate((live, new))
-        e[idx] = 1.0
-        self._live = live
-        theta[live] += (self._beta_n * delta) * e[live]
+    def _figure2(self, phi: np.ndarray, phi_actor: np.ndarray, a_actor: ArrayLike, a_explore: ArrayLike,
+                 a_super: ArrayLike | None, k: float, r: float, s_next: ArrayLike, terminal: bool) -> float:
+        """Figure 2, line by line, on the tiles ``phi`` active at s (the feature vector of a CMAC).
 
-        # Actor: the gradient of a CMAC output is 1 on its active tiles. The action has
-        # a few entries, so plain floats (the same operations, elementwise) beat numpy.
-        k = float(k_used)
-        # The actor's delta (beyond the paper, when actor_delta_clip > 0: clipped).
-        d_actor = delta
-        if cfg.actor_delta_clip > 0.0:
-            d_actor = min(max(delta, -cfg.actor_delta_clip), cfg.actor_delta_clip)
-        c_explore = k * cfg.td_scale * d_actor
-        grad = [c_explore * x for x in np.asarray(a_explore, dtype=np.float64).tolist()]
+        This is the definition; the compiled update (:func:`teleop.kernels.td_update`)
+        is an accelerator tested bit-identical against it.
+        """
+        cfg, theta, e, w = self.config, self._theta, self._e, self._w
+        # TD error: delta = r + gamma V(s') - V(s), with V(s') = 0 at a terminal s'.
+        v_next = 0.0 if terminal else float(theta[self.critic_tiles.active(s_next)].sum())
+        delta = float(r) + cfg.gamma * v_next - float(theta[phi].sum())
+        # Eligibility: e <- gamma lambda e, replacing traces on the active tiles (section 3),
+        # traces below trace_cutoff dropped to exactly 0.
+        e *= self._gl
+        if cfg.trace_cutoff > 0.0:
+            e[e < cfg.trace_cutoff] = 0.0
+        e[phi] = 1.0
+        # Critic: theta <- theta + beta delta e (beta divided by the number of tilings).
+        theta += (self._beta_n * delta) * e
+        # Actor, Eq. 1: w <- w + alpha [k delta aE + (1 - k)(aS - aA)] grad piA(s), with footnote 3's
+        # scale on delta; Eq. 2 scales the supervised term by delta too. A CMAC's gradient is 1 on
+        # its active tiles. Beyond the paper, actor_delta_clip > 0 clips the actor's delta.
+        d = delta if cfg.actor_delta_clip <= 0.0 else min(max(delta, -cfg.actor_delta_clip), cfg.actor_delta_clip)
+        grad = (k * cfg.td_scale * d) * np.asarray(a_explore, dtype=np.float64)
         if a_super is not None and k != 1.0:
-            err = (np.asarray(a_super, dtype=np.float64) - np.asarray(a_actor, dtype=np.float64)).tolist()
-            if cfg.rule == "eq1":
-                c_super = 1.0 - k  # Eq. 1: supervised error, not modulated by delta
-            else:
-                c_super = (1.0 - k) * cfg.td_scale * d_actor  # Eq. 2
-            grad = [g + c_super * x for g, x in zip(grad, err)]
-        step = [self._alpha_n * g for g in grad]
-        if self._actor_hashed:
-            np.add.at(self._w, a_idx, step)
-        else:
-            rows = self._w.take(a_idx, axis=0)  # what w[a_idx] += step does, with a cheaper gather
-            rows += step
-            self._w[a_idx] = rows
+            c_super = 1.0 - k if cfg.rule == "eq1" else (1.0 - k) * cfg.td_scale * d
+            grad = grad + c_super * (np.asarray(a_super, dtype=np.float64) - np.asarray(a_actor, dtype=np.float64))
+        np.add.at(w, phi_actor, self._alpha_n * grad)  # a hashed tile may repeat within phi
+        self._live = np.flatnonzero(e)
         return delta
 
     def _update_compiled(self, idx: np.ndarray, a_idx: np.ndarray, a_actor: ArrayLike, a_explore: ArrayLike,

@@ -33,8 +33,7 @@ happened.
 from __future__ import annotations
 
 import functools
-import gzip
-import hashlib
+import logging
 import math
 import multiprocessing
 import os
@@ -42,25 +41,26 @@ import pickle
 import tempfile
 import threading
 import time
-import xml.etree.ElementTree as ET
 import zlib
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, Iterable, NamedTuple, Sequence
 
 import mujoco
 import numpy as np
 
-from teleop.errors import ConfigError, ModelError, RecordingError
-from teleop.paths import read_regular, scene_path, write_files
+from teleop.errors import ConfigError, RecordingError
+from teleop.paths import scene_path, write_files
+from teleop.recording.session import LEARNER_ATTACHMENT, model_files, model_sha256
 
 if TYPE_CHECKING:
     from teleop.learner import SupervisedActorCritic
-    from teleop.recording import Recorder, Recording
-    from teleop.session import Session
+    from teleop.recording import Recording
     from teleop.sim import ArmSim, SimConfig
+
+_log = logging.getLogger(__name__)
 
 __all__ = [
     "LEARNER_ATTACHMENT",
@@ -68,7 +68,6 @@ __all__ = [
     "RecordedStep",
     "TrainResult",
     "VerifyResult",
-    "bench_replay",
     "recorded_start",
     "check_model",
     "extract_model",
@@ -76,81 +75,21 @@ __all__ = [
     "load",
     "model_files",
     "model_sha256",
-    "open_session_recording",
+    "replayed_supervisor",
     "recorded_bars",
     "sim_config_of",
     "train",
     "verify",
 ]
 
-LEARNER_ATTACHMENT = "learner.npz.gz"
-"""Name of the attachment holding the learner as it was when the recording started
-(its ``.npz`` file, gzip-compressed: mostly untouched initial weights, ~1 MB becomes a few kB)."""
 
 _STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
 
-MAX_MODEL_FILE_BYTES = 128 << 20
-"""Largest MJCF file (or mesh, texture) read into a recording or checked against one [bytes]."""
 MAX_LEARNER_SNAPSHOT_BYTES = 1 << 30
 """Largest learner snapshot decompressed from a recording [bytes] (a gzip bomb stops here)."""
 
 
 # ====================================================================== model identity
-
-
-def model_files(scene: str | Path | None = None) -> dict[str, bytes]:
-    """The MJCF scene and every file it pulls in (includes, meshes, textures), by relative name.
-
-    Args:
-        scene: The scene file; None for the built-in ``models/scene.xml``.
-
-    Returns:
-        ``{name: bytes}``, names relative to the scene's folder (posix style),
-        the scene itself first.
-
-    Raises:
-        ModelError: A file is missing or is not XML.
-    """
-    scene = Path(scene) if scene is not None else scene_path()
-    root_dir = scene.resolve().parent
-    out: dict[str, bytes] = {}
-    todo = [scene.resolve()]
-    while todo:
-        path = todo.pop(0)
-        name = path.relative_to(root_dir).as_posix() if path.is_relative_to(root_dir) else path.name
-        if name in out:
-            continue
-        # A regular file only (an include naming a FIFO or /dev/zero would hang here).
-        blob = read_regular(path, "model file", ModelError, MAX_MODEL_FILE_BYTES)
-        out[name] = blob
-        if path.suffix.lower() != ".xml":
-            continue
-        try:
-            tree = ET.fromstring(blob)
-        except ET.ParseError as exc:
-            raise ModelError(f"model file {str(path)!r} is not XML: {exc}") from None
-        for el in tree.iter():
-            ref = el.get("file")
-            if ref:
-                # MuJoCo resolves includes and assets against the main file's folder.
-                todo.append((root_dir / ref).resolve())
-    return out
-
-
-def model_sha256(files: dict[str, bytes]) -> str:
-    """sha256 over the model's files (name, length and content of each, sorted by name).
-
-    The MJCF text, not the compiled model, so that the same scene has the same
-    digest under every MuJoCo version.
-    """
-    h = hashlib.sha256()
-    for name in sorted(files):
-        blob = files[name]
-        h.update(name.encode())
-        h.update(b"\0")
-        h.update(len(blob).to_bytes(8, "little"))
-        h.update(blob)
-    return h.hexdigest()
 
 
 def check_model(recording: Recording, model_path: str | Path | None = None) -> str:
@@ -230,59 +169,6 @@ def extract_model(path: str | Path, directory: str | Path) -> Path:
 
 
 # ====================================================================== writing
-
-
-def open_session_recording(session: Session, path: str | Path) -> Recorder:
-    """A :class:`~teleop.recording.Recorder` for ``session``, started now.
-
-    Call with ``session.lock`` held (``Session.start_recording`` does), so the
-    state does not move while it is copied.
-
-    Metadata: ``model_sha256``, ``model_files``, ``parameters`` (session, sim,
-    task), ``learner`` (its config), ``seeds``, ``supervisor`` (its class),
-    ``settings`` (runtime settings in force), ``state_layout``, ``start``
-    (session step, trial and step within it). Attachments: the MJCF files and
-    ``learner.npz`` (the learner as it is now, for the playback's bars).
-    Initial state: ``mj_getState(mjSTATE_INTEGRATION)`` followed by
-    ``controller_state()``.
-
-    Raises:
-        RecordingError: The file cannot be created.
-    """
-    from teleop.recording import Recorder
-
-    sim = session.sim
-    files = model_files(sim.model_path)
-    state = session.sim_state()
-    controller = sim.controller_state()
-    cfg = session.config
-    supervisor = session.supervisor
-    status = session.status()
-    metadata: dict[str, Any] = {
-        "model_sha256": model_sha256(files),
-        "model_files": list(files),
-        "parameters": session.parameters(),
-        "learner": asdict(session.learner.config),
-        "seeds": {"master": cfg.seed,
-                  "derivation": "np.random.SeedSequence(master).spawn(3): slot draw, task (peg jitter), learner"},
-        "supervisor": None if supervisor is None else type(supervisor).__name__,
-        "settings": {"k_mode": status.k_mode, "k_slider": session.k_slider, "learning": status.learning,
-                     "exploration": status.exploration, "when_released": status.when_released,
-                     "min_weight": status.min_weight, "stochastic_k": status.stochastic_k,
-                     "max_time": session._recorded_settings()[-1]},
-        "state_layout": {"integration": int(state.size), "controller": int(controller.size),
-                         "spec": "mjSTATE_INTEGRATION"},
-        "start": {"step": session.steps, "trial": session.trial, "trial_step": session._trial_steps},
-        "control_dt": sim.config.control_dt,
-    }
-    with tempfile.TemporaryDirectory() as tmp:
-        snap = Path(tmp) / LEARNER_ATTACHMENT
-        session.learner.save(snap)
-        # mtime=0: the same learner gives the same bytes.
-        learner_blob = gzip.compress(snap.read_bytes(), 6, mtime=0)
-    attachments = {**files, LEARNER_ATTACHMENT: learner_blob}
-    return Recorder(path, metadata=metadata, attachments=attachments,
-                    initial_state=np.concatenate([state, controller]))
 
 
 # ====================================================================== reading
@@ -381,8 +267,8 @@ class RecordedStart(NamedTuple):
 
     slot: str | None
     """The target slot of the first recorded trial; None when no trial started."""
-    params: dict[str, Any]
-    """The recorded session's parameters (empty when the metadata has none)."""
+    parameters: dict[str, Any]
+    """Every recorded parameter (``Session.parameters``; empty when the metadata has none)."""
     slots: list[str]
     """The target slot of every trial that started and stepped in the recording, in order."""
     same_model: bool
@@ -406,7 +292,7 @@ def recorded_start(path: str | Path, model_path: str | Path | None = None) -> Re
     slots = [m.data.get("slot") for m in rec.events
              if m.data.get("kind") == "trial_start" and m.data.get("trial") in stepped]
     slots = [x for x in slots if isinstance(x, str)]
-    params = (rec.metadata.get("parameters") or {}).get("session") or {}
+    params = rec.metadata.get("parameters") or {}
     return RecordedStart(slots[0] if slots else None, dict(params) if isinstance(params, dict) else {}, slots,
                          _model_mismatch(rec, model_path) is None)
 
@@ -423,7 +309,6 @@ def load(path: str | Path, model_path: str | Path | None = None, *, check: bool 
         RecordingError: Not a recording, damaged, incompatible, or a different model (one line).
     """
     from teleop.recording import read_recording
-    from teleop.session import NOTED_SETTINGS
 
     rec = read_recording(path)
     if check:
@@ -432,8 +317,9 @@ def load(path: str | Path, model_path: str | Path | None = None, *, check: bool 
     n_int = _integration_size(rec)
     try:
         md = rec.metadata
-        settings = md.get("settings") or {}
+        settings = _settings(md.get("settings") or {})
         learning = bool(settings.get("learning", md["parameters"]["session"].get("learning", True)))
+        in_force = dict(settings)
         steps_by: dict[int, dict[str, Any]] = {}
         order: list[int] = []
         starts: dict[int, dict[str, Any]] = {}
@@ -452,9 +338,14 @@ def load(path: str | Path, model_path: str | Path | None = None, *, check: bool 
                     starts[int(d["trial"])] = d
                 elif kind == "trial_end":
                     ends[int(d["trial"])] = d
-                elif kind == "k_change":
+                elif kind == "settings":  # the whole value: what changed is what differs
+                    new = _settings(d)
+                    pending += [(k, v) for k, v in new.items() if in_force.get(k) != v]
+                    in_force.update(new)
+                    learning = bool(in_force.get("learning", learning))
+                elif kind == "k_change":  # recordings before the settings event
                     pending += [("k_mode", d["mode"]), ("k", float(d["slider"]))]
-                elif kind == "note" and d.get("setting") in NOTED_SETTINGS:
+                elif kind == "note" and d.get("setting") in _OLD_NOTED:
                     pending.append((d["setting"], d["value"]))
                     if d["setting"] == "learning":
                         learning = bool(d["value"])
@@ -500,6 +391,59 @@ def load(path: str | Path, model_path: str | Path | None = None, *, check: bool 
         initial_state=rec.initial_state[:n_int].copy(), initial_controller=rec.initial_state[n_int:].copy(),
         learner_valid_until=len(steps) if valid_until is None else valid_until,
     )
+
+
+_OLD_NOTED = ("learning", "exploration", "when_released", "min_weight", "stochastic_k", "max_time")
+"""Settings that recordings before the settings event noted one by one."""
+_SETTING_NAMES = ("k_mode", "k", "slot", "when_released", "learning", "exploration", "min_weight", "stochastic_k",
+                  "max_time")
+
+
+def _settings(d: dict[str, Any]) -> dict[str, Any]:
+    """The runtime settings a recorded dict holds, by :class:`teleop.session.Settings` names."""
+    out = {k: d[k] for k in _SETTING_NAMES if k in d}
+    if "k_slider" in d:  # the name in recordings before the settings event
+        out["k"] = d["k_slider"]
+    if "k" in out:
+        out["k"] = float(out["k"])
+    return out
+
+
+def replayed_supervisor(path: str | Path) -> Any:
+    """A :class:`~teleop.supervisors.ReplayedSupervisor` of a recording's supervisor actions and settings.
+
+    Raises:
+        RecordingError: The file is not a usable recording (one line).
+    """
+    from teleop.supervisors import ReplayedSupervisor
+
+    rs = load(path, check=False)  # supervisor actions fit any model; the session checks its own
+    settings = _settings(dict(rs.metadata.get("settings") or {}))
+    settings.pop("slot", None)  # the replayed trials' slots are set one by one (next_slot)
+    by_trial: dict[int, list[np.ndarray | None]] = {}
+    changes: dict[int, list[tuple]] = {}
+    slots: dict[int, str | None] = {}
+    ks: dict[int, list[float]] = {}
+    for st in rs.steps:
+        step_changes = tuple((k, v) for k, v in st.changes if k != "slot")
+        if st.trial not in rs.trial_starts:
+            settings.update(step_changes)  # joined mid-trial: skipped, its settings carry on
+            continue
+        by_trial.setdefault(st.trial, []).append(st.a_super)
+        ks.setdefault(st.trial, []).append(st.k)
+        changes.setdefault(st.trial, []).append(step_changes)
+        slots.setdefault(st.trial, st.slot)
+    order = sorted(by_trial)
+    if not order:
+        raise RecordingError(f"{str(path)!r} holds no recorded trial to replay as a supervisor"
+                             + (" (cut off before its first flush)" if rs.recording.truncated else ""))
+    if rs.recording.truncated:
+        _log.warning("replayed supervisor from %s: the file was cut off (crash or partial copy); "
+                     "its last trial ends where the recording does", path)
+    resets = [rs.trial_ends.get(t, {}).get("outcome") == "reset" for t in order]
+    return ReplayedSupervisor([by_trial[t] for t in order], [slots[t] for t in order],
+                              changes=[changes[t] for t in order], initial_settings=settings, resets=resets,
+                              metadata=rs.metadata, source=str(path), ks=[ks[t] for t in order])
 
 
 def _integration_size(rec: Recording) -> int:
@@ -921,12 +865,15 @@ class TrainResult:
 
 
 def _learner_for(rs: RecordedSession, seed: int | None) -> SupervisedActorCritic:
-    from teleop.session import SessionConfig, make_learner
+    from teleop.tasks.peg import make_learner, recorded_configs
 
     name = str(rs.recording.path)
-    cfg = _config(SessionConfig, rs.metadata["parameters"]["session"], name)
-    seed = cfg.seed if seed is None else seed
-    return make_learner(cfg, sim_config_of(rs), np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[2]))
+    try:
+        session, setup = recorded_configs(rs.metadata["parameters"])
+    except (KeyError, TypeError, ConfigError) as exc:
+        raise RecordingError(f"{name!r} has unusable session parameters: {exc}") from None
+    seed = session.get("seed", 0) if seed is None else seed
+    return make_learner(setup, sim_config_of(rs), np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[2]))
 
 
 def train(paths: Sequence[str | Path], save: str | Path, *, model_path: str | Path | None = None,
@@ -1103,165 +1050,3 @@ def format_summary(path: str | Path, model_path: str | Path | None = None) -> tu
 
 
 # ====================================================================== benchmark
-
-
-def _physics_alone(model_path: str, sim_config: SimConfig, item: tuple[_Segment, np.ndarray, np.ndarray]) -> bool:
-    """Re-simulate one segment with its recorded ``ctrl`` (``item`` = segment, the ctrl
-    the controller set at each step, the final qpos), without the controller: the
-    physics alone. Returns whether it ended in the same state."""
-    seg, ctrl, end = item
-    sim = _worker_sim(model_path, sim_config)
-    m, d = sim.model, sim.data
-    mujoco.mj_setState(m, d, seg.state, _STATE_SPEC)
-    mujoco.mj_forward(m, d)
-    for c in ctrl:
-        d.ctrl[:] = c
-        mujoco.mj_step(m, d, sim.n_substeps)
-    return bool(np.array_equal(d.qpos, end))
-
-
-def _controller_and_physics(model_path: str, sim_config: SimConfig, segs: list[_Segment]
-                            ) -> tuple[float, float, list[tuple[_Segment, np.ndarray, np.ndarray]]]:
-    """CPU time [s] of re-simulating ``segs`` as :func:`verify` does, and of the physics alone.
-
-    The first pass is :func:`_resimulate`'s loop (``ArmSim.step``: the controller,
-    then ``mj_step``) and keeps the ``ctrl`` the controller set at every step. The
-    second restores the same start states and only sets those ``ctrl`` before each
-    ``mj_step`` (:func:`_physics_alone`): the very same trajectory without the
-    controller's Python (checked: both passes end in the same states; NaN times if
-    not). Also returns the items for :func:`_physics_alone`.
-    """
-    sim = _worker_sim(model_path, sim_config)
-    m, d = sim.model, sim.data
-    items = []
-    c0 = time.process_time()
-    for seg in segs:
-        _start_segment(sim, seg)
-        ctrl = np.empty((len(seg.actions), m.nu))
-        for i, a in enumerate(seg.actions):
-            sim.step(a)
-            ctrl[i] = d.ctrl
-        items.append((seg, ctrl, d.qpos.copy()))
-    full = time.process_time() - c0
-    c0 = time.process_time()
-    same = all([_physics_alone(model_path, sim_config, item) for item in items])
-    physics = time.process_time() - c0
-    return (full, physics, items) if same else (math.nan, math.nan, items)
-
-
-def bench_replay(*, trials: int = 4, repeats: int = 30, verify_trials: int = 8, verify_repeats: int = 5,
-                 seed: int = 0, directory: str | Path | None = None) -> dict[str, float]:
-    """``teleop bench replay``: what recording costs a session, and how fast ``--verify`` is.
-
-    Recording overhead: the same headless session (scripted supervisor, same
-    seed, so the very same steps) is run ``repeats`` times without and with
-    recording, alternating (against drift of the machine's load); the ratio of
-    the median step times is the overhead. Many short pairs rather than a few
-    long ones: on a shared machine the speed of the same run drifts by 10-20 %
-    within seconds, which a median over many alternations cancels (30 pairs: with 15,
-    single runs of the benchmark gave 0.94-1.16 where 45 pairs gave 1.074). Wall time (the writer thread runs
-    concurrently) is what a session sees but is noisy on a shared machine;
-    process CPU time (both threads) is the steadier measure of the same cost.
-    It is split into the control thread's CPU time and the rest (the writer thread).
-
-    Verify speed: re-simulating a recording of ``verify_trials`` trials, in one process and in
-    every core, as simulated seconds per wall second (reading included; the median
-    and the fastest of ``verify_repeats`` alternating runs: the fastest is what the
-    software does when others leave the machine alone), with the time of reading
-    the file and laying out the trials. The model is loaded once per process (``teleop replay --verify`` pays
-    that too; the medians do not, it is reported apart). Then, in this process,
-    the CPU time of the re-simulation alone and of its physics alone (``mj_step``
-    on the same controls, without the controller), fastest of 3: the speed of one
-    free core, and the ceiling that physics sets. And that physics alone in as many
-    processes as ``--verify`` uses, alternating with the verify runs (wall time, median
-    and fastest): the machine's ceiling for ``--verify``.
-
-    Returns:
-        ``step_us_plain``/``step_us_recording``/``recording_ratio`` (wall; the ratio of
-        the fastest runs ``recording_ratio_best``, the range over alternating pairs
-        ``recording_ratio_pairs_min``/``_max``),
-        ``cpu_us_plain``/``cpu_us_recording``/``cpu_ratio`` (process CPU),
-        ``control_us_plain``/``control_us_recording`` (control-thread CPU),
-        ``writer_us`` (the rest of the process CPU, per step), ``verify_speed_1``,
-        ``verify_speed_all`` (and their fastest, ``_best``), ``verify_resim_speed_all``, ``verify_read_ms``,
-        ``verify_speed_cpu`` (re-simulation per CPU second), ``physics_speed_cpu``
-        (its physics alone), ``physics_speed_all`` (and ``_best``: the physics alone in
-        ``jobs`` processes, wall), ``controller_share`` (of the re-simulation's CPU time),
-        ``model_load_ms``, ``jobs``, ``max_deviation``, ``steps`` (per overhead run), ``repeats``
-        [µs per step, x real time].
-    """
-    from teleop.recording import read_recording
-    from teleop.session import Session, SessionConfig
-    from teleop.supervisors import ScriptedSupervisor
-
-    def one(path: Path | None, n_trials: int = trials) -> tuple[float, float, float, int]:
-        s = Session(SessionConfig(slot="upper", seed=seed))
-        s.set_supervisor(ScriptedSupervisor(s.task.geometry, s.sim.config))
-        if path is not None:
-            s.start_recording(path)
-        w0, c0, th0 = time.perf_counter(), time.process_time(), time.thread_time()
-        for _ in range(n_trials):
-            s.run_trial()
-        th = time.thread_time() - th0
-        if path is not None:
-            # Counted in: the writer's work still queued (the last chunk's compression)
-            # is part of what recording these steps costs.
-            s.stop_recording()
-        w, c, n = time.perf_counter() - w0, time.process_time() - c0, s.steps
-        return w / n * 1e6, c / n * 1e6, th / n * 1e6, n
-
-    plain, recorded = [], []
-    with tempfile.TemporaryDirectory(dir=directory) as tmp:
-        for rep in range(repeats):
-            plain.append(one(None))
-            recorded.append(one(Path(tmp) / f"bench{rep}.mcap"))
-        v_file = Path(tmp) / "verify.mcap"
-        one(v_file, verify_trials)
-        rec = read_recording(v_file, topics=_VERIFY_TOPICS)
-        mp, sim_config = str(scene_path()), sim_config_of(rec)
-        segs, _ = _segments(rec, _worker_sim(mp, sim_config).model.nq)
-        split = [_controller_and_physics(mp, sim_config, segs)]
-        # The machine's ceiling for --verify: the physics alone (recorded ctrl, no
-        # controller, nothing read) in as many processes, longest trials first.
-        items = sorted(split[0][2], key=lambda it: -len(it[1]))
-        physics_alone = functools.partial(_physics_alone, mp, sim_config)
-        v1s, vas, ceiling = [], [], []
-        for _ in range(verify_repeats):
-            v1s.append(verify(v_file, jobs=1))
-            vas.append(verify(v_file))
-            t0 = time.perf_counter()
-            forkable = "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1
-            same = all(_fork_map(physics_alone, items, vas[-1].jobs if forkable else 1))
-            ceiling.append(vas[-1].sim_seconds / (time.perf_counter() - t0) if same else math.nan)
-        split += [_controller_and_physics(mp, sim_config, segs) for _ in range(2)]
-        from teleop.sim import ArmSim
-
-        t0 = time.perf_counter()
-        ArmSim(mp, sim_config, visual=False)  # what a fresh process pays once; the medians above do not
-        model_ms = 1e3 * (time.perf_counter() - t0)
-    med = lambda xs: float(np.median(xs))  # noqa: E731
-    pw, rw = med([x[0] for x in plain]), med([x[0] for x in recorded])
-    pc, rc = med([x[1] for x in plain]), med([x[1] for x in recorded])
-    best = min(x[0] for x in recorded) / min(x[0] for x in plain)
-    pairs = [r[0] / p[0] for p, r in zip(plain, recorded)]  # each recording run over the plain run before it
-    sim_s = v1s[0].sim_seconds
-    # The fastest of the three: on a shared machine a median of a few sub-second CPU
-    # times still carries others' load (the controller's share came out negative).
-    full, physics = min(x[0] for x in split), min(x[1] for x in split)
-    return {
-        "steps": float(plain[0][3]), "repeats": float(repeats), "step_us_plain": pw, "step_us_recording": rw, "recording_ratio": rw / pw,
-        "recording_ratio_best": best, "recording_ratio_pairs_min": min(pairs),
-        "recording_ratio_pairs_max": max(pairs),
-        "cpu_us_plain": pc, "cpu_us_recording": rc, "cpu_ratio": rc / pc,
-        "control_us_plain": med([x[2] for x in plain]), "control_us_recording": med([x[2] for x in recorded]),
-        "writer_us": med([x[1] - x[2] for x in recorded]),
-        "verify_speed_1": med([v.speed for v in v1s]), "verify_speed_all": med([v.speed for v in vas]),
-        "verify_speed_1_best": max(v.speed for v in v1s), "verify_speed_all_best": max(v.speed for v in vas),
-        "jobs": float(vas[0].jobs),
-        "verify_resim_speed_all": med([v.sim_seconds / v.resim_seconds for v in vas]),
-        "physics_speed_all": med(ceiling), "physics_speed_all_best": max(ceiling),
-        "verify_read_ms": med([1e3 * (v.wall_seconds - v.resim_seconds) for v in v1s + vas]),
-        "verify_speed_cpu": sim_s / full, "physics_speed_cpu": sim_s / physics,
-        "controller_share": 1.0 - physics / full,
-        "max_deviation": max(v.max_deviation for v in v1s + vas), "model_load_ms": model_ms,
-    }

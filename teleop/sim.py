@@ -343,6 +343,14 @@ class ArmSim:
         self._grip = 0.0
         self._warnings_seen = sum(self._warning_counts.tolist())
 
+    def integration_state(self) -> np.ndarray:
+        """The full integration state (``mj_getState`` with ``mjSTATE_INTEGRATION``, warm starts
+        included), float64: with :meth:`controller_state`, what a re-simulation restores."""
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        out = np.empty(mujoco.mj_stateSize(self.model, spec))
+        mujoco.mj_getState(self.model, self.data, out, spec)
+        return out
+
     def controller_state(self) -> np.ndarray:
         """The Cartesian controller's own state, (4,): arm joint targets [rad] and finger target [m].
 

@@ -51,19 +51,32 @@ def _digest(a: np.ndarray) -> str:
     return hashlib.sha256(np.ascontiguousarray(a, dtype=np.float64).tobytes()).hexdigest()[:20]
 
 
+_LEARNER = ("lam", "td_scale", "actor_delta_clip")
+
+
 def run_summary(name: str) -> dict[str, Any]:
+    from dataclasses import replace
+
     from teleop.headless import RunConfig, run
     from teleop.session import SessionConfig
+    from teleop.tasks.peg import PegSetup
 
     spec = RUNS[name]
-    cfg = RunConfig(session=SessionConfig(seed=spec["seed"], **spec["session"]),
+    given = dict(spec["session"])
+    setup = PegSetup()
+    setup = replace(setup, learner=replace(setup.learner, **{k: given.pop(k) for k in _LEARNER if k in given}))
+    if "histogram_failure_cut" in given:
+        setup = replace(setup, histogram=replace(setup.histogram, failure_cut=given.pop("histogram_failure_cut")))
+    if "stall_cut" in given:
+        setup = replace(setup, stall=replace(setup.stall, cut=given.pop("stall_cut")))
+    cfg = RunConfig(session=SessionConfig(seed=spec["seed"], **given), setup=setup,
                     supervisor=spec.get("supervisor", "scripted"), trials=spec["trials"])
     session, results = run(cfg, progress=False)
     return {
         "trials": [[r.slot, r.outcome, r.steps, r.return_, r.mean_k, r.supervisor_active_share] for r in results],
         "critic": _digest(session.learner.critic_weights),
         "actor": _digest(session.learner.actor_weights),
-        "qpos": _digest(session.sim.data.qpos),
+        "qpos": _digest(session.task.sim.data.qpos),
     }
 
 

@@ -14,13 +14,14 @@ import pytest
 from teleop.errors import ConfigError
 from teleop.session import Session, SessionConfig
 from teleop.supervisors import MouseSupervisor
+from teleop.tasks.peg import peg_session
 
 
 def browser_session(clock, **kw) -> tuple[Session, MouseSupervisor]:
     """A session set up as ``teleop serve`` sets it up, with a mouse on a fake clock."""
     kw = {"slot": "upper", "seed": 0, "k": "auto", "supervisor_min_weight": 1.0, "wait_for_start": True, **kw}
-    session = Session(SessionConfig(**kw))
-    mouse = MouseSupervisor(max_speed=session.sim.config.max_speed, workspace=session.sim.config.workspace,
+    session = peg_session(SessionConfig(**kw))
+    mouse = MouseSupervisor(max_speed=session.task.sim.config.max_speed, workspace=session.task.sim.config.workspace,
                             clock=lambda: clock[0])
     session.set_supervisor(mouse)
     return session, mouse
@@ -29,7 +30,7 @@ def browser_session(clock, **kw) -> tuple[Session, MouseSupervisor]:
 def tick(session: Session, clock: list[float], n: int = 1):
     rec = None
     for _ in range(n):
-        clock[0] += session.sim.config.control_dt
+        clock[0] += session.task.sim.config.control_dt
         rec = session.step() or rec
     return rec
 
@@ -40,7 +41,7 @@ def test_a_drag_takes_over_where_the_learned_k_is_high():
     session, mouse = browser_session(clock)
     session.gain.weights[:] = 1.0  # full autonomy everywhere: k(s) = 1
     assert session.status().k_learned == 1.0
-    start = session.sim.gripper_xz().copy()
+    start = session.task.sim.gripper_xz().copy()
     mouse.begin_drag(1)
     mouse.set_target(start + [0.08, 0.0], client_id=1)
     rec = tick(session, clock)
@@ -49,7 +50,7 @@ def test_a_drag_takes_over_where_the_learned_k_is_high():
     for _ in range(10):
         mouse.set_target(start + [0.08, 0.0], client_id=1)
         tick(session, clock)
-    assert session.sim.gripper_xz()[0] > start[0] + 0.05  # it went where the person said
+    assert session.task.sim.gripper_xz()[0] > start[0] + 0.05  # it went where the person said
     st = session.status()
     assert st.k == 0.0 and st.k_learned == 1.0 and st.min_weight == 1.0
 
@@ -59,10 +60,10 @@ def test_a_min_weight_below_one_still_keeps_the_persons_share():
     session, mouse = browser_session(clock, supervisor_min_weight=0.3)
     session.gain.weights[:] = 1.0
     mouse.begin_drag(1)
-    mouse.set_target(session.sim.gripper_xz() + [0.05, 0.0], client_id=1)
+    mouse.set_target(session.task.sim.gripper_xz() + [0.05, 0.0], client_id=1)
     assert tick(session, clock).k == pytest.approx(0.7)
     session.set_min_weight(0.0)  # the paper's rule, chosen by hand
-    mouse.set_target(session.sim.gripper_xz() + [0.05, 0.0], client_id=1)
+    mouse.set_target(session.task.sim.gripper_xz() + [0.05, 0.0], client_id=1)
     assert tick(session, clock).k == 1.0
     with pytest.raises(ConfigError):
         session.set_min_weight(1.5)
@@ -84,7 +85,7 @@ def test_idle_and_held_still_steps_earn_no_autonomy():
     # Steps somebody drove do count.
     mouse.begin_drag(1)
     for _ in range(10):
-        mouse.set_target(session.sim.gripper_xz() + [0.0, 0.05], client_id=1)
+        mouse.set_target(session.task.sim.gripper_xz() + [0.0, 0.05], client_id=1)
         tick(session, clock)
     session.reset_trial()
     tick(session, clock)
@@ -100,7 +101,7 @@ def test_a_trial_waits_for_the_person_and_nobodys_absence_runs_none():
     st = session.status()
     assert st.waiting and st.trial == 1 and st.t == 0.0 and session.steps == 0
     mouse.begin_drag(1)  # the person acts: the trial starts
-    mouse.set_target(session.sim.gripper_xz() + [0.05, 0.0], client_id=1)
+    mouse.set_target(session.task.sim.gripper_xz() + [0.05, 0.0], client_id=1)
     assert tick(session, clock).supervisor_active and not session.status().waiting
 
 
@@ -119,11 +120,11 @@ def test_the_end_of_a_trial_releases_a_drag_in_progress():
     clock = [0.0]
     session, mouse = browser_session(clock, wait_for_start=False)
     mouse.begin_drag(1)
-    mouse.set_target(session.sim.gripper_xz() + [0.1, 0.0], client_id=1)
+    mouse.set_target(session.task.sim.gripper_xz() + [0.1, 0.0], client_id=1)
     assert tick(session, clock).supervisor_active
     session.reset_trial()  # e.g. the peg went in and the trial ended
     for _ in range(5):  # the same drag keeps sending targets
-        mouse.set_target(session.sim.gripper_xz() + [0.1, 0.0], client_id=1)
+        mouse.set_target(session.task.sim.gripper_xz() + [0.1, 0.0], client_id=1)
         rec = tick(session, clock)
         assert rec.trial == 2 and not rec.supervisor_active
     assert session.status().supervisor_share == 0.0
@@ -136,13 +137,13 @@ def test_a_drag_carrying_the_peg_keeps_it_closed():
     mouse.close_grip()
     tick(session, clock, 12)  # the grip press closes the fingers
     clock[0] += 1.0
-    assert session.sim.grip == 1.0
+    assert session.task.sim.grip == 1.0
     mouse.begin_drag(1)
     for _ in range(10):
-        mouse.set_target(session.sim.gripper_xz() + [0.0, 0.05], client_id=1)
+        mouse.set_target(session.task.sim.gripper_xz() + [0.0, 0.05], client_id=1)
         rec = tick(session, clock)
         assert rec.a[2] == 1.0
-    assert session.sim.grip == 1.0
+    assert session.task.sim.grip == 1.0
 
 
 def test_new_learner_and_time_limit_take_effect():
@@ -171,11 +172,11 @@ def test_footnote_2_draws_k_as_a_probability():
     ks = []
     mouse.begin_drag(1)
     for _ in range(60):
-        mouse.set_target(session.sim.gripper_xz() + [0.02, 0.0], client_id=1)
+        mouse.set_target(session.task.sim.gripper_xz() + [0.02, 0.0], client_id=1)
         ks.append(tick(session, clock).k)
     assert set(ks) == {0.0, 1.0} and 10 < sum(ks) < 50
     session.set_stochastic_k(False)
-    mouse.set_target(session.sim.gripper_xz() + [0.02, 0.0], client_id=1)
+    mouse.set_target(session.task.sim.gripper_xz() + [0.02, 0.0], client_id=1)
     assert tick(session, clock).k == 0.5
 
 

@@ -60,7 +60,7 @@ def test_replayed_supervisor_starts_with_the_recorded_slot_seed_and_parameters(t
     a, b = (json.loads((tmp_path / d / "results.json").read_text()) for d in ("a", "b"))
     assert [(t["slot"], t["outcome"], t["steps"]) for t in b["trials"]] == \
         [(t["slot"], t["outcome"], t["steps"]) for t in a["trials"]] == [("lower", "success", t["steps"]) for t in a["trials"]]
-    assert b["parameters"]["session"]["seed"] == 4 and b["parameters"]["session"]["lam"] == 1.0
+    assert b["parameters"]["session"]["seed"] == 4 and b["parameters"]["learner"]["lam"] == 1.0
 
 
 @pytest.mark.parametrize(
@@ -172,7 +172,7 @@ def test_a_port_in_use_is_said_and_the_next_free_one_served(tmp_path):
 def test_negative_values_in_any_notation_are_values(tmp_path):
     r = teleop("run", "--trials", "1", "--k", "0", "--critic-init", "-1.5e2", "--out", str(tmp_path / "o"), cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    assert json.loads((tmp_path / "o" / "results.json").read_text())["parameters"]["session"]["critic_init"] == -150.0
+    assert json.loads((tmp_path / "o" / "results.json").read_text())["parameters"]["learner"]["critic_init"] == -150.0
     r = teleop("run", "--trials", "1", "--sigma", "-1,0,0", cwd=tmp_path)
     assert r.returncode == 2 and "expected a number >= 0, got -1" in r.stderr  # not "expected one argument"
 

@@ -327,7 +327,9 @@ def test_a_closed_stdout_ends_the_command_quietly(tmp_path: Path, made: dict[str
 
 _DISK_FULL = textwrap.dedent("""
     import errno, sys
-    import teleop.recording as recording
+    import teleop.recording.writer
+
+    recording = teleop.recording
 
     class Full:
         # A file on a disk that fills after LIMIT bytes: later writes fail with ENOSPC.
@@ -341,8 +343,8 @@ _DISK_FULL = textwrap.dedent("""
         def __getattr__(self, name):
             return getattr(self.f, name)
 
-    opened = recording._open_output
-    recording._open_output = lambda path: Full(opened(path), int(sys.argv[1]))
+    opened = recording.writer._open_output
+    recording.writer._open_output = lambda path: Full(opened(path), int(sys.argv[1]))
     from teleop.cli import main
     sys.exit(main(sys.argv[2:]))
 """)

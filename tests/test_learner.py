@@ -203,8 +203,9 @@ def test_sparse_traces_match_dense_reference() -> None:
      {"action_low": (-0.5, -0.5, 0.0), "action_high": (0.5, 0.5, 1.0)}],
 )
 def test_compiled_update_is_the_numpy_update_bit_for_bit(kw: dict) -> None:
-    # Unhashed tiles take the compiled path (teleop.kernels); the NumPy path stays for
-    # hashed ones. Both must give the same deltas, weights and traces, bit for bit.
+    # Figure 2 as printed (SupervisedActorCritic._figure2) is the definition; unhashed
+    # tiles run the compiled accelerator (teleop.kernels). Both must give the same
+    # deltas, weights and traces, bit for bit.
     compiled, numpy_path = _learner(3, **kw), _learner(3, **kw)
     assert compiled._compiled
     numpy_path._compiled = False
@@ -212,7 +213,7 @@ def test_compiled_update_is_the_numpy_update_bit_for_bit(kw: dict) -> None:
     d2 = _run(numpy_path, np.random.default_rng(9), 600)
     assert np.array(d1).tobytes() == np.array(d2).tobytes()
     for a, b in ((compiled._theta, numpy_path._theta), (compiled._w, numpy_path._w), (compiled._e, numpy_path._e),
-                 (compiled._live, numpy_path._live)):
+                 (np.sort(compiled._live), numpy_path._live)):  # the compiled list keeps arrival order
         assert a.tobytes() == b.tobytes()
     assert compiled.n_live_traces == numpy_path.n_live_traces > 0
 

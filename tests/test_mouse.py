@@ -10,6 +10,7 @@ import pytest
 
 from teleop.errors import ConfigError
 from teleop.supervisors import MouseSupervisor
+from teleop.tasks.peg import peg_session
 
 WORKSPACE = (0.12, 0.58, 0.10, 0.60)
 
@@ -178,17 +179,17 @@ def test_a_new_trial_ends_the_grip_command(mouse, clock):
 
 def test_a_grip_press_takes_over_a_blend_would_not_close_the_fingers(clock):
     """At k = 0.8 a blended grip command of 1 reaches 0.2 (< 0.5): the fingers would stay open."""
-    from teleop.session import Session, SessionConfig
+    from teleop.session import SessionConfig
 
-    s = Session(SessionConfig(slot="upper", seed=0, k=0.8, exploration=False))
-    m = MouseSupervisor(max_speed=s.sim.config.max_speed, workspace=s.sim.config.workspace,
+    s = peg_session(SessionConfig(slot="upper", seed=0, k=0.8, exploration=False))
+    m = MouseSupervisor(max_speed=s.task.sim.config.max_speed, workspace=s.task.sim.config.workspace,
                         clock=lambda: clock[0])
     s.set_supervisor(m)
     m.close_grip()  # outside a drag: hold here and close
     rec = s.step()
     assert m.k_limit == 0.0 and rec.k == 0.0 and rec.a[2] == 1.0 and rec.supervisor_active
     clock[0] += 1.0
-    drag(m, s.sim.gripper_xz() + [0.05, 0.0])
+    drag(m, s.task.sim.gripper_xz() + [0.05, 0.0])
     rec = s.step()  # dragging: the blend at the slider's k again (min weight 0: the paper's rule)
     assert m.k_limit is None and rec.k == 0.8 and rec.a_super[2] == 1.0  # the fingers stay closed
     m.end_drag(1)

@@ -21,9 +21,13 @@ def sim() -> ArmSim:
 def _run(task: PegTask, policy, max_steps: int = 1000) -> tuple[str | None, list[Observation]]:
     obs = task.observe()
     seen = [obs]
-    for _ in range(max_steps):
-        obs, reward, outcome = task.step(policy(obs))
-        assert reward == -1.0
+    cap = round(task.config.max_time / task.sim.config.control_dt)
+    for step in range(1, max_steps + 1):
+        obs, reward, outcome, terminal = task.step(policy(obs))
+        # -1 a step; a failure is charged the rest of the time limit too (every failed
+        # trial returns -cap); a timeout is not terminal: the critic bootstraps.
+        charge = max(cap - step, 0) if outcome in ("dropped", "wrong_slot", "unstable") else 0
+        assert reward == -1.0 - charge and terminal == (outcome not in (None, "timeout"))
         seen.append(obs)
         if outcome is not None:
             return outcome, seen
@@ -37,7 +41,7 @@ def test_unknown_slot_is_config_error_listing_the_slots(sim: ArmSim) -> None:
     assert all(name in str(exc.value) for name in SLOTS)
     task = PegTask(sim, "upper")
     with pytest.raises(ConfigError, match="upper, middle, lower"):
-        task.reset(slot="bottom")
+        task.reset(target="bottom")
 
 
 def test_bad_task_config_is_config_error() -> None:
@@ -151,11 +155,11 @@ def test_unstable_physics_ends_the_trial_and_resets(
     for _ in range(5):
         task.step(np.array([0.1, 0.0, 0.0]))
     sim.data.qvel[-1] = np.nan
-    obs, reward, outcome = task.step(np.zeros(3))
-    assert outcome == "unstable" and reward == -1.0 and task.unstable_reason
+    obs, reward, outcome, _ = task.step(np.zeros(3))
+    assert outcome == "unstable" and reward == -1.0 - (600 - 6) and task.unstable_reason
     assert obs.time == 0.0
     np.testing.assert_allclose(obs.peg_pos, task.geometry.rest, atol=1e-9)
-    obs, _, outcome = task.step(np.zeros(3))
+    obs, _, outcome, _ = task.step(np.zeros(3))
     assert outcome is None and np.all(np.isfinite(obs.s))
 
 
@@ -178,7 +182,7 @@ def test_same_seed_same_trajectory_bit_for_bit() -> None:
         obs = task.reset()
         qpos = [sim.data.qpos.copy()]
         for _ in range(300):
-            obs, _, outcome = task.step(sup.act(obs))
+            obs, _, outcome, _ = task.step(sup.act(obs))
             qpos.append(sim.data.qpos.copy())
             if outcome:
                 break
@@ -192,7 +196,7 @@ def test_same_seed_same_trajectory_bit_for_bit() -> None:
         obs = task.reset()
         qpos = []
         for _ in range(60):
-            obs, _, _ = task.step(np.array([0.1, -0.2, 1.0]))
+            obs, _, _, _ = task.step(np.array([0.1, -0.2, 1.0]))
             qpos.append(sim.data.qpos.copy())
         runs.append(np.array(qpos))
     assert np.array_equal(runs[0], runs[1])

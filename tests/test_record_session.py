@@ -18,11 +18,14 @@ from teleop.headless import RunConfig, run
 from teleop.recording import read_recording
 from teleop.session import Session, SessionConfig
 from teleop.supervisors import MouseSupervisor, ScriptedSupervisor
+from teleop.tasks.peg import peg_session
+from teleop.recording.session import start_recording, stop_recording
+from web.app import recording_path
 
 
 def _scripted_session(**config: object) -> Session:
-    s = Session(SessionConfig(**{"slot": "upper", "seed": 3, **config}))
-    s.set_supervisor(ScriptedSupervisor(s.task.geometry, s.sim.config))
+    s = peg_session(SessionConfig(**{"slot": "upper", "seed": 3, **config}))
+    s.set_supervisor(ScriptedSupervisor(s.task.geometry, s.task.sim.config))
     return s
 
 
@@ -45,7 +48,7 @@ def test_start_has_metadata_mjcf_learner_and_full_initial_state(headless_file: P
     assert set(md["parameters"]) >= {"session", "sim", "task"} and md["learner"]["alpha"] > 0
     assert md["seeds"]["master"] == 5
     assert {"teleop_version", "mujoco_version", "python_version"} <= set(rec.software)
-    sim = Session(SessionConfig()).sim
+    sim = peg_session(SessionConfig()).task.sim
     n = mujoco.mj_stateSize(sim.model, mujoco.mjtState.mjSTATE_INTEGRATION)
     assert md["state_layout"] == {"integration": n, "controller": 4, "spec": "mjSTATE_INTEGRATION"}
     assert rec.initial_state.size == n + 4
@@ -74,33 +77,33 @@ def test_one_session_clock_and_complete_trials(headless_file: Path) -> None:
         assert [m["reset"] for m in mine] == [True] + [False] * (len(mine) - 1)
         assert {m["slot"] for m in mine} == {"middle"}
         assert e["outcome"] == "success" and len(e["s_next"]) == 3
-    nq = Session(SessionConfig()).sim.model.nq
+    nq = peg_session(SessionConfig()).task.sim.model.nq
     assert all(len(m.data["qpos"]) == nq for m in states)
 
 
 def test_recording_does_not_change_the_session(tmp_path: Path) -> None:
     plain, recorded = _scripted_session(), _scripted_session()
-    recorded.start_recording(tmp_path / "same.mcap")
+    start_recording(recorded, tmp_path / "same.mcap")
     for _ in range(2):
         a, b = plain.run_trial(), recorded.run_trial()
         assert a == b
-    assert np.array_equal(plain.sim.data.qpos, recorded.sim.data.qpos)
+    assert np.array_equal(plain.task.sim.data.qpos, recorded.task.sim.data.qpos)
     assert np.array_equal(plain.learner.actor_weights, recorded.learner.actor_weights)
-    assert recorded.stop_recording() == tmp_path / "same.mcap"
-    assert recorded.recording is None and recorded.stop_recording() is None
+    assert stop_recording(recorded) == tmp_path / "same.mcap"
+    assert recording_path(recorded) is None and stop_recording(recorded) is None
 
 
 def test_each_step_is_recorded_as_its_step_record(tmp_path: Path) -> None:
     """The session's one-put-per-step path writes the fields the three public calls wrote."""
     s = _scripted_session()
-    path = s.start_recording(tmp_path / "fields.mcap")
+    path = start_recording(s, tmp_path / "fields.mcap")
     records, after = [], []
     for _ in range(30):
         records.append(s.step())
-        after.append((s.sim.data.qpos.copy(), s.sim.data.qvel.copy()))
-    s.stop_recording()
+        after.append((s.task.sim.data.qpos.copy(), s.task.sim.data.qvel.copy()))
+    stop_recording(s)
     rec = read_recording(path)
-    dt = s.sim.config.control_dt
+    dt = s.task.sim.config.control_dt
     assert len(rec.inputs) == len(rec.steps) == len(rec.states) == 30
     for i, (r, (qpos, qvel), m_in, m_step, m_state) in enumerate(
             zip(records, after, rec.inputs, rec.steps, rec.states)):
@@ -119,14 +122,14 @@ def test_each_step_is_recorded_as_its_step_record(tmp_path: Path) -> None:
 
 def test_a_nonfinite_action_is_an_event_and_a_marked_step(tmp_path: Path) -> None:
     s = _scripted_session(learning=False)
-    path = s.start_recording(tmp_path / "nan.mcap")
+    path = start_recording(s, tmp_path / "nan.mcap")
     s.step()
     act = s.learner.act
     s.learner.act = lambda state: np.full(3, np.nan)  # type: ignore[method-assign]
     s.step()
     s.learner.act = act  # type: ignore[method-assign]
     s.step()
-    s.stop_recording()
+    stop_recording(s)
     rec = read_recording(path)
     assert [m.data.get("nonfinite", False) for m in rec.steps] == [False, True, False]
     assert rec.steps[1].data["aA"] == [None, None, None]
@@ -137,18 +140,18 @@ def test_a_nonfinite_action_is_an_event_and_a_marked_step(tmp_path: Path) -> Non
 
 def test_start_recording_into_a_directory_and_errors(tmp_path: Path) -> None:
     s = _scripted_session()
-    path = s.start_recording(tmp_path)
+    path = start_recording(s, tmp_path)
     assert path.parent == tmp_path and path.name.startswith("session-") and path.suffix == ".mcap"
-    assert s.recording == path
+    assert recording_path(s) == path
     with pytest.raises(ConfigError, match="already recording"):
-        s.start_recording(tmp_path / "other.mcap")
+        start_recording(s, tmp_path / "other.mcap")
     s.record_event("operator_change", client_id=7)
     s.step()
-    s.stop_recording()
+    stop_recording(s)
     ops = [m.data for m in read_recording(path).events if m.data["kind"] == "operator_change"]
     assert ops and ops[0]["client_id"] == 7
     with pytest.raises(RecordingError, match="cannot create"):
-        _scripted_session().start_recording(path)  # never overwrites
+        start_recording(_scripted_session(), path)  # never overwrites
 
 
 class _FakeClock:
@@ -163,15 +166,15 @@ def test_browser_style_session_replays_exactly(tmp_path: Path) -> None:
     """The web app's session headless: a MouseSupervisor fed scripted drag targets,
     recording toggled on mid-trial, k, learning and trial resets changed from "the UI"."""
     clock = _FakeClock()
-    cfg = Session(SessionConfig()).sim.config
+    cfg = peg_session(SessionConfig()).task.sim.config
     mouse = MouseSupervisor(max_speed=cfg.max_speed, workspace=cfg.workspace, clock=clock)
-    s = Session(SessionConfig(slot="upper", seed=11), supervisor=mouse)
+    s = peg_session(SessionConfig(slot="upper", seed=11), supervisor=mouse)
     rng = np.random.default_rng(0)
 
     def tick(n: int) -> None:
         for _ in range(n):
             if rng.random() < 0.7:  # dragging about, with pauses (supervisor inactive)
-                xz = s.sim.gripper_xz() + rng.normal(0, 0.03, 2)
+                xz = s.task.sim.gripper_xz() + rng.normal(0, 0.03, 2)
                 if not mouse.dragging:
                     mouse.begin_drag(1)
                 mouse.set_target(xz, client_id=1)
@@ -183,7 +186,7 @@ def test_browser_style_session_replays_exactly(tmp_path: Path) -> None:
             clock.now += cfg.control_dt
 
     tick(17)  # recording starts mid-trial, as a toggle in the UI does
-    path = s.start_recording(tmp_path / "web.mcap")
+    path = start_recording(s, tmp_path / "web.mcap")
     tick(30)
     s.set_k_mode("slider")
     s.set_k(0.4)
@@ -194,12 +197,15 @@ def test_browser_style_session_replays_exactly(tmp_path: Path) -> None:
     s.set_learning(True)
     s.set_when_released("hold")
     tick(25)
-    s.stop_recording()
+    stop_recording(s)
 
     rec = read_recording(path)
     kinds = [m.data["kind"] for m in rec.events]
-    assert kinds[0] == "note" and "k_change" in kinds and "trial_end" in kinds
-    assert any(m.data.get("setting") == "learning" for m in rec.events)
+    assert kinds[0] == "note" and "settings" in kinds and "trial_end" in kinds
+    settings = [m.data for m in rec.events if m.data["kind"] == "settings"]
+    learning = [d["learning"] for d in settings]  # the whole value each time
+    assert False in learning and learning[-1] is True and learning.index(False) < len(learning) - 1
+    assert (settings[0]["k_mode"], settings[1]["k"]) == ("slider", 0.4)  # set_k_mode, then set_k
     assert {m.data["supervisor_active"] for m in rec.steps} == {True, False}
     result = replay.verify(path, jobs=1)
     assert result.steps == 100 and result.compared == 100 and result.trials == 2
@@ -211,12 +217,12 @@ def test_browser_style_session_replays_exactly(tmp_path: Path) -> None:
 
 def test_bars_rebuilt_from_the_recording_match_the_live_ones(tmp_path: Path) -> None:
     s = _scripted_session(k=0.5)
-    path = s.start_recording(tmp_path / "bars.mcap")
+    path = start_recording(s, tmp_path / "bars.mcap")
     live = []
     for _ in range(160):  # more than one trial, learning all along
         live.append(s.predict())
         s.step()
-    s.stop_recording()
+    stop_recording(s)
     bars, valid = replay.recorded_bars(replay.load(path))
     assert valid == 160
     assert np.array_equal(bars, np.array(live))
@@ -277,9 +283,9 @@ def test_a_recording_made_through_the_browser_replays_exactly(tmp_path: Path, ma
     v = open_viewer(app.server)
     wait_until(lambda: app.operator_id == v.client_id and "/teleop/handle" in v.node_names(), timeout=15)
     session = app.session
-    path = session.start_recording(tmp_path)  # mid-session, mid-trial
+    path = start_recording(session, tmp_path)  # mid-session, mid-trial
     with session.lock:
-        start = np.asarray(session.sim.gripper_xz(), dtype=float).copy()
+        start = np.asarray(session.task.sim.gripper_xz(), dtype=float).copy()
     panel = app._panels[app.operator_id]
     grab = np.asarray(panel.grip_handle.position, dtype=float)
     v.drag_start(grab)
@@ -289,12 +295,12 @@ def test_a_recording_made_through_the_browser_replays_exactly(tmp_path: Path, ma
     v.drag_end()
     wait_until(lambda: not app.mouse.active, timeout=5)
     time.sleep(0.3)
-    session.stop_recording()
+    stop_recording(session)
     rec = read_recording(path)
     active = [m.data["supervisor_active"] for m in rec.steps]
     assert any(active) and not all(active) and len(active) > 20
     with session.lock:
-        moved = np.linalg.norm(np.asarray(session.sim.gripper_xz()) - start)
+        moved = np.linalg.norm(np.asarray(session.task.sim.gripper_xz()) - start)
     assert moved > 0.01
     result = replay.verify(path, jobs=1)
     assert result.compared == len(active) and result.max_deviation == 0.0

@@ -21,19 +21,20 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from teleop import recording as recmod
+from teleop.bench import bench_recording_overhead
 from teleop.errors import ConfigError, RecordingError
 from teleop.recording import (
     CHANNEL_FIELDS,
     CHANNEL_SCHEMAS,
     EVENT_KINDS,
+    FORMAT_VERSION,
     Recorder,
     Recording,
-    bench_recording_overhead,
     read_recording,
     session_filename,
     summarize,
 )
+from teleop.recording import writer as recmod
 
 META = {"model_sha256": "ab" * 32, "seed": 7, "learner": {"alpha": 0.1, "sigma": [0.1, 0.2]}}
 ATTACH = {"scene.xml": b"<mujoco><worldbody/></mujoco>", "arm.xml": b"<mujoco/>" * 50}
@@ -92,7 +93,7 @@ def reference(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str,
 def test_round_trip_is_exact(reference: tuple[Path, dict[str, Any], Recording]) -> None:
     path, given, rec = reference
     assert not rec.truncated
-    assert rec.format_version == recmod.FORMAT_VERSION
+    assert rec.format_version == FORMAT_VERSION
     assert rec.metadata == META
     assert rec.model_sha256 == META["model_sha256"]
     assert rec.attachments == ATTACH
@@ -179,7 +180,7 @@ def test_channel_fields_document_every_schema() -> None:
         schema = CHANNEL_SCHEMAS[topic]
         assert set(schema["properties"]) == {f.name for f in fields} | {"nonfinite"}
         assert all(f.doc for f in fields)
-    assert {"trial_start", "trial_end", "k_change", "operator_change", "nonfinite", "note"} == set(EVENT_KINDS)
+    assert {"trial_start", "trial_end", "k_change", "settings", "operator_change", "nonfinite", "note"} == set(EVENT_KINDS)
 
 
 def test_message_is_copied_when_queued(tmp_path: Path) -> None:

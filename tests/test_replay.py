@@ -22,9 +22,12 @@ from teleop.errors import ConfigError, RecordingError
 from teleop.headless import RunConfig, run
 from teleop.learner import SupervisedActorCritic
 from teleop.paths import models_dir
+from teleop.bench import bench_replay
 from teleop.recording import read_recording
-from teleop.session import Session, SessionConfig
+from teleop.session import SessionConfig
 from teleop.supervisors import ReplayedSupervisor, ScriptedSupervisor
+from teleop.tasks.peg import peg_session
+from teleop.recording.session import start_recording, stop_recording
 
 
 @pytest.fixture(scope="module")
@@ -96,14 +99,14 @@ def test_fork_map_computes_every_item_once_in_order() -> None:
 
 def test_verify_reports_a_deviation(tmp_path: Path) -> None:
     """A world nudged behind the recorder's back (what non-determinism would do) is caught."""
-    s = Session(SessionConfig(slot="upper", seed=2))
-    s.set_supervisor(ScriptedSupervisor(s.task.geometry, s.sim.config))
-    path = s.start_recording(tmp_path / "nudged.mcap")
+    s = peg_session(SessionConfig(slot="upper", seed=2))
+    s.set_supervisor(ScriptedSupervisor(s.task.geometry, s.task.sim.config))
+    path = start_recording(s, tmp_path / "nudged.mcap")
     for i in range(60):
         if i == 40:
-            s.sim.data.qvel[0] += 1e-9
+            s.task.sim.data.qvel[0] += 1e-9
         s.step()
-    s.stop_recording()
+    stop_recording(s)
     r = replay.verify(path, jobs=1)
     assert 0.0 < r.max_deviation < 1e-5 and r.worst_step is not None and 40 <= r.worst_step < 60
     assert not r.exact
@@ -174,12 +177,12 @@ def other_model(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     board = (d / "board.xml").read_text()
     assert "<geom" in board
     (d / "board.xml").write_text(board.replace("<geom", "<geom margin=\"0.0001\"", 1))
-    s = Session(SessionConfig(slot="upper", seed=2), model_path=d / "scene.xml")
-    s.set_supervisor(ScriptedSupervisor(s.task.geometry, s.sim.config))
-    path = s.start_recording(d / "other.mcap")
+    s = peg_session(SessionConfig(slot="upper", seed=2), model_path=d / "scene.xml")
+    s.set_supervisor(ScriptedSupervisor(s.task.geometry, s.task.sim.config))
+    path = start_recording(s, d / "other.mcap")
     for _ in range(30):
         s.step()
-    s.stop_recording()
+    stop_recording(s)
     return d / "scene.xml", path
 
 
@@ -221,14 +224,14 @@ def test_bad_files_give_one_clear_line_and_a_nonzero_exit(recorded: Path, tmp_pa
 
 
 def test_a_cut_file_still_verifies_its_prefix(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    s = Session(SessionConfig(slot="upper", seed=2))
-    s.set_supervisor(ScriptedSupervisor(s.task.geometry, s.sim.config))
-    full = s.start_recording(tmp_path / "full.mcap")
+    s = peg_session(SessionConfig(slot="upper", seed=2))
+    s.set_supervisor(ScriptedSupervisor(s.task.geometry, s.task.sim.config))
+    full = start_recording(s, tmp_path / "full.mcap")
     s.run_trial()
     wait_until(lambda: len(read_recording(full).inputs) == s.steps, timeout=5)  # flushed: one chunk
     for _ in range(40):
         s.step()
-    s.stop_recording()
+    stop_recording(s)
     data = full.read_bytes()
     with open(full, "rb") as f:
         last_chunk = max(c.chunk_start_offset for c in make_reader(f).get_summary().chunk_indexes)
@@ -309,7 +312,7 @@ def test_replayed_supervisor_reproduces_the_recorded_trials(tmp_path: Path) -> N
     path = tmp_path / "intermittent.mcap"
     cfg = SessionConfig(slot="middle", seed=4, k=0.5)
     _, original = run(RunConfig(session=cfg, supervisor="intermittent", trials=2, record=path), progress=False)
-    sup = ReplayedSupervisor.from_file(path)
+    sup = replay.replayed_supervisor(path)
     assert len(sup.trials) == 2
     flat = [a for t in sup.trials for a in t]
     assert any(a is None for a in flat) and any(a is not None for a in flat)
@@ -330,25 +333,25 @@ def test_a_browser_session_becomes_a_headless_regression_test(tmp_path: Path) ->
     from teleop.supervisors import MouseSupervisor, waypoint_action
 
     now = [0.0]
-    s = Session(SessionConfig(slot="lower", seed=8))
-    mouse = MouseSupervisor(max_speed=s.sim.config.max_speed, workspace=s.sim.config.workspace,
+    s = peg_session(SessionConfig(slot="lower", seed=8))
+    mouse = MouseSupervisor(max_speed=s.task.sim.config.max_speed, workspace=s.task.sim.config.workspace,
                             clock=lambda: now[0])
     s.set_supervisor(mouse)
-    path = s.start_recording(tmp_path / "browser.mcap")
+    path = start_recording(s, tmp_path / "browser.mcap")
     rng = np.random.default_rng(1)
     while len(s.results) < 3:
         obs = s.task.observe()
-        _, a = waypoint_action(obs, s.task.geometry, s.sim.config)
+        _, a = waypoint_action(obs, s.task.geometry, s.task.sim.config)
         i = s.steps
         if i % 50 in range(45, 50):  # lets go and presses G (same grip): hold here, a takeover
             mouse.end_drag(1)
             if i % 50 == 45:
-                mouse.set_grip(s.sim.grip >= 0.5)
+                mouse.set_grip(s.task.sim.grip >= 0.5)
         elif rng.random() < 0.9:  # the person drags where the scripted supervisor would go
             if not mouse.dragging:
                 mouse.begin_drag(1)
             mouse.set_target(obs.gripper_xz + a[:2] / 4.0, client_id=1)
-            if (s.sim.grip >= 0.5) != (a[2] >= 0.5):
+            if (s.task.sim.grip >= 0.5) != (a[2] >= 0.5):
                 mouse.set_grip(a[2] >= 0.5)
         else:
             mouse.end_drag(1)  # lets go for a moment: the actor drives
@@ -363,8 +366,8 @@ def test_a_browser_session_becomes_a_headless_regression_test(tmp_path: Path) ->
         if len(s.results) == 1 and s.status().steps == i and 60 < s._trial_steps < 62:
             s.reset_trial()  # the reset button, mid-trial
         s.step()
-        now[0] += s.sim.config.control_dt
-    s.stop_recording()
+        now[0] += s.task.sim.config.control_dt
+    stop_recording(s)
     original = s.results
     assert [r.outcome for r in original][1] == "reset" and {r.slot for r in original} >= {"lower", "middle"}
     # Grip presses outside a drag took over (k = 0 at slider 0.3): the replay must repeat that too.
@@ -408,7 +411,7 @@ def test_actor_trained_only_from_recordings_succeeds_alone(tmp_path: Path,
     assert all(r.k1_share == 1.0 and r.supervisor_active_share == 0.0 for r in results)
     # The untrained actor does not: the success comes from the recordings.
     fresh = tmp_path / "fresh.npz"
-    Session(SessionConfig(slot="upper")).save_learner(fresh)
+    peg_session(SessionConfig(slot="upper")).save_learner(fresh)
     _, untrained = run(RunConfig(session=SessionConfig(slot="upper", seed=7), trials=1, eval=True,
                                  load_learner=fresh), progress=False)
     assert untrained[0].outcome != "success"
@@ -452,13 +455,13 @@ def test_playback_in_a_real_browser(tmp_path: Path, open_viewer) -> None:
 
     from web.playback import PlaybackApp
 
-    s = Session(SessionConfig(slot="upper", seed=0))
-    s.set_supervisor(ScriptedSupervisor(s.task.geometry, s.sim.config))
-    path = s.start_recording(tmp_path / "play.mcap")
+    s = peg_session(SessionConfig(slot="upper", seed=0))
+    s.set_supervisor(ScriptedSupervisor(s.task.geometry, s.task.sim.config))
+    path = start_recording(s, tmp_path / "play.mcap")
     first = s.run_trial()
     for _ in range(30):
         s.step()
-    s.stop_recording()
+    stop_recording(s)
     app = PlaybackApp(replay.load(path), port=0, env_map=False, shadows=False)
     app.start()
     try:
@@ -524,14 +527,14 @@ def test_playback_of_a_recording_begun_mid_trial_counts_from_the_trials_start(tm
     """The record toggle pressed 1.5 s into a trial: playback says 1.50 s in, not 0."""
     from web.playback import PlaybackApp
 
-    s = Session(SessionConfig(slot="upper", seed=0))
-    s.set_supervisor(ScriptedSupervisor(s.task.geometry, s.sim.config))
+    s = peg_session(SessionConfig(slot="upper", seed=0))
+    s.set_supervisor(ScriptedSupervisor(s.task.geometry, s.task.sim.config))
     for _ in range(30):
         s.step()
-    path = s.start_recording(tmp_path / "mid.mcap")
+    path = start_recording(s, tmp_path / "mid.mcap")
     s.record_event("operator_change", client_id=None, previous=0)
     s.run_trial()  # the rest of trial 1
-    s.stop_recording()
+    stop_recording(s)
     app = PlaybackApp(replay.load(path), port=0, env_map=False, shadows=False)
     try:
         st = app.rs.steps[0]
@@ -550,7 +553,7 @@ def test_playback_of_a_recording_begun_mid_trial_counts_from_the_trials_start(tm
 
 
 def test_bench_replay_reports_both_ratios(tmp_path: Path) -> None:
-    r = replay.bench_replay(trials=1, repeats=1, verify_trials=1, verify_repeats=2, directory=tmp_path)
+    r = bench_replay(trials=1, repeats=1, verify_trials=1, verify_repeats=2, directory=tmp_path)
     assert r["max_deviation"] == 0.0 and r["steps"] > 100
     for key in ("recording_ratio", "cpu_ratio", "verify_speed_1", "verify_speed_all", "verify_speed_cpu",
                 "physics_speed_cpu", "physics_speed_all", "writer_us", "verify_read_ms"):

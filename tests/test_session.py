@@ -8,15 +8,26 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from dataclasses import replace
+
 from teleop.errors import ConfigError
+from teleop.gain import HistogramConfig, StallConfig, StallCut
+from teleop.learner import LearnerConfig
 from teleop.session import Session, SessionConfig
 from teleop.supervisors import IntermittentSupervisor, MouseSupervisor, ScriptedSupervisor
-from teleop.tasks.peg import SLOTS
+from teleop.tasks.base import Transition
+from teleop.tasks.peg import PEG_LEARNER, SLOTS, PegSetup, make_learner, peg_session
 
 
 def scripted_session(**kw) -> Session:
-    session = Session(SessionConfig(**kw))
-    session.set_supervisor(ScriptedSupervisor(session.task.geometry, session.sim.config))
+    """A peg session with the scripted supervisor; Figure 2's parameters and the stall cut in ``kw`` too."""
+    setup = PegSetup()
+    learner = {k: kw.pop(k) for k in ("lam", "td_scale", "sigma", "actor_delta_clip") if k in kw}
+    setup = replace(setup, learner=replace(setup.learner, **learner))
+    if "stall_cut" in kw:
+        setup = replace(setup, stall=replace(setup.stall, cut=kw.pop("stall_cut")))
+    session = peg_session(SessionConfig(**kw), setup)
+    session.set_supervisor(ScriptedSupervisor(session.task.geometry, session.task.sim.config))
     return session
 
 
@@ -60,8 +71,8 @@ def test_visitation_histogram_hands_over_control_and_keeps_success():
 
 def test_intermittent_supervisor_with_hidden_random_target():
     """The target slot is hidden from the actor; the supervisor steps in only when needed."""
-    session = Session(SessionConfig(slot="random", k=0.0, seed=0))
-    session.set_supervisor(IntermittentSupervisor(ScriptedSupervisor(session.task.geometry, session.sim.config)))
+    session = peg_session(SessionConfig(slot="random", k=0.0, seed=0))
+    session.set_supervisor(IntermittentSupervisor(ScriptedSupervisor(session.task.geometry, session.task.sim.config)))
     trials = [session.run_trial() for _ in range(100)]
     assert {r.slot for r in trials} == set(SLOTS)
     assert np.mean([r.outcome == "success" for r in trials]) >= 0.95
@@ -76,7 +87,7 @@ def test_same_seed_same_trajectory_bit_for_bit():
         rows = []
         for _ in range(300):
             record = session.step()
-            rows.append(np.concatenate([session.sim.data.qpos, record.a, [record.delta]]))
+            rows.append(np.concatenate([session.task.sim.data.qpos, record.a, [record.delta]]))
         return np.array(rows)
 
     a, b = trajectory(3), trajectory(3)
@@ -94,28 +105,28 @@ def test_composite_action_is_the_papers_blend():
 
 
 def test_supervisor_inactive_actor_drives_or_holds():
-    session = Session(SessionConfig(slot="upper", k=0.0, seed=0))
+    session = peg_session(SessionConfig(slot="upper", k=0.0, seed=0))
     clock = [0.0]
-    mouse = MouseSupervisor(max_speed=0.25, workspace=session.sim.config.workspace, clock=lambda: clock[0])
+    mouse = MouseSupervisor(max_speed=0.25, workspace=session.task.sim.config.workspace, clock=lambda: clock[0])
     session.set_supervisor(mouse)
     r = session.step()
     assert not r.supervisor_active and r.k == 1.0  # released: the actor drives alone
     session.set_when_released("hold")
-    start = session.sim.gripper_xz().copy()
+    start = session.task.sim.gripper_xz().copy()
     for _ in range(10):
         r = session.step()
     assert r.k == 0.0 and np.allclose(r.a[:2], 0.0)
-    assert np.linalg.norm(session.sim.gripper_xz() - start) < 0.005
+    assert np.linalg.norm(session.task.sim.gripper_xz() - start) < 0.005
     mouse.begin_drag()
     mouse.set_target(start + [0.05, 0.0])
     for _ in range(10):
         r = session.step()
     assert r.supervisor_active
-    assert session.sim.gripper_xz()[0] > start[0] + 0.02
+    assert session.task.sim.gripper_xz()[0] > start[0] + 0.02
 
 
 def test_runtime_settings_validate():
-    session = Session(SessionConfig(slot="upper", k=0.5))
+    session = peg_session(SessionConfig(slot="upper", k=0.5))
     session.set_k(7.0)
     assert session.k_slider == 1.0
     with pytest.raises(ConfigError):
@@ -125,7 +136,7 @@ def test_runtime_settings_validate():
     with pytest.raises(ConfigError):
         session.set_k_mode("magic")
     with pytest.raises(ConfigError, match="valid slots"):
-        SessionConfig(slot="attic")
+        peg_session(SessionConfig(slot="attic"))  # the task knows its slots
     with pytest.raises(ConfigError):
         SessionConfig(k=1.5)
 
@@ -136,7 +147,7 @@ def test_save_and_load_learner_drives_the_same(tmp_path):
         session.run_trial()
     path = tmp_path / "learner.npz"
     session.save_learner(path)
-    other = Session(SessionConfig(slot="lower", seed=9))
+    other = peg_session(SessionConfig(slot="lower", seed=9))
     other.load_learner(path)
     s = np.array([0.3, 0.3, 1.0])
     assert np.array_equal(other.learner.act(s), session.learner.act(s))
@@ -156,15 +167,20 @@ def test_a_failure_is_charged_the_rest_of_the_cap_and_a_timeout_bootstraps(monke
     outcome = {"value": None}
 
     def step(a):
-        obs, r, _ = real_step(a)
-        return obs, r, outcome["value"]
+        # The task's rules for the outcome we make up (its own step charges and marks it).
+        tr = real_step(a)
+        value = outcome["value"]
+        charge = max(cap - session._trial_steps - 1, 0) if value == "dropped" else 0
+        return Transition(tr.observation, -1.0 - charge, value, value not in (None, "timeout"))
+
+    cap = round(session.task.config.max_time / session.task.sim.config.control_dt)
 
     monkeypatch.setattr(session.task, "step", step)
     for _ in range(9):
         session.step()
     outcome["value"] = "dropped"
     record = session.step()  # the 10th step of the trial drops the peg
-    cap = round(session.task.config.max_time / session.sim.config.control_dt)
+    cap = round(session.task.config.max_time / session.task.sim.config.control_dt)
     assert record.outcome == "dropped"
     assert calls[-1] == (-1.0 - (cap - 10), True)
     assert session.results[-1].return_ == -cap
@@ -184,17 +200,21 @@ def _stuck_session(stall_cut: float) -> Session:
 def test_stall_cut_hands_a_stuck_state_back_to_the_supervisor():
     paper = _stuck_session(0.0)
     records = [paper.step() for _ in range(60)]
-    assert all(r.k == 1.0 for r in records) and paper.stalls == 0
+    assert all(r.k == 1.0 for r in records) and _cuts(paper) == 0
     assert np.hypot(*(records[-1].s[:2] - records[0].s[:2])) < 0.01  # stuck: nobody moves the arm
 
     cut = _stuck_session(1.0)
     records = [cut.step() for _ in range(41)]
-    window = round(cut.config.stall_window / cut.sim.config.control_dt)
-    assert all(r.k == 1.0 for r in records[:window]) and cut.stalls == 1  # after 2 s without motion
+    window = round(StallConfig().window / cut.task.sim.config.control_dt)
+    assert all(r.k == 1.0 for r in records[:window]) and _cuts(cut) == 1  # after 2 s without motion
     assert cut.gain.k(records[window - 1].s) == 0.0
     assert records[window].k == 0.0 and records[window].supervisor_active  # the supervisor drives there
     with pytest.raises(ConfigError):
-        SessionConfig(stall_cut=1.5)
+        StallConfig(cut=1.5)
+
+
+def _cuts(session: Session) -> int:
+    return sum(o.cuts for o in session.observers if isinstance(o, StallCut))
 
 
 def test_the_learner_beats_its_supervisor_with_the_beyond_the_paper_recipe():
@@ -216,8 +236,8 @@ def test_warm_up_leaves_the_session_as_it_was():
     """teleop serve compiles the learner's kernels before real time starts; the session must not notice."""
     runs = []
     for warm in (False, True):
-        s = Session(SessionConfig(slot="upper", seed=3, k="auto"))
-        s.set_supervisor(ScriptedSupervisor(s.task.geometry, s.sim.config))
+        s = peg_session(SessionConfig(slot="upper", seed=3, k="auto"))
+        s.set_supervisor(ScriptedSupervisor(s.task.geometry, s.task.sim.config))
         if warm:
             s.warm_up()
         r = s.run_trial()
@@ -240,18 +260,18 @@ class _Fixed:
 
 def test_a_supervisors_bad_action_never_reaches_the_learner():
     # One NaN in aS would make the actor's weights NaN for good (Eq. 1): it counts as not supervising.
-    s = Session(SessionConfig(k=0.0), supervisor=_Fixed(np.array([np.nan, 0.0, 0.0])))
+    s = peg_session(SessionConfig(k=0.0), supervisor=_Fixed(np.array([np.nan, 0.0, 0.0])))
     records = [s.step() for _ in range(5)]
     assert all(r.a_super is None and not r.supervisor_active for r in records)
     assert np.isfinite(s.learner.actor_weights).all()
     # Out of the action bounds: clipped (a grip of 5 is a closed grip, 1).
-    s = Session(SessionConfig(k=0.0), supervisor=_Fixed([1e300, 0.0, 5.0]))
+    s = peg_session(SessionConfig(k=0.0), supervisor=_Fixed([1e300, 0.0, 5.0]))
     r = s.step()
     assert isinstance(r.a_super, np.ndarray) and r.a_super.tolist() == [0.25, 0.0, 1.0]
     assert np.abs(s.learner.actor_weights).max() < 1.0
     for bad in ("abc", 0.3, [0.0, 0.0], [0.0, 0.0, 0.0, 1.0]):
         with pytest.raises(ConfigError, match="supervisor _Fixed returned"):
-            Session(SessionConfig(k=0.0), supervisor=_Fixed(bad)).step()
+            peg_session(SessionConfig(k=0.0), supervisor=_Fixed(bad)).step()
 
 
 def test_a_supervisor_reusing_its_output_buffer_does_not_rewrite_past_steps():
@@ -260,7 +280,7 @@ def test_a_supervisor_reusing_its_output_buffer_does_not_rewrite_past_steps():
             self.value[0] += 0.01
             return self.value
 
-    s = Session(SessionConfig(k=0.0), supervisor=Buffer(np.zeros(3)))
+    s = peg_session(SessionConfig(k=0.0), supervisor=Buffer(np.zeros(3)))
     assert [round(s.step().a_super[0], 6) for _ in range(3)] == [0.01, 0.02, 0.03]
 
 
@@ -268,12 +288,12 @@ def test_a_supervisor_given_to_the_constructor_is_bound_like_a_set_one():
     # The intermittent supervisor needs the session (its predictor); unbound it supervised every step.
     def trial(via_constructor: bool):
         cfg = SessionConfig(slot="middle", seed=3, k=0.0)
-        probe = Session(cfg)
-        sup = IntermittentSupervisor(ScriptedSupervisor(probe.task.geometry, probe.sim.config))
+        probe = peg_session(cfg)
+        sup = IntermittentSupervisor(ScriptedSupervisor(probe.task.geometry, probe.task.sim.config))
         if via_constructor:
-            s = Session(cfg, supervisor=sup)
+            s = peg_session(cfg, supervisor=sup)
         else:
-            s = Session(cfg)
+            s = peg_session(cfg)
             s.set_supervisor(sup)
         r = s.run_trial()
         return r.outcome, r.steps, r.supervisor_active_share, sup.interventions
@@ -282,12 +302,12 @@ def test_a_supervisor_given_to_the_constructor_is_bound_like_a_set_one():
 
 
 def test_parameters_report_a_given_learners_own_values():
-    from teleop.session import make_learner
     from teleop.sim import SimConfig
 
-    learner = make_learner(SessionConfig(td_scale=0.05, lam=0.7), SimConfig(), np.random.default_rng(0))
-    s = Session(SessionConfig(td_scale=0.5, lam=1.0), learner=learner)
-    p = s.parameters()["session"]
+    learner = make_learner(PegSetup(), SimConfig(), np.random.default_rng(0))
+    setup = PegSetup(learner=replace(PEG_LEARNER, td_scale=0.5, lam=1.0))
+    s = peg_session(SessionConfig(), setup, learner=learner)
+    p = s.parameters()["learner"]
     assert (p["td_scale"], p["lam"]) == (0.05, 0.7) == (s.learner.config.td_scale, s.learner.config.lam)
 
 
@@ -297,14 +317,14 @@ def test_a_saved_learner_carries_the_visitation_histogram(tmp_path):
     from teleop.headless import RunConfig, _build_session
 
     cfg = SessionConfig(slot="upper", seed=3, k="auto")
-    a = Session(cfg)
-    a.set_supervisor(ScriptedSupervisor(a.task.geometry, a.sim.config))
+    a = peg_session(cfg)
+    a.set_supervisor(ScriptedSupervisor(a.task.geometry, a.task.sim.config))
     for _ in range(3):
         a.run_trial()
     a.save_learner(tmp_path / "l.npz")
     home_k = a.gain.k(a.task.observe().s)
     assert home_k > 0
-    b = Session(cfg)
+    b = peg_session(cfg)
     b.load_learner(tmp_path / "l.npz")
     assert np.array_equal(b.gain.weights, a.gain.weights) and b.gain.n_trials == 3
     assert b.gain.k(b.task.observe().s) == pytest.approx(home_k)
@@ -315,18 +335,21 @@ def test_a_saved_learner_carries_the_visitation_histogram(tmp_path):
     assert not b.load_gain(tmp_path / "bare.npz")
 
 
-@pytest.mark.parametrize("kwargs", [
-    {"learning": "no"}, {"exploration": "off"}, {"k": True}, {"k": None}, {"seed": -1}, {"seed": 1.5},
-    {"seed": "abc"}, {"td_scale": -1.0}, {"lam": 2.0}, {"n_tilings": 0}, {"stall_window": 0}, {"sigma": 0.1},
+@pytest.mark.parametrize("cls, kwargs", [
+    (SessionConfig, {"learning": "no"}), (SessionConfig, {"exploration": "off"}), (SessionConfig, {"k": True}),
+    (SessionConfig, {"k": None}), (SessionConfig, {"seed": -1}), (SessionConfig, {"seed": 1.5}),
+    (SessionConfig, {"seed": "abc"}), (LearnerConfig, {"td_scale": float("nan")}), (LearnerConfig, {"lam": 2.0}),
+    (PegSetup, {"n_tilings": 0}), (StallConfig, {"window": 0}), (HistogramConfig, {"decay": 1.5}),
+    (PegSetup, {"learner": LearnerConfig(sigma=(0.1,))}),
 ])
-def test_session_config_refuses_bad_values_when_built(kwargs):
+def test_configs_refuse_bad_values_when_built(cls, kwargs):
     # "no" was truthy (learning on); a bad seed failed later inside numpy.
     with pytest.raises(ConfigError):
-        SessionConfig(**kwargs)
+        cls(**kwargs)
 
 
 def test_runtime_switches_refuse_what_is_not_a_bool():
-    s = Session(SessionConfig())
+    s = peg_session(SessionConfig())
     for call in (lambda: s.set_learning("off"), lambda: s.set_exploration("no"), lambda: s.set_k(None),
                  lambda: s.set_k("abc")):
         with pytest.raises(ConfigError):
@@ -339,7 +362,7 @@ def test_a_supervisor_needs_only_act():
         def act(self, obs):
             return np.array([0.0, 0.01, 0.0])
 
-    s = Session(SessionConfig(k=0.0), supervisor=OnlyAct())
+    s = peg_session(SessionConfig(k=0.0), supervisor=OnlyAct())
     assert s.step().supervisor_active
     s.reset_trial()
     assert s.step().supervisor_active
@@ -357,7 +380,7 @@ def test_hold_still_starts_each_trial_with_the_fingers_open():
             self.calls += 1
             return np.array([0.0, 0.0, 1.0]) if self.calls <= 5 else None  # close, then let go
 
-    s = Session(SessionConfig(slot="upper", seed=0, when_released="hold", learning=False, exploration=False))
+    s = peg_session(SessionConfig(slot="upper", seed=0, when_released="hold", learning=False, exploration=False))
     s.set_supervisor(ClosesThenLets())
     for _ in range(10):
         rec = s.step()
@@ -365,7 +388,7 @@ def test_hold_still_starts_each_trial_with_the_fingers_open():
     s.reset_trial()
     grips = [s.step().a[2] for _ in range(10)]
     assert s.trial == 2 and grips == [0.0] * 10
-    assert s.sim.finger_gap() > 0.045  # still open (0.05)
+    assert s.task.sim.finger_gap() > 0.045  # still open (0.05)
 
 
 def test_the_status_says_when_letting_go_would_finish_the_trial():

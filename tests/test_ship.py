@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import json
 import math
 import subprocess
@@ -13,7 +15,9 @@ import pytest
 
 from teleop.cli import main
 from teleop.errors import ConfigError
-from teleop.tasks import ship, ship_kernel, zermelo
+from teleop.gain import HistogramConfig
+from teleop.learner import LearnerConfig
+from teleop.tasks import ship, ship_report, ship_kernel, zermelo
 from teleop.tiles import TileCoder
 
 _FIELDS = ("time_s", "success", "returns", "decisions", "path", "theta", "w", "hist")
@@ -97,7 +101,7 @@ def test_kernel_is_bit_identical_to_the_per_step_reference(case: str) -> None:
 
 
 def test_kernel_equals_reference_with_exact_traces_and_eq2() -> None:
-    cfg = ship.ShipConfig(trace_cutoff=0.0, td_scale=0.1)
+    cfg = ship.ShipConfig(learner=replace(ship.SHIP_LEARNER, trace_cutoff=0.0, td_scale=0.1))
     ref = ship.run_reference(cfg, "eq2", 0, 15, 2)
     ker = ship.run_case(cfg, "eq2", 0, 15, 2)
     for field in _FIELDS:
@@ -140,9 +144,9 @@ def test_results_do_not_depend_on_the_thread_count() -> None:
     cfg = ship.ShipConfig(n_seed_trials=30)
     a = ship.run_experiment(cfg, ["sac", "two_phase"], 3, 20, 5, workers=1)
     b = ship.run_experiment(cfg, ["sac", "two_phase"], 3, 20, 5, workers=2)
-    assert json.dumps(ship.results_dict(a)) == json.dumps(ship.results_dict(b))
+    assert json.dumps(ship_report.results_dict(a)) == json.dumps(ship_report.results_dict(b))
     c = ship.run_experiment(cfg, ["sac"], 3, 20, 6, workers=2)
-    assert ship.results_dict(c)["cases"]["sac"] != ship.results_dict(a)["cases"]["sac"]
+    assert ship_report.results_dict(c)["cases"]["sac"] != ship_report.results_dict(a)["cases"]["sac"]
 
 
 def test_eq2_ascends_the_error_surface_early() -> None:
@@ -190,7 +194,7 @@ def test_cli_same_seed_same_results_json_bit_for_bit(tmp_path: Path) -> None:
     assert d["supervisor_time_s"] == 1111.0
     assert abs(d["optimal_time_s"] - 536.6) / 536.6 < 0.005
     assert len(d["interpretations"]) >= 10
-    assert d["parameters"]["td_scale"] == 0.04 and d["parameters"]["lam"] == 0.7
+    assert d["parameters"]["learner"]["td_scale"] == 0.04 and d["parameters"]["learner"]["lam"] == 0.7
     assert set(d["cases"]) == {"sac", "two_phase", "rl_alone", "eq2"}
     for name, e in d["cases"].items():
         assert np.shape(e["time_to_goal_s"]) == (2, 30)
@@ -233,14 +237,21 @@ def test_cli_unwritable_out_is_one_line(tmp_path: Path, capsys: pytest.CaptureFi
     assert len(err.splitlines()) == 1 and "--out" in err
 
 
-@pytest.mark.parametrize("kwargs", [
-    {"td_scale": float("nan")}, {"alpha": float("nan")}, {"sigma_deg": float("nan")}, {"k_max": float("nan")},
-    {"n_tilings": 2.5}, {"decision_steps": 2.5}, {"max_time_s": float("inf")}, {"region": (0, 1)},
-    {"seed_region": (0, 0.05, 0, 0.05)}, {"tile_width": 1e-4}, {"start": (-5, 0)}, {"k_max": 5},
-    {"k_decay": 2}, {"alpha": -1}, {"td_scale": -1}, {"trace_cutoff": float("nan")},
+_LEARNER = ship.SHIP_LEARNER
+
+
+@pytest.mark.parametrize("make", [
+    lambda: replace(_LEARNER, td_scale=float("nan")), lambda: replace(_LEARNER, alpha=float("nan")),
+    lambda: replace(_LEARNER, sigma=(float("nan"),)), lambda: HistogramConfig(k_max=float("nan")),
+    lambda: ship.ShipConfig(n_tilings=2.5), lambda: ship.ShipConfig(decision_steps=2.5),
+    lambda: ship.ShipConfig(max_time_s=float("inf")), lambda: ship.ShipConfig(region=(0, 1)),
+    lambda: ship.ShipConfig(seed_region=(0, 0.05, 0, 0.05)), lambda: ship.ShipConfig(tile_width=1e-4),
+    lambda: ship.ShipConfig(start=(-5, 0)), lambda: HistogramConfig(k_max=5), lambda: HistogramConfig(decay=2),
+    lambda: replace(_LEARNER, alpha=-1), lambda: replace(_LEARNER, td_scale=-1),
+    lambda: replace(_LEARNER, trace_cutoff=float("nan")), lambda: ship.ShipConfig(learner=LearnerConfig(sigma=(1, 2))),
 ])
-def test_ship_config_refuses_what_the_compiled_kernel_cannot_run(kwargs) -> None:
+def test_ship_config_refuses_what_the_compiled_kernel_cannot_run(make) -> None:
     # A NaN reached the kernel and crashed the process; 2.5 tilings wrote out of bounds;
     # a seed region inside the goal redrew starts forever; tiny tiles asked for 1.3 TiB.
-    with pytest.raises(ConfigError, match="ship: "):
-        ship.ShipConfig(**kwargs)
+    with pytest.raises(ConfigError):
+        make()

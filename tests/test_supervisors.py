@@ -9,6 +9,7 @@ from teleop.errors import ConfigError
 from teleop.sim import ArmSim
 from teleop.supervisors import PHASES, IntermittentSupervisor, ScriptedConfig, ScriptedSupervisor, Supervisor, waypoint_action
 from teleop.tasks.peg import SLOTS, PegTask
+from teleop.tasks.peg import peg_session
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +25,7 @@ def _trial(task: PegTask, sup: ScriptedSupervisor, obs=None, max_steps: int = 10
         a = sup.act(obs)
         phases.append(sup.phase)
         actions.append(a)
-        obs, _, outcome = task.step(a)
+        obs, _, outcome, _ = task.step(a)
         if outcome is not None:
             return outcome, phases, np.array(actions), obs
     return None, phases, np.array(actions), obs
@@ -101,13 +102,13 @@ def test_takes_over_after_the_actor_wandered(sim: ArmSim, seed: int) -> None:
     obs = task.observe()
     if seed % 2:  # grasp and lift first, so the actor wanders with the peg
         while not (obs.held and sup.phase == "transport"):
-            obs, _, _ = task.step(sup.act(obs))
+            obs, _, _, _ = task.step(sup.act(obs))
     grip = 1.0 if obs.held else 0.0
     v = rng.uniform(-0.15, 0.15, size=2)
     for _ in range(30):
         if rng.uniform() < 0.2:
             v = rng.uniform(-0.15, 0.15, size=2)
-        obs, _, outcome = task.step(np.array([v[0], v[1], grip]))
+        obs, _, outcome, _ = task.step(np.array([v[0], v[1], grip]))
         assert outcome is None, "the test's actor ended the trial itself; pick another seed"
     outcome, phases, _, _ = _trial(task, sup, obs)
     assert outcome == "success", f"{outcome} in phase {phases[-1]}"
@@ -130,10 +131,10 @@ def test_puts_back_and_regrasps_a_peg_that_slipped_in_the_hand(sim: ArmSim) -> N
     sup = ScriptedSupervisor(task.geometry, sim.config)
     obs = task.observe()
     while not (obs.held and sup.phase == "transport"):
-        obs, _, _ = task.step(sup.act(obs))
+        obs, _, _, _ = task.step(sup.act(obs))
     for _ in range(60):  # up to z = 0.36 m (solid board), then at full speed into it
         dz = 0.36 - obs.gripper_xz[1]
-        obs, _, outcome = task.step(np.array([0.25 if abs(dz) < 0.01 else 0.0, 4.0 * dz, 1.0]))
+        obs, _, outcome, _ = task.step(np.array([0.25 if abs(dz) < 0.01 else 0.0, 4.0 * dz, 1.0]))
         assert outcome is None
     slip = obs.gripper_xz[0] - obs.peg_pos[0]
     assert obs.held and slip > 2 * sup.config.max_slip
@@ -144,8 +145,8 @@ def test_puts_back_and_regrasps_a_peg_that_slipped_in_the_hand(sim: ArmSim) -> N
 @pytest.mark.parametrize("kwargs", [{"stall_steps": -5}, {"stall_steps": 2.5}, {"stall_distance": "x"},
                                     {"stall_distance": -1.0}, {"hold_steps": 0}, {"slot_reach": float("nan")}])
 def test_intermittent_supervisor_refuses_bad_settings(kwargs) -> None:
-    from teleop.session import Session, SessionConfig
+    from teleop.session import SessionConfig
 
-    s = Session(SessionConfig())
+    s = peg_session(SessionConfig())
     with pytest.raises(ConfigError, match="intermittent supervisor"):
-        IntermittentSupervisor(ScriptedSupervisor(s.task.geometry, s.sim.config), **kwargs)
+        IntermittentSupervisor(ScriptedSupervisor(s.task.geometry, s.task.sim.config), **kwargs)

@@ -33,7 +33,7 @@ class Person:
 
     def gripper(self) -> np.ndarray:
         with self.session.lock:
-            return np.asarray(self.session.sim.gripper_xz(), dtype=float).copy()
+            return np.asarray(self.session.task.sim.gripper_xz(), dtype=float).copy()
 
     def observe(self) -> Any:
         with self.session.lock:

@@ -23,6 +23,8 @@ import pytest
 from conftest import Viewer, wait_until
 from web.app import WebConfig, bar_segments
 from web.runner import RealTimeLoop
+from teleop.recording.session import start_recording, stop_recording
+from web.app import recording_path
 
 # -- headless pieces ---------------------------------------------------------------
 
@@ -135,7 +137,7 @@ def _operator(app, open_viewer) -> Viewer:
 
 def _gripper(app) -> np.ndarray:
     with app.session.lock:
-        return np.asarray(app.session.sim.gripper_xz(), dtype=float).copy()
+        return np.asarray(app.session.task.sim.gripper_xz(), dtype=float).copy()
 
 
 def _grab_point(app) -> np.ndarray:
@@ -200,7 +202,7 @@ def test_k_slider_changes_k_in_the_session(make_app, open_viewer) -> None:
     wait_until(lambda: math.isclose(app._settings.k, want, abs_tol=1e-9), timeout=10)
     wait_until(lambda: session.k_mode == "slider" and abs(session.k_slider - want) < 1e-9, timeout=10)
     # While the person drags their command takes over (k = 0) ...
-    gx, gz = session.sim.gripper_xz()
+    gx, gz = session.task.sim.gripper_xz()
     app.on_drag_world(v.client_id, v.client_id, "start", [gx, 0.0, gz])
     wait_until(lambda: session.status().supervisor_active and session.status().k == 0.0, timeout=10)
     wait_until(lambda: "Driving: you, your weight 100 % (k = 0.00)" in v.page.inner_text("body"), timeout=10)
@@ -344,7 +346,7 @@ def test_the_operator_hands_over_control_in_the_page(make_app, open_viewer) -> N
     # The former watcher commands from its page ...
     app.on_when_released(watcher.client_id, "hold still")  # nobody else changes the grip
     watcher.page.get_by_role("button", name="Close gripper").click()
-    wait_until(lambda: app.session.sim.grip == 1.0, timeout=10)
+    wait_until(lambda: app.session.task.sim.grip == 1.0, timeout=10)
     # ... and the former operator cannot: its controls are disabled, and messages
     # sent by hand (the k slider, a drag on the handle) are ignored.
     wait_until(lambda: _slider(op, "k (slider)").get_attribute("aria-disabled") == "true", timeout=10)
@@ -365,7 +367,7 @@ def test_closing_the_operator_page_mid_drag_releases_the_supervisor(make_app, op
     v = _operator(app, open_viewer)
     app.on_when_released(v.client_id, "hold still")
     other = open_viewer(app.server)
-    path = app.session.start_recording(tmp_path / "leave.mcap")
+    path = start_recording(app.session, tmp_path / "leave.mcap")
     grab = _grab_point(app)
     v.drag_start(grab)
     v.drag_path([grab + np.array([0.01 * i, 0.0, -0.01 * i]) for i in range(1, 6)])
@@ -379,7 +381,7 @@ def test_closing_the_operator_page_mid_drag_releases_the_supervisor(make_app, op
     wait_until(lambda: "waiting in case it reloads" in other.page.inner_text("body"), timeout=5)
     wait_until(lambda: app.operator_id == other.client_id, timeout=app.config.operator_grace + 5)
     # The record says who left, then who took over (it said neither before).
-    app.session.stop_recording()
+    stop_recording(app.session)
     from teleop.recording import read_recording
 
     changes = [m.data for m in read_recording(path).events if m.data["kind"] == "operator_change"]
@@ -458,7 +460,7 @@ def test_bad_input_from_a_browser_is_clamped_or_ignored(make_app, open_viewer) -
     steps = app.loop.steps
     wait_until(lambda: app.loop.steps > steps + 5, timeout=10)
     with app.session.lock:
-        data = app.session.sim.data
+        data = app.session.task.sim.data
         assert np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))
     assert app.loop.stats().error is None
     assert 0.0 <= app._settings.k <= 1.0
@@ -521,7 +523,7 @@ def test_grip_buttons_and_hotkeys_are_commands(make_app, open_viewer) -> None:
     """Issue: the grip toggle inverted when pressed near a trial change; G and H are commands."""
     app = make_app()
     v = _operator(app, open_viewer)
-    grip = lambda: app.session.sim.grip  # noqa: E731 - the grip in force on the arm
+    grip = lambda: app.session.task.sim.grip  # noqa: E731 - the grip in force on the arm
     assert grip() == 0.0
     v.page.get_by_role("button", name="Close gripper").click()
     wait_until(lambda: grip() == 1.0, timeout=10)
@@ -578,7 +580,7 @@ def test_record_toggle_in_the_browser_writes_a_file_that_replays_exactly(make_ap
     rec_uuid = app._panels[watcher.client_id].handles["record"]._impl.uuid
     watcher.send({"type": "GuiUpdateMessage", "uuid": rec_uuid, "updates": {"value": True}})
     time.sleep(0.3)
-    assert app.session.recording is None
+    assert recording_path(app.session) is None
     # The operator types a directory (not there yet) and turns recording on.
     target = tmp_path / "recs"
     box = op.page.get_by_text("Directory", exact=True).locator("xpath=ancestor::*[.//input][1]").locator("input").first
@@ -586,7 +588,7 @@ def test_record_toggle_in_the_browser_writes_a_file_that_replays_exactly(make_ap
     wait_until(lambda: app.record_dir == str(target), timeout=10)
     assert not _record_box(op).is_disabled()
     _record_box(op).click()
-    path = wait_until(lambda: app.session.recording, timeout=10)
+    path = wait_until(lambda: recording_path(app.session), timeout=10)
     assert path.parent == target and path.name.startswith("session-")
     wait_until(lambda: path.name in op.page.inner_text("body"), timeout=10)  # the file is shown
     wait_until(lambda: _record_box(watcher).is_checked(), timeout=10)
@@ -597,7 +599,7 @@ def test_record_toggle_in_the_browser_writes_a_file_that_replays_exactly(make_ap
     wait_until(lambda: not _record_box(watcher).is_disabled(), timeout=10)
     wait_until(lambda: _record_box(op).is_disabled(), timeout=10)  # each page hears of it on its own
     _record_box(watcher).click()
-    wait_until(lambda: app.session.recording is None, timeout=10)
+    wait_until(lambda: recording_path(app.session) is None, timeout=10)
     wait_until(lambda: "Recording saved" in watcher.page.inner_text("body"), timeout=10)  # the notification
     wait_until(lambda: not _record_box(op).is_checked(), timeout=10)  # each page hears of it on its own
     assert [p for p in target.iterdir()] == [path]
@@ -618,15 +620,15 @@ def test_record_toggle_errors_become_notifications(make_app, tmp_path) -> None:
     blocker.write_text("")
     for bad in (str(blocker / "sub"), "   ", str(blocker)):
         app.on_record(0, True, bad)
-        assert app.session.recording is None
+        assert recording_path(app.session) is None
     assert blocker.read_text() == ""  # a file given as the directory is left alone
     app.on_record(0, True, str(tmp_path))
-    path = app.session.recording
+    path = recording_path(app.session)
     assert path is not None and path.parent == tmp_path
     app.on_record(0, True, str(tmp_path))  # already on: nothing changes
-    assert app.session.recording == path
+    assert recording_path(app.session) == path
     app.on_record(0, False, "")
-    assert app.session.recording is None and path.is_file()
+    assert recording_path(app.session) is None and path.is_file()
     assert app.loop.stats().error is None
 
 

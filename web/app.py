@@ -9,7 +9,7 @@ Threads and who touches what:
   predictor's bars, keeps the drag handle on the gripper and refreshes the panels;
 - viser's callbacks (GUI, drags, hotkeys) only write the mouse inbox
   (``MouseSupervisor``) and the session's settings (``Session.set_*``); the
-  record toggle only calls ``Session.start_recording``/``stop_recording``, whose
+  record toggle only calls ``teleop.recording.session``'s ``start_recording``/``stop_recording``, whose
   writer thread keeps file I/O off the control thread.
 
 The person drags the gripper itself (a handle drawn on it, moved in the same
@@ -44,11 +44,12 @@ import viser
 from mjviser import ViserMujocoScene
 
 from teleop.errors import ConfigError, RecordingError, TeleopError
+from teleop.recording.session import recording_of, start_recording, stop_recording
 from teleop.tasks.peg import SLOTS
 from web.runner import LoopStats, RealTimeLoop, realtime_threads, request_priority, request_realtime
 
 __all__ = [
-    "DEFAULT_RECORD_DIR", "SLOTS", "TeleopApp", "WebConfig", "bar_segments", "check_host", "cli_main", "frame_camera",
+    "DEFAULT_RECORD_DIR", "SLOTS", "TeleopApp", "WebConfig", "bar_segments", "check_host", "frame_camera",
     "ignore_signals", "make_session", "restore_signals", "serve", "stop_on_signals",
 ]
 
@@ -180,9 +181,13 @@ class _SessionLike(Protocol):
     def load_learner(self, path: Any) -> None: ...
     @property
     def recording(self) -> Path | None: ...
-    def start_recording(self, path: Any) -> Path: ...
-    def stop_recording(self) -> Path | None: ...
     def record_event(self, kind: str, **fields: Any) -> None: ...
+
+
+def recording_path(session: Any) -> Path | None:
+    """The file ``session`` is being recorded to, or None."""
+    rec = recording_of(session)
+    return None if rec is None else rec.path
 
 
 def check_host(host: str, port: int) -> None:
@@ -479,10 +484,10 @@ def make_session(
     """
     if slot not in SLOTS:
         raise ConfigError(f"unknown slot {slot!r}; allowed: {', '.join(SLOTS)}")
-    from teleop.session import Session, SessionConfig
+    from teleop.session import SessionConfig
     from teleop.sim import SimConfig
     from teleop.supervisors import MouseSupervisor
-    from teleop.tasks.peg import PegConfig
+    from teleop.tasks.peg import PegConfig, peg_session
 
     sim_config = SimConfig()
     kwargs: dict[str, Any] = {"max_speed": float(sim_config.max_speed)}
@@ -491,7 +496,7 @@ def make_session(
     kwargs.update(mouse_kwargs or {})
     mouse = MouseSupervisor(**kwargs)
     config = SessionConfig(slot=slot, seed=seed, supervisor_min_weight=1.0, wait_for_start=wait_for_start)
-    session = Session(config, supervisor=mouse, task_config=PegConfig(max_time=max_time))
+    session = peg_session(config, supervisor=mouse, task_config=PegConfig(max_time=max_time))
     if load_learner is not None:
         session.load_learner(load_learner)
     return session, mouse
@@ -557,7 +562,7 @@ class TeleopApp:
         self.record_dir = str(record_dir) if record_dir is not None else DEFAULT_RECORD_DIR
         self._rec_lock = threading.Lock()  # one start/stop at a time (callbacks run in a pool)
         self._shown_recording: Path | None = None
-        sim_config = session.sim.config
+        sim_config = session.task.sim.config
         self.workspace = tuple(float(v) for v in sim_config.workspace)
         self.loop = RealTimeLoop(self._control_step, float(sim_config.control_dt))
         self.loop.realtime_priority = config.realtime_priority
@@ -576,12 +581,12 @@ class TeleopApp:
         self.render_times: list[float] = []
         """Durations of the last frames that drew the arm [s] (bounded), for the benchmark."""
 
-        model = session.sim.model
+        model = session.task.sim.model
         self._grip_site = _find_named(model, mujoco.mjtObj.mjOBJ_SITE, ("grip",))
         if self._grip_site is None:
             self._grip_site = _find_named(model, mujoco.mjtObj.mjOBJ_SITE, ("tcp",))
         with session.lock:
-            data = session.sim.data
+            data = session.task.sim.data
             self.plane_y = float(data.site_xpos[self._grip_site][1]) if self._grip_site is not None else 0.0
             self._slot_xyz = slot_positions(model, data)
 
@@ -829,7 +834,7 @@ class TeleopApp:
             hd["handover"] = gui.add_button("Hand over", hint="The chosen browser becomes the operator; you watch")
             hd["handover_hint"] = gui.add_markdown("")
         with gui.add_folder("Recording", order=60):
-            recording = self.session.recording
+            recording = recording_path(self.session)
             hd["record"] = gui.add_checkbox("Record", initial_value=recording is not None,
                                             hint="Record the session to an .mcap file (replay it with teleop replay)")
             hd["record_dir"] = gui.add_text("Directory", initial_value=self.record_dir,
@@ -1268,7 +1273,7 @@ class TeleopApp:
         note: tuple[str, str, str] | None = None
         with self._rec_lock:
             try:
-                if on and self.session.recording is None:
+                if on and recording_path(self.session) is None:
                     d = Path(directory.strip()).expanduser()
                     if not directory.strip():
                         raise ConfigError("give a directory for the recording, e.g. recordings")
@@ -1282,10 +1287,10 @@ class TeleopApp:
                         ) from exc
                     with self._lock:
                         self.record_dir = directory.strip()
-                    path = self.session.start_recording(d)
+                    path = start_recording(self.session, d)
                     note = ("Recording", str(path), "blue")
-                elif not on and self.session.recording is not None:
-                    path = self.session.stop_recording()
+                elif not on and recording_path(self.session) is not None:
+                    path = stop_recording(self.session)
                     note = ("Recording saved", str(path), "green")
             except (TeleopError, OSError) as exc:
                 _log.warning("record toggle (%s) failed: %s", "on" if on else "off", exc)
@@ -1307,7 +1312,7 @@ class TeleopApp:
 
     def _sync_recording(self) -> None:
         """Show the session's recording state (toggle, file, directory) in every panel."""
-        recording = self.session.recording
+        recording = recording_path(self.session)
         with self._lock:
             self._shown_recording = recording
             for panel in self._panels.values():
@@ -1359,7 +1364,7 @@ class TeleopApp:
     # -- render thread -------------------------------------------------------------
     def _gripper_xz(self) -> np.ndarray:
         with self.session.lock:
-            return np.asarray(self.session.sim.gripper_xz(), dtype=float).copy()
+            return np.asarray(self.session.task.sim.gripper_xz(), dtype=float).copy()
 
     def _render_loop(self) -> None:
         """Draw the arm right after every control step; overlays at least ``render_hz``.
@@ -1404,12 +1409,12 @@ class TeleopApp:
         s = self.session
         with s.lock:  # copy only; drawing happens outside the lock
             if do_scene:
-                data = s.sim.data
+                data = s.task.sim.data
                 xpos = data.xpos.copy()
                 xmat = data.xmat.copy()
                 mocap_pos = data.mocap_pos.copy()
                 mocap_quat = data.mocap_quat.copy()
-            gripper = np.asarray(s.sim.gripper_xz(), dtype=float).copy()
+            gripper = np.asarray(s.task.sim.gripper_xz(), dtype=float).copy()
             step = self.loop.steps
             forecast = self._forecast_locked() if do_bars else None
         active = bool(self.mouse.active)
@@ -1430,7 +1435,7 @@ class TeleopApp:
             self.target_marker.visible = dragged
         if do_status:
             self._update_status(active)
-            if self.session.recording != self._shown_recording:  # e.g. stopped by a failed write
+            if recording_path(self.session) != self._shown_recording:  # e.g. stopped by a failed write
                 self._sync_recording()
         if do_scene:
             self.render_times.append(time.perf_counter() - t0)
@@ -1441,7 +1446,7 @@ class TeleopApp:
         """(gripper, predicted path, slot it heads for) of the actor alone; caller holds session.lock."""
         s = self.session
         obs = s.task.observe()
-        horizon = max(1, round(self.config.bars_horizon / s.sim.config.control_dt))
+        horizon = max(1, round(self.config.bars_horizon / s.task.sim.config.control_dt))
         path = np.asarray(s.predict_from(obs.s, horizon), dtype=float)
         heading = None
         if obs.held:
@@ -1626,7 +1631,7 @@ def serve(
             raise RecordingError(f"--record: cannot create the directory {str(record)!r} "
                                  f"({exc.strerror or exc})") from exc
         try:
-            path = session.start_recording(rec_dir)
+            path = start_recording(session, rec_dir)
         except TeleopError as exc:
             raise RecordingError(f"--record: cannot record into {str(record)!r}: {exc}") from exc
         out(f"teleop: recording to {path}")
@@ -1636,7 +1641,7 @@ def serve(
             out(f"warning: serving on {host!r}: anyone who can reach this machine can steer the arm")
         app = TeleopApp(session, mouse, cfg, record_dir=record)
     except BaseException:
-        session.stop_recording()
+        stop_recording(session)
         raise
     previous = stop_on_signals()
     try:
@@ -1657,7 +1662,7 @@ def serve(
             st = app.stats()
             app.stop()  # the control loop ends first: the file ends after a whole step
             try:
-                saved = session.stop_recording()
+                saved = stop_recording(session)
                 if saved is not None:
                     out(f"teleop: recording saved to {saved}")
             except TeleopError as exc:
@@ -1714,16 +1719,3 @@ def restore_signals(previous: dict[int, Any]) -> None:
 
     for num, handler in previous.items():
         signal.signal(num, handler if handler is not None else signal.SIG_DFL)
-
-
-def cli_main(args: Any) -> int:
-    """``teleop serve``: argparse namespace to :func:`serve`."""
-    return serve(
-        host=args.host,
-        port=args.port,
-        slot=args.slot,
-        load_learner=args.load_learner,
-        seed=args.seed,
-        record=getattr(args, "record", None),
-        max_time=getattr(args, "max_time", DEFAULT_MAX_TIME),
-    )

@@ -285,8 +285,9 @@ def measure_latency(
             )
             time.sleep(0.5)
             arrivals: list[float] = []  # the first arrival of each new target, in order
+            last: tuple[float, float] | None = None
             for t, x, z in inbox[n_in:]:
-                if not arrivals or abs(x - last[0]) + abs(z - last[1]) > 1e-9:
+                if last is None or abs(x - last[0]) + abs(z - last[1]) > 1e-9:
                     arrivals.append(t)
                 last = (x, z)
             msg_lat = [t_in - (t_ms / 1000.0 - offset) for t_in, t_ms in zip(arrivals[1:], sent)]

@@ -34,7 +34,7 @@ from teleop.paths import scene_path
 from web.app import (SlotMarker, bar_segments, check_host, frame_camera, note_port_taken, restore_signals,
                      slot_positions, stop_on_signals)
 
-__all__ = ["PlaybackApp", "SPEEDS", "cli_main", "serve"]
+__all__ = ["PlaybackApp", "SPEEDS", "serve"]
 
 _log = logging.getLogger(__name__)
 
@@ -275,6 +275,9 @@ class PlaybackApp:
                 shown.append(f"{e['t']:.2f} s · trial {e['trial']} ends: **{e['outcome']}**")
             elif kind == "k_change":
                 shown.append(f"{e['t']:.2f} s · k: {e.get('mode')} (slider {e.get('slider')})")
+            elif kind == "settings":
+                shown.append(f"{e['t']:.2f} s · settings: k {e.get('k_mode')} (slider {e.get('k')}), "
+                             f"learning {'on' if e.get('learning') else 'off'}, released: {e.get('when_released')}")
             elif kind == "operator_change":
                 who = e.get("client_id")
                 shown.append(f"{e['t']:.2f} s · operator: " + ("none (the operator's page left)" if who is None
@@ -348,8 +351,3 @@ def serve(path: str | Path, *, model_path: str | Path | None = None, host: str =
         app.stop()
         restore_signals(previous)
     return 0
-
-
-def cli_main(args: Any) -> int:
-    """``teleop replay FILE --serve``: argparse namespace to :func:`serve`."""
-    return serve(args.file, model_path=args.model, host=args.host, port=args.port)

@@ -20,11 +20,12 @@ __all__ = ["main", "take_screenshot", "taught_learner"]
 
 def taught_learner(path: Path, trials: int = 12, slot: str = "upper", seed: int = 0) -> Path:
     """Save a learner taught by ``trials`` fully supervised scripted trials (k = 0)."""
-    from teleop.session import Session, SessionConfig
+    from teleop.session import SessionConfig
     from teleop.supervisors import ScriptedSupervisor
+    from teleop.tasks.peg import peg_session
 
-    session = Session(SessionConfig(slot=slot, k=0.0, seed=seed), visual=False)
-    session.set_supervisor(ScriptedSupervisor(session.task.geometry, session.sim.config))
+    session = peg_session(SessionConfig(slot=slot, k=0.0, seed=seed), visual=False)
+    session.set_supervisor(ScriptedSupervisor(session.task.geometry, session.task.sim.config))
     for _ in range(trials):
         session.run_trial()
     session.save_learner(path)

@@ -5,7 +5,11 @@ only s = (x, z, held): the gripper's position in the plane [m] and whether the
 peg is held (it touches both finger pads). The target slot is hidden from it
 ("the target slot is hidden state for the actor"); the supervisor is told.
 
-Reward is -1 per control step. A trial ends with one of :data:`OUTCOMES`:
+Reward is -1 per control step; a failure (``dropped``, ``wrong_slot``,
+``unstable``) is charged the rest of the time limit as well, so every failed
+trial returns -(the limit in steps) and failing early is never cheaper than
+going on. A ``timeout`` is not terminal for the critic: time is not in the
+learner's state, so it bootstraps from V(s'). A trial ends with one of :data:`OUTCOMES`:
 
 - ``success``: the peg's tip is at least ``success_depth`` past the board's
   front face inside the target slot's opening, and (with ``require_release``,
@@ -24,17 +28,27 @@ one thing, the peg's start position along x on its stand, uniform within
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Literal
+import math
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable, Literal
 
 import mujoco
 import numpy as np
 
 from teleop.errors import ConfigError, ModelError, check_count, check_number
-from teleop.sim import ArmSim
+from teleop.gain import HistogramConfig, StallConfig, StallCut
+from teleop.learner import LearnerConfig, SupervisedActorCritic
+from teleop.session import Session, SessionConfig
+from teleop.sim import ArmSim, SimConfig, predict
+from teleop.tasks.base import Task, Transition
+from teleop.tiles import TileCoder
 
 __all__ = [
+    "FAILURES",
     "OUTCOMES",
+    "PEG_LEARNER",
+    "PegSetup",
     "SLOTS",
     "Observation",
     "Outcome",
@@ -42,6 +56,8 @@ __all__ = [
     "PegGeometry",
     "PegTask",
     "check_slot",
+    "make_learner",
+    "peg_session",
 ]
 
 SLOTS: tuple[str, ...] = ("upper", "middle", "lower")
@@ -50,6 +66,8 @@ SLOTS: tuple[str, ...] = ("upper", "middle", "lower")
 Outcome = Literal["success", "wrong_slot", "dropped", "timeout", "unstable"]
 OUTCOMES: tuple[str, ...] = ("success", "wrong_slot", "dropped", "timeout", "unstable")
 """Every way a trial can end."""
+FAILURES: tuple[str, ...] = ("dropped", "wrong_slot", "unstable")
+"""Outcomes charged the rest of the time limit."""
 
 
 def check_slot(slot: str) -> str:
@@ -234,7 +252,7 @@ class Observation:
     grip keeps (:attr:`teleop.sim.ArmSim.grip`)."""
 
 
-class PegTask:
+class PegTask(Task):
     """One peg-insertion trial after another on an :class:`ArmSim`.
 
     Attributes:
@@ -273,19 +291,53 @@ class PegTask:
         self.unstable_reason: str | None = None
         self._steps = 0
         self._lost = 0
+        self._next_limit: float | None = None
+        speed = sim.config.max_speed
+        self.action_low = np.array([-speed, -speed, 0.0])
+        self.action_high = np.array([speed, speed, 1.0])
+        self.targets = SLOTS
         self.reset()
 
-    def reset(self, *, slot: str | None = None) -> Observation:
+    @property
+    def target(self) -> str:
+        return self.slot
+
+    def set_target(self, target: str) -> None:
+        self.slot = check_slot(target)
+
+    @property
+    def control_dt(self) -> float:
+        return self.sim.config.control_dt
+
+    def parameters(self) -> dict[str, Any]:
+        return {"sim": asdict(self.sim.config), "task": asdict(self.config)}
+
+    @property
+    def time_limit(self) -> float:
+        return self.config.max_time
+
+    def set_time_limit(self, seconds: float) -> None:
+        """The time limit from the next reset on [s] (``PegConfig.max_time``)."""
+        check_number("max_time", seconds, positive=True)
+        self._next_limit = float(seconds)
+
+    def reset(self, rng: np.random.Generator | None = None, *, target: str | None = None) -> Observation:
         """Starts a trial: keyframe ``home``, peg on its stand (jittered by the rng).
 
         Args:
-            slot: New target slot; None keeps the current one.
+            rng: Draws the peg's start jitter from now on; None keeps the task's.
+            target: New target slot; None keeps the current one.
 
         Returns:
             The first observation.
         """
-        if slot is not None:
-            self.slot = check_slot(slot)
+        if rng is not None:
+            self.rng = rng
+        if target is not None:
+            self.slot = check_slot(target)
+        if self._next_limit is not None:
+            self.config = replace(self.config, max_time=self._next_limit)
+            self._next_limit = None
         dx = 0.0
         if self.rng is not None and self.config.peg_jitter > 0:
             dx = float(self.rng.uniform(-self.config.peg_jitter, self.config.peg_jitter))
@@ -315,25 +367,47 @@ class PegTask:
             grip=sim.grip,
         )
 
-    def step(self, action: np.ndarray) -> tuple[Observation, float, str | None]:
+    def step(self, action: np.ndarray) -> Transition:
         """Applies one action for one control period and judges the result.
 
         Args:
             action: (3,) = [vx [m/s], vz [m/s], grip in [0, 1]].
 
         Returns:
-            (observation, reward, outcome): reward is -1; outcome is one of
-            :data:`OUTCOMES` when the trial ended, else None. After ``unstable``
-            the world has already been reset and the observation is the reset one.
+            The observation, the reward (-1, and for a failure the rest of the time
+            limit), the outcome (one of :data:`OUTCOMES` when the trial ended, else
+            None) and whether it is terminal (all but ``timeout``). After
+            ``unstable`` the world has already been reset and the observation is
+            the reset one.
         """
         info = self.sim.step(action)
         self._steps += 1
+        steps, limit = self._steps, round(self.config.max_time / self.sim.config.control_dt)
         if info.unstable:
             self.unstable_reason = info.reason
             self.reset()
-            return self.observe(), -1.0, "unstable"
-        obs = self.observe()
-        return obs, -1.0, self._judge(obs)
+            obs, outcome = self.observe(), "unstable"
+        else:
+            obs = self.observe()
+            outcome = self._judge(obs)
+        reward = -1.0
+        if outcome in FAILURES:
+            reward -= max(limit - steps, 0)
+        return Transition(obs, reward, outcome, outcome is not None and outcome != "timeout")
+
+    def express(self, a_super: np.ndarray, a_actor: np.ndarray) -> np.ndarray:
+        return a_super
+
+    def command_speed(self, action: np.ndarray) -> float:
+        """The gripper speed an action asks for [m/s]."""
+        return math.hypot(float(action[0]), float(action[1]))
+
+    def predict(self, policy: Callable[[np.ndarray], np.ndarray], s: np.ndarray, horizon: int) -> np.ndarray:
+        """The kinematic predictor (:func:`teleop.sim.predict`): gripper positions (horizon, 2) [m]."""
+        return predict(policy, s, self.sim.config, horizon)
+
+    def waiting_for_release(self, observation: Observation) -> bool:
+        return self.awaiting_release(observation)
 
     def awaiting_release(self, obs: Observation) -> bool:
         """The peg is deep enough in the target slot but still held: letting go ends the
@@ -374,3 +448,121 @@ class PegTask:
         if obs.time >= cfg.max_time - 1e-9:
             return "timeout"
         return None
+
+
+# -- the peg world assembled: task, learner, gain and session -------------------------------
+
+PEG_LEARNER = LearnerConfig(sigma=(0.005, 0.005, 0.02), td_scale=0.05, critic_init=-150.0, actor_init=(0.0, 0.0, 0.0))
+"""Figure 2's parameters for the peg (section 3's alpha, beta, lambda; the rest this task's):
+exploration std of (vx [m/s], vz [m/s], grip) small, because the slots leave only 3 mm of
+clearance and an actor at k = 1 must still insert the peg; footnote 3's scale for delta in
+control steps; V(s) starts near minus the scripted supervisor's time in steps, as the
+ship's critic starts at -1000 near its supervisor's -1111 (an optimistic 0 makes unvisited
+states look better than the demonstrated path). The action bounds come from the controller."""
+
+
+@dataclass(frozen=True)
+class PegSetup:
+    """How the peg world's learner and gain are built."""
+
+    learner: LearnerConfig = PEG_LEARNER
+    """Figure 2's parameters (action bounds, if not given, from the controller's speed limit)."""
+    tile_width: float = 0.03
+    """CMAC tile width along x and z for actor and critic [m]; ``held`` has its own tile."""
+    n_tilings: int = 25
+    """Tilings per CMAC (section 3)."""
+    histogram: HistogramConfig = HistogramConfig(increment=0.002)
+    """The visitation histogram: the ship's 0.0008 would need ~52 trials to hand over control."""
+    stall: StallConfig = StallConfig()
+    """Beyond the paper: the supervisor takes over where the actor stalls (off by default)."""
+
+    def __post_init__(self) -> None:
+        check_number("tile_width_xz", self.tile_width, positive=True)
+        check_count("n_tilings", self.n_tilings, 1)
+        if len(self.learner.sigma) != 3:
+            raise ConfigError(f"sigma must be three non-negative numbers, got {self.learner.sigma!r}")
+
+
+def make_learner(setup: PegSetup, sim_config: SimConfig, rng: np.random.Generator) -> SupervisedActorCritic:
+    """The peg's actor and critic: CMACs over (x, z, held).
+
+    ``held`` is coded with a tile width of 1 on [0, 1], so held and not-held
+    states never share a tile: carrying the peg is a different skill.
+    """
+    x0, x1, z0, z1 = sim_config.workspace
+    w = setup.tile_width
+    tiles = TileCoder(low=(x0, z0, 0.0), high=(x1, z1, 1.0), widths=(w, w, 1.0), n_tilings=setup.n_tilings)
+    v = sim_config.max_speed
+    config = setup.learner
+    if config.action_low is None and config.action_high is None:
+        config = replace(config, action_low=(-v, -v, 0.0), action_high=(v, v, 1.0))
+    return SupervisedActorCritic(tiles, tiles, config, rng)
+
+
+def peg_session(config: SessionConfig = SessionConfig(), setup: PegSetup = PegSetup(), *,
+                supervisor: Any = None, learner: SupervisedActorCritic | None = None,
+                model_path: str | Path | None = None, sim_config: SimConfig | None = None,
+                task_config: PegConfig | None = None, visual: bool = True, observers: tuple[Any, ...] = ()) -> Session:
+    """A session on the peg task.
+
+    Args:
+        config: The session's settings and seed.
+        setup: How the learner and the gain are built.
+        supervisor: Who supervises, or None for the actor alone.
+        learner: An existing learner to continue with; a fresh one otherwise.
+        model_path: An MJCF scene other than the built-in one.
+        sim_config: Controller settings.
+        task_config: Trial rules (time limit, success and failure tests).
+        visual: False compiles the model without what only draws (``teleop.sim.load_model``):
+            the same physics bit for bit, a little faster, for sessions nobody watches.
+        observers: Hear of every trial and step.
+    """
+    seeds = np.random.SeedSequence(config.seed).spawn(3)  # target draws (the session's), task, learner
+    sim = ArmSim(model_path, sim_config or SimConfig(), visual=visual)
+    first = config.slot if config.slot in SLOTS else SLOTS[0]  # the session draws a random first slot
+    task = PegTask(sim, first, task_config or PegConfig(), rng=np.random.default_rng(seeds[1]))
+    if learner is None:
+        learner = make_learner(setup, sim.config, np.random.default_rng(seeds[2]))
+    gain = setup.histogram.build(learner.critic_tiles)
+    extra = [StallCut(gain, setup.stall, sim.config.control_dt)] if setup.stall.cut > 0 else []
+    return Session(task, learner, gain, config, supervisor=supervisor, observers=(*extra, *observers),
+                   parameters={"setup": asdict(setup)})
+
+
+_OLD_LEARNER_FIELDS = ("alpha", "beta", "gamma", "lam", "sigma", "td_scale", "rule", "critic_init", "actor_delta_clip")
+_OLD_SETUP_FIELDS = {"tile_width_xz": "tile_width", "n_tilings": "n_tilings"}
+_OLD_HISTOGRAM_FIELDS = {"histogram_increment": "increment", "histogram_decay": "decay",
+                         "histogram_failure_cut": "failure_cut"}
+_OLD_STALL_FIELDS = {"stall_cut": "cut", "stall_window": "window", "stall_distance": "distance", "stall_k": "k_min"}
+
+
+def recorded_configs(parameters: dict[str, Any]) -> tuple[dict[str, Any], PegSetup]:
+    """A recorded session's ``SessionConfig`` fields and :class:`PegSetup`, from the ``parameters``
+    of its results or recording (this version's, or the flat layout of earlier versions).
+
+    Raises:
+        ConfigError: A recorded value this version refuses.
+    """
+    from dataclasses import fields as dc_fields
+
+    def tup(v: Any) -> Any:
+        return tuple(v) if isinstance(v, list) else v
+
+    session = dict(parameters.get("session") or {})
+    known = {f.name for f in dc_fields(SessionConfig)}
+    if "setup" in parameters:  # this version: nested
+        st = dict(parameters["setup"])
+        learner = LearnerConfig(**{k: tup(v) for k, v in (parameters.get("learner") or st["learner"]).items()})
+        setup = PegSetup(learner=learner, tile_width=st.get("tile_width", 0.03), n_tilings=st.get("n_tilings", 25),
+                         histogram=HistogramConfig(**st.get("histogram", {})), stall=StallConfig(**st.get("stall", {})))
+    else:  # earlier versions: every parameter in the session's flat dict
+        lc = {k: tup(session[k]) for k in _OLD_LEARNER_FIELDS if k in session}
+        setup = PegSetup(
+            learner=replace(PEG_LEARNER, **lc),
+            **{new: session[old] for old, new in _OLD_SETUP_FIELDS.items() if old in session},
+            histogram=HistogramConfig(increment=session.get("histogram_increment", 0.002),
+                                      **{new: session[old] for old, new in _OLD_HISTOGRAM_FIELDS.items()
+                                         if old in session and old != "histogram_increment"}),
+            stall=StallConfig(**{new: session[old] for old, new in _OLD_STALL_FIELDS.items() if old in session}),
+        )
+    return {k: tup(v) for k, v in session.items() if k in known}, setup

@@ -1,0 +1,24 @@
+"""Supervisors, one per module: whoever supplies aS (see :mod:`teleop.supervisors.base`).
+
+- :class:`ScriptedSupervisor`: the peg task's waypoint controller, always supervising;
+- :class:`IntermittentSupervisor`: the scripted one, stepping in only when needed;
+- :class:`MouseSupervisor`: a person's mouse and keyboard, written by the browser;
+- :class:`ReplayedSupervisor`: a recorded session's supervisor.
+"""
+
+from teleop.supervisors.base import Supervisor
+from teleop.supervisors.intermittent import IntermittentSupervisor
+from teleop.supervisors.mouse import MouseSupervisor
+from teleop.supervisors.replayed import ReplayedSupervisor
+from teleop.supervisors.scripted import PHASES, ScriptedConfig, ScriptedSupervisor, waypoint_action
+
+__all__ = [
+    "IntermittentSupervisor",
+    "MouseSupervisor",
+    "PHASES",
+    "ReplayedSupervisor",
+    "ScriptedConfig",
+    "ScriptedSupervisor",
+    "Supervisor",
+    "waypoint_action",
+]
