@@ -206,6 +206,14 @@ def nonneg_float(text: str) -> float:
     return value
 
 
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    value = finite_float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text}")
+    return value
+
+
 def unit_float(text: str) -> float:
     """argparse type: a number in [0, 1]."""
     value = finite_float(text)
@@ -282,7 +290,19 @@ def _add_serve(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=seed_int, default=0, help="master seed (default 0)")
     p.add_argument("--record", type=record_target, metavar="DIR", default=None,
                    help="record the session from the start into DIR (created if missing; one "
-                        "session-YYYYmmdd-HHMMSS.mcap, closed on Ctrl-C); also the UI record toggle's directory")
+                        "session-YYYYmmdd-HHMMSS.mcap, closed on Ctrl-C); also the UI record toggle's directory "
+                        "(default: recordings)")
+    p.add_argument("--learners", type=Path, metavar="DIR", default=None,
+                   help="the folder the page saves learners into and loads them from, by name (default: learners)")
+    p.add_argument("--token", default=None, metavar="TOKEN",
+                   help="the operator link's secret, 16-128 of A-Z a-z 0-9 _ - (default: $TELEOP_TOKEN, else random); "
+                        "the watch-only link's is derived from it")
+    p.add_argument("--no-token", action="store_true",
+                   help="no secret in the link: any page may steer (loopback only)")
+    p.add_argument("--allow-host", action="append", metavar="NAME", default=None,
+                   help="a host name besides localhost to answer to, e.g. a TLS proxy's public name (repeatable)")
+    p.add_argument("--max-clients", type=positive_int, metavar="N", default=None,
+                   help="browsers connected at once at most (default 16)")
     p.set_defaults(func=_cmd_serve)
 
 
@@ -294,7 +314,9 @@ def _cmd_serve(args: argparse.Namespace) -> int:
 
 def _add_bench(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="benchmarks, each printing a ratio to a baseline from the same run")
-    p.add_argument("which", choices=["ship", "peg", "web", "replay"], help="what to measure")
+    p.add_argument("which", choices=["ship", "peg", "web", "replay", "soak"], help="what to measure")
+    p.add_argument("--minutes", type=positive_float, default=None, metavar="M",
+                   help="soak: how long the served session runs (default 30)")
     p.set_defaults(func=_cmd_bench)
 
 

@@ -17,7 +17,7 @@ import pytest
 
 from web.browser import launch
 
-__all__ = ["Viewer", "wait_until"]
+__all__ = ["Viewer", "page_url", "wait_until"]
 
 VIEWPORT = {"width": 640, "height": 480}
 READY_TIMEOUT_MS = 30_000
@@ -123,18 +123,34 @@ def browser() -> Iterator[Any]:
             b.close()
 
 
+def page_url(target: Any, role: str = "operator") -> str:
+    """The link a person would open: an app's operator (or watch) link, else the server's root."""
+    if role == "watch":
+        return target.watch_url
+    url = getattr(target, "url", None)
+    if isinstance(url, str):
+        return url
+    return f"http://127.0.0.1:{target.get_port()}/"
+
+
 @pytest.fixture
 def open_viewer(browser: Any) -> Iterator[Callable[..., Viewer]]:
-    """Factory: ``open_viewer(server)`` opens a page on a viser server and waits until it is live."""
+    """Factory: ``open_viewer(app)`` opens the app's operator link in a fresh page and waits until it is live.
+
+    ``role="watch"`` opens the watch-only link; ``url=...`` any address (then the
+    page must still connect). A plain viser server is opened at its root.
+    """
     contexts: list[Any] = []
 
-    def _open(server: Any, *, viewport: dict[str, int] | None = None) -> Viewer:
+    def _open(target: Any, *, role: str = "operator", url: str | None = None,
+              viewport: dict[str, int] | None = None) -> Viewer:
+        server = getattr(target, "server", target)
         before = set(server.get_clients())
         ctx = browser.new_context(viewport=viewport or VIEWPORT)
         contexts.append(ctx)
         page = ctx.new_page()
         page.set_default_timeout(READY_TIMEOUT_MS)
-        page.goto(f"http://127.0.0.1:{server.get_port()}/")
+        page.goto(url or page_url(target, role))
         page.wait_for_function(
             "() => document.body && !document.body.innerText.includes('Connecting...')"
             " && window.__viserMutable && window.__viserMutable.nodeRefFromName",
@@ -155,16 +171,26 @@ def open_viewer(browser: Any) -> Iterator[Callable[..., Viewer]]:
 
 
 @pytest.fixture
-def make_app() -> Iterator[Callable[..., Any]]:
-    """Factory: a started :class:`web.app.TeleopApp` on a free loopback port, fast to draw."""
+def make_app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Callable[..., Any]]:
+    """Factory: a started :class:`web.app.TeleopApp` on a free loopback port, fast to draw.
+
+    Its recording and learners folders are fresh temporary ones unless
+    ``record_dir``/``learner_dir`` name others; ``tokens`` sets its links' secrets.
+    """
     apps: list[Any] = []
 
-    def _make(web: dict[str, Any] | None = None, **session_kwargs: Any) -> Any:
+    def _make(web: dict[str, Any] | None = None, *, record_dir: Any = None, learner_dir: Any = None,
+              tokens: Any = None, **session_kwargs: Any) -> Any:
         from web import app as webapp
 
         session, mouse = webapp.make_session(**session_kwargs)
         config = webapp.WebConfig(host="127.0.0.1", port=0, env_map=False, shadows=False, nice=None, **(web or {}))
-        a = webapp.TeleopApp(session, mouse, config)
+        a = webapp.TeleopApp(
+            session, mouse, config,
+            record_dir=record_dir if record_dir is not None else tmp_path_factory.mktemp("recordings"),
+            learner_dir=learner_dir if learner_dir is not None else tmp_path_factory.mktemp("learners"),
+            tokens=tokens,
+        )
         apps.append(a)
         a.start()
         return a

@@ -272,7 +272,7 @@ def test_a_recording_made_through_the_browser_replays_exactly(tmp_path: Path, ma
     from conftest import wait_until
 
     app = make_app()
-    v = open_viewer(app.server)
+    v = open_viewer(app)
     wait_until(lambda: app.operator_id == v.client_id and "/teleop/gizmo" in v.node_names(), timeout=15)
     session = app.session
     path = session.start_recording(tmp_path)  # mid-session, mid-trial

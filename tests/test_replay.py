@@ -461,7 +461,7 @@ def test_playback_in_a_real_browser(tmp_path: Path, open_viewer) -> None:
     app.start()
     try:
         assert app.n == first.steps + 30 and app.bars_valid == app.n
-        v = open_viewer(app.server)
+        v = open_viewer(app)
         page = v.page
         wait_until(lambda: "Step 1 / " in page.inner_text("body"), timeout=20)
         names = v.node_names()

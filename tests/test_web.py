@@ -127,7 +127,7 @@ def test_web_config_rejects_bad_values() -> None:
 # -- in the browser ----------------------------------------------------------------
 
 def _operator(app, open_viewer) -> Viewer:
-    v = open_viewer(app.server)
+    v = open_viewer(app)
     wait_until(lambda: app.operator_id == v.client_id, timeout=10)
     wait_until(lambda: "/teleop/gizmo" in v.node_names(), timeout=15)
     return v
@@ -269,7 +269,7 @@ def test_bars_are_drawn_and_move_when_the_actor_changes(make_app, open_viewer) -
 def test_a_watching_browser_cannot_command(make_app, open_viewer) -> None:
     app = make_app()
     op = _operator(app, open_viewer)
-    watcher = open_viewer(app.server)
+    watcher = open_viewer(app, role="watch")
     assert app.operator_id == op.client_id
     wait_until(lambda: "Watching" in watcher.page.inner_text("body"), timeout=10)
     assert "/teleop/gizmo" not in watcher.node_names()
@@ -294,11 +294,17 @@ def test_a_watching_browser_cannot_command(make_app, open_viewer) -> None:
     assert not app.mouse.grip
 
 
-def _operator_and_watcher(make_app, open_viewer, **web: Any) -> tuple[Any, Viewer, Viewer]:
-    """A fresh app (``web``: WebConfig fields) with an operator page and a second page that watches."""
+def _operator_and_watcher(make_app, open_viewer, *, watcher_role: str = "watch",
+                          **web: Any) -> tuple[Any, Viewer, Viewer]:
+    """A fresh app (``web``: WebConfig fields) with an operator page and a second page that watches.
+
+    With ``watcher_role="operator"`` the watcher holds the operator link too: it is
+    opened first, and the operator's page, the newest, took over from it.
+    """
     app = make_app(web=web)
+    first = open_viewer(app, role=watcher_role) if watcher_role == "operator" else None
     op = _operator(app, open_viewer)
-    watcher = open_viewer(app.server)
+    watcher = first if first is not None else open_viewer(app, role=watcher_role)
     wait_until(lambda: "Watching" in watcher.page.inner_text("body"), timeout=10)
     return app, op, watcher
 
@@ -310,7 +316,7 @@ def _dropdown(v: Viewer, label: str):
 
 @pytest.mark.browser
 def test_the_operator_hands_over_control_in_the_page(make_app, open_viewer) -> None:
-    app, op, watcher = _operator_and_watcher(make_app, open_viewer)
+    app, op, watcher = _operator_and_watcher(make_app, open_viewer, watcher_role="operator")
     assert f"browser {watcher.client_id}" in watcher.page.inner_text("body")  # it can tell its number
     # As a person does it: open the Operator folder, pick the watcher, press the button.
     op.page.get_by_text("Operator", exact=True).click()
@@ -347,9 +353,9 @@ def test_the_operator_hands_over_control_in_the_page(make_app, open_viewer) -> N
 def test_closing_the_operator_page_mid_drag_releases_the_supervisor(make_app, open_viewer, tmp_path) -> None:
     # A long staleness window: only the disconnect itself can release the drag.
     app = make_app(web={"operator_grace": 5.0}, mouse_kwargs={"stale_after": 60.0})
+    other = open_viewer(app)  # the operator link too, or it could never take over; the newest page steers
     v = _operator(app, open_viewer)
     app.on_when_released(v.client_id, "hold still")
-    other = open_viewer(app.server)
     path = app.session.start_recording(tmp_path / "leave.mcap")
     grab = _grab_point(app)
     v.drag_start(grab)
@@ -405,7 +411,8 @@ def test_bad_input_from_a_browser_is_clamped_or_ignored(make_app, open_viewer) -
             f" name: '/teleop/gizmo', owner: o, wxyz: [1, 0, 0, 0], position: {pos}}})",
             owner,
         )
-    wait_until(lambda: app.rejected_inputs >= 3, timeout=5)  # NaN and the infinities
+    # NaN and the infinities: dropped before viser stores them (web.security), counted.
+    wait_until(lambda: app.guard.dropped("TransformControlsUpdateMessage: position") >= 3, timeout=5)
     # The far-away target is clamped to the workspace's corner.
     def clamped() -> bool:
         target = app.mouse.target  # read once: a new trial clears it
@@ -517,23 +524,24 @@ def test_grip_button_and_hotkey_toggle_the_gripper_command(make_app, open_viewer
 
 
 def test_learner_save_and_load_through_the_panel_code_path(make_app, tmp_path) -> None:
-    app = make_app()  # no browser needed: the same handler the buttons call
-    path = tmp_path / "learner.npz"
+    app = make_app(learner_dir=tmp_path / "learners")  # no browser needed: the same handler the buttons call
+    path = tmp_path / "learners" / "learner.npz"
     with app.session.lock:
         app.session.learner.actor_weights[0] += 0.01
         saved = app.session.learner.actor_weights.copy()
-    app.on_learner_file(0, "save", str(path))
+    app.on_learner_file(0, "save", "learner")  # a name, saved in the server's learners folder
     assert path.is_file()
     with app.session.lock:
         app.session.learner.actor_weights[0] -= 0.05
-    app.on_learner_file(0, "load", str(path))
+    app.on_learner_file(0, "load", "learner.npz")
     with app.session.lock:
         np.testing.assert_array_equal(app.session.learner.actor_weights, saved)
-    app.on_learner_file(0, "load", str(tmp_path / "missing.npz"))  # a notification, not a crash
+    app.on_learner_file(0, "load", "missing")  # a notification, not a crash
     app.on_learner_file(0, "save", "   ")
-    # The page creates no folders (whoever reaches it could write anywhere the server can).
+    # The page names files, never paths: no folders anywhere else, nothing written outside.
     app.on_learner_file(0, "save", str(tmp_path / "no" / "such" / "l.npz"))
     assert not (tmp_path / "no").exists()
+    assert sorted(p.name for p in (tmp_path / "learners").iterdir()) == ["learner.npz"]
     assert app.loop.stats().error is None
 
 
@@ -549,21 +557,21 @@ def test_record_toggle_in_the_browser_writes_a_file_that_replays_exactly(make_ap
     from teleop import replay
     from teleop.recording import read_recording
 
-    app = make_app()
-    op = open_viewer(app.server)
+    target = tmp_path / "recs"  # the server's folder (--record DIR), not there yet
+    app = make_app(record_dir=target)
+    watcher = open_viewer(app)  # with the operator link too, so that it can be handed the role later
+    wait_until(lambda: app.operator_id == watcher.client_id, timeout=10)
+    op = open_viewer(app)  # the newest page with the operator link steers
     wait_until(lambda: app.operator_id == op.client_id, timeout=10)
-    watcher = open_viewer(app.server)
     # A watcher sees the record controls, disabled; a hand-made toggle is ignored.
     wait_until(lambda: _record_box(watcher).is_disabled(), timeout=10)
     rec_uuid = app._panels[watcher.client_id].handles["record"]._impl.uuid
     watcher.send({"type": "GuiUpdateMessage", "uuid": rec_uuid, "updates": {"value": True}})
     time.sleep(0.3)
     assert app.session.recording is None
-    # The operator types a directory (not there yet) and turns recording on.
-    target = tmp_path / "recs"
-    box = op.page.get_by_text("Directory", exact=True).locator("xpath=ancestor::*[.//input][1]").locator("input").first
-    box.fill(str(target))
-    wait_until(lambda: app.record_dir == str(target), timeout=10)
+    # The page offers no folder to choose: the server's is shown; the operator turns recording on.
+    assert op.page.get_by_text("Directory", exact=True).count() == 0
+    wait_until(lambda: "Files go to the server's folder recs" in op.page.inner_text("body"), timeout=10)
     assert not _record_box(op).is_disabled()
     _record_box(op).click()
     path = wait_until(lambda: app.session.recording, timeout=10)
@@ -593,19 +601,21 @@ def test_record_toggle_in_the_browser_writes_a_file_that_replays_exactly(make_ap
 
 
 def test_record_toggle_errors_become_notifications(make_app, tmp_path) -> None:
-    app = make_app()  # no browser: the handler the toggle calls
-    blocker = tmp_path / "file"
+    blocker = tmp_path / "file"  # no browser: the handler the toggle calls
     blocker.write_text("")
-    for bad in (str(blocker / "sub"), "   ", str(blocker)):
-        app.on_record(0, True, bad)
+    for bad in (blocker / "sub", blocker):
+        app = make_app(record_dir=bad)
+        app.on_record(0, True)
         assert app.session.recording is None
-    assert blocker.read_text() == ""  # a file given as the directory is left alone
-    app.on_record(0, True, str(tmp_path))
+        assert app.loop.stats().error is None
+    assert blocker.read_text() == ""  # a file given as the folder is left alone
+    app = make_app(record_dir=tmp_path)
+    app.on_record(0, True)
     path = app.session.recording
     assert path is not None and path.parent == tmp_path
-    app.on_record(0, True, str(tmp_path))  # already on: nothing changes
+    app.on_record(0, True)  # already on: nothing changes
     assert app.session.recording == path
-    app.on_record(0, False, "")
+    app.on_record(0, False)
     assert app.session.recording is None and path.is_file()
     assert app.loop.stats().error is None
 

@@ -12,10 +12,15 @@ Threads and who touches what:
   record toggle only calls ``Session.start_recording``/``stop_recording``, whose
   writer thread keeps file I/O off the control thread.
 
-The first browser to connect is the operator; later ones watch: their controls
-are per-client GUI elements created disabled, they get no gizmo, and every
-callback checks the sender's client id, so a watcher cannot command even by
-sending messages by hand. The operator may hand control to another browser.
+Who may steer follows the link a page was opened with (``web.security``): only
+a page opened with the operator token can be the operator, and the newest such
+page takes over (a reload, or the same link opened on another machine); pages
+opened with the watch token, and operator pages that were taken over from,
+watch: their controls are per-client GUI elements created disabled, they get no
+gizmo, and every callback checks the sender's client id, so a watcher cannot
+command even by sending messages by hand. The operator may hand control back to
+another page holding the operator link. Files are named, never given as paths
+(``web.files``).
 """
 
 from __future__ import annotations
@@ -38,6 +43,9 @@ from mjviser import ViserMujocoScene
 
 from teleop.errors import ConfigError, RecordingError, TeleopError
 from teleop.tasks.peg import SLOTS
+from web import security
+from web.files import DEFAULT_LEARNER_DIR, LEARNER_NAME_HELP, LearnerFolder
+from web.oncelog import OncePerKind
 from web.runner import LoopStats, RealTimeLoop, realtime_threads, request_priority, request_realtime
 
 __all__ = [
@@ -86,7 +94,8 @@ class WebConfig:
     operator_grace: float = 10.0
     """When the operator's page goes away while others watch, the role waits this
     long for a new page (the operator reloading: viser sees a new client) before
-    the longest-watching browser gets it [s]; 0 hands it over at once. The drag
+    the newest remaining page opened with the operator link gets it [s]; 0 hands
+    it over at once. The drag
     is released at once either way. A reload's new page connected 1.7–3.8 s after
     the old one left here, with software WebGL and tests running beside it; a busy
     machine takes longer."""
@@ -112,6 +121,11 @@ class WebConfig:
     stalls the control step (see ``web.runner.realtime_threads``). Measured with
     four browsers on two cores: GIL waits of the control thread of up to 370 ms
     without it, under 30 ms with it. Together they use about a tenth of a core."""
+    max_clients: int = 16
+    """Browsers (websockets) connected at once at most; further ones are refused."""
+    allow_hosts: tuple[str, ...] = ()
+    """Host names besides ``localhost`` the server answers to, e.g. a reverse proxy's
+    public name (``--allow-host``); other names in a request's ``Host`` are refused."""
 
     def __post_init__(self) -> None:
         if not (0 <= self.port <= 65535):
@@ -128,6 +142,8 @@ class WebConfig:
             raise ConfigError(f"realtime_priority must be in 0..99, got {self.realtime_priority}")
         if not 0 <= self.server_priority <= 99:
             raise ConfigError(f"server_priority must be in 0..99, got {self.server_priority}")
+        if isinstance(self.max_clients, bool) or not isinstance(self.max_clients, int) or not 1 <= self.max_clients <= 1000:
+            raise ConfigError(f"max_clients must be an integer in 1..1000, got {self.max_clients!r}")
         if self.server_priority and self.realtime_priority and self.server_priority >= self.realtime_priority:
             raise ConfigError(
                 f"server_priority ({self.server_priority}) must be below realtime_priority "
@@ -373,6 +389,8 @@ class _Panel:
     """One browser's controls (client-scoped GUI) and, for the operator, its gizmo."""
 
     client: viser.ClientHandle
+    may_operate: bool = False
+    """Opened with the operator link: only such pages can be the operator."""
     inputs: list[Any] = field(default_factory=list)
     handles: dict[str, Any] = field(default_factory=dict)
     gizmo: Any = None
@@ -389,8 +407,12 @@ class TeleopApp:
         session: A ``teleop.session.Session`` (or anything with its interface).
         mouse: The ``MouseSupervisor`` the session was built with.
         config: Serving and drawing settings.
-        record_dir: Initial directory of the record toggle (``--record DIR``);
-            :data:`DEFAULT_RECORD_DIR` when None.
+        record_dir: The folder the record toggle writes into (``--record DIR``);
+            :data:`DEFAULT_RECORD_DIR` when None. The page cannot choose another.
+        learner_dir: The folder the page saves learners into and loads them from
+            (``--learners DIR``); ``web.files.DEFAULT_LEARNER_DIR`` when None.
+        tokens: The secrets of the operator and watch links (``web.security``);
+            fresh random ones when None.
     """
 
     def __init__(
@@ -400,13 +422,26 @@ class TeleopApp:
         config: WebConfig = WebConfig(),
         *,
         record_dir: str | Path | None = None,
+        learner_dir: str | Path | None = None,
+        tokens: security.Tokens | None = None,
     ) -> None:
         self.session = session
         self.mouse = mouse
         self.config = config
-        self.record_dir = str(record_dir) if record_dir is not None else DEFAULT_RECORD_DIR
+        self.record_dir = Path(record_dir if record_dir is not None else DEFAULT_RECORD_DIR).expanduser()
+        self.learners = LearnerFolder(learner_dir if learner_dir is not None else DEFAULT_LEARNER_DIR)
+        self.tokens = tokens if tokens is not None else security.Tokens.generate()
+        self.guard = security.Guard(security.AccessPolicy(
+            tokens=self.tokens, bind_host=config.host, allow_hosts=config.allow_hosts, max_clients=config.max_clients,
+        ))
+        """Checks every request and message from browsers (``web.security``)."""
         self._rec_lock = threading.Lock()  # one start/stop at a time (callbacks run in a pool)
         self._shown_recording: Path | None = None
+        self.recording_failure: str | None = None
+        """Why the last recording stopped by itself (disk full, disk gone), until the next one starts."""
+        self.on_recording_failed: Callable[[str], None] | None = None
+        """Called (from a server thread) with the reason when a recording fails; ``serve`` prints it."""
+        self._frame_errors = OncePerKind(_log, logging.ERROR)
         sim_config = session.sim.config
         self.workspace = tuple(float(v) for v in sim_config.workspace)
         self.loop = RealTimeLoop(session.step, float(sim_config.control_dt))
@@ -441,7 +476,8 @@ class TeleopApp:
         # (as do the pool threads it starts later); this thread is put back after.
         check_host(config.host, config.port)
         with realtime_threads(config.server_priority) if config.server_priority else nullcontext(False) as rt:
-            self.server = viser.ViserServer(host=config.host, port=config.port, verbose=config.verbose)
+            self.server = security.start_server(self.guard, host=config.host, port=config.port,
+                                                verbose=config.verbose)
         self.server_realtime = bool(rt)
         """True if viser's threads run in the real-time class (``WebConfig.server_priority``)."""
         self.server.gui.configure_theme(control_width="medium", show_share_button=False, brand_color=(40, 90, 170))
@@ -468,9 +504,17 @@ class TeleopApp:
 
     @property
     def url(self) -> str:
-        """Where a browser should go."""
+        """The operator's link: a page opened from it steers (keep it secret)."""
+        return self._base_url() + self.tokens.path("operator")
+
+    @property
+    def watch_url(self) -> str | None:
+        """The watch-only link (None without tokens: then every page may steer)."""
+        return self._base_url() + self.tokens.path("watch") if self.tokens.enabled else None
+
+    def _base_url(self) -> str:
         host = self.config.host
-        shown = "127.0.0.1" if host in ("", "0.0.0.0") else host
+        shown = "127.0.0.1" if host in ("", "0.0.0.0", "::") else f"[{host}]" if ":" in host else host
         return f"http://{shown}:{self.port}"
 
     def start(self) -> None:
@@ -480,6 +524,9 @@ class TeleopApp:
             warm_up()
         self.loop.start()
         t = threading.Thread(target=self._render_loop, name="teleop-render", daemon=True)
+        t.start()
+        self._threads.append(t)
+        t = threading.Thread(target=self._watch_recording, name="teleop-recording-watch", daemon=True)
         t.start()
         self._threads.append(t)
 
@@ -566,14 +613,21 @@ class TeleopApp:
 
     # -- per-browser panels ------------------------------------------------------
     def _on_connect(self, client: viser.ClientHandle) -> None:
+        role = self.guard.role_of(client.client_id)
+        if role is None:  # gone again before its first message was handled
+            return
         with self._lock:
             panel = self._build_panel(client)
+            panel.may_operate = role == "operator"
             self._panels[client.client_id] = panel
-            if self._operator is None:
+            if panel.may_operate:
+                # The newest page with the operator link steers: a reload, or the
+                # operator moving to another machine, needs no extra step.
+                self._vacated = None
                 self._set_operator_locked(client.client_id)
             else:
                 self._apply_roles_locked()
-        _log.info("browser %d connected (operator: %s)", client.client_id, self._operator)
+        _log.info("browser %d connected with the %s link (operator: %s)", client.client_id, role, self._operator)
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         cid = client.client_id
@@ -587,25 +641,33 @@ class TeleopApp:
                 self._operator = None
                 # Who steered is part of the record: this one left (a reload may take the role back).
                 self.session.record_event("operator_change", client_id=None, previous=cid)
-                if self._panels and self.config.operator_grace > 0:
-                    # Perhaps a reload: the next page to connect takes the role (_on_connect
-                    # gives it to a newcomer while nobody holds it); else a watcher does.
+                heirs = self._heirs_locked()
+                if heirs and self.config.operator_grace > 0:
+                    # Perhaps a reload: a new page with the operator link takes the role
+                    # (_on_connect); else, after the grace, another such page does.
                     self._vacated = cid
                     timer = threading.Timer(self.config.operator_grace, self._end_vacancy, args=(cid,))
                     timer.daemon = True
                     timer.start()
-                elif self._panels:
-                    self._set_operator_locked(min(self._panels))
+                elif heirs:
+                    self._set_operator_locked(max(heirs))
             self._apply_roles_locked()
         _log.info("browser %d disconnected (operator: %s)", cid, self._operator)
 
     def _end_vacancy(self, previous: int) -> None:
-        """The grace period after the operator left is over: the longest-watching browser takes over."""
+        """The grace period after the operator left is over: the newest page with the operator link takes over."""
         with self._lock:
             if self._operator is None and self._vacated == previous and not self._stop.is_set():
                 self._vacated = None
-                if self._panels:
-                    self._set_operator_locked(min(self._panels))
+                heirs = self._heirs_locked()
+                if heirs:
+                    self._set_operator_locked(max(heirs))
+                else:
+                    self._apply_roles_locked()
+
+    def _heirs_locked(self, but: int | None = None) -> list[int]:
+        """Browsers that may become the operator (opened with its link), except ``but``."""
+        return [cid for cid, p in self._panels.items() if p.may_operate and cid != but]
 
     def _build_panel(self, client: viser.ClientHandle) -> _Panel:
         gui = client.gui
@@ -635,9 +697,11 @@ class TeleopApp:
             hd["learning"] = gui.add_checkbox("Learning", initial_value=s.learning)
             hd["exploration"] = gui.add_checkbox("Exploration", initial_value=s.exploration)
         with gui.add_folder("Learner", order=40, expand_by_default=False):
-            hd["path"] = gui.add_text("File", initial_value="learner.npz")
+            hd["learner_name"] = gui.add_text("Name", initial_value="learner",
+                                              hint=f"A learner in the server's learners folder: {LEARNER_NAME_HELP}")
             hd["save"] = gui.add_button("Save learner")
             hd["load"] = gui.add_button("Load learner")
+            hd["learners"] = gui.add_markdown(self._learners_text())
         with gui.add_folder("Operator", order=50, expand_by_default=False):
             hd["handover_to"] = gui.add_dropdown("Hand over to", ("-",), initial_value="-",
                                                  hint="Each browser's panel tells its number")
@@ -646,15 +710,14 @@ class TeleopApp:
         with gui.add_folder("Recording", order=60):
             recording = self.session.recording
             hd["record"] = gui.add_checkbox("Record", initial_value=recording is not None,
-                                            hint="Record the session to an .mcap file (replay it with teleop replay)")
-            hd["record_dir"] = gui.add_text("Directory", initial_value=self.record_dir,
-                                            hint="Each recording is a new session-YYYYmmdd-HHMMSS.mcap in here")
+                                            hint="Record the session to a new session-YYYYmmdd-HHMMSS.mcap in the "
+                                                 "server's recording folder (replay it with teleop replay)")
             hd["record_file"] = gui.add_markdown(self._recording_text(recording))
         hd["cmd_grip"] = gui.add_command("Toggle grip", hotkey="G", description="Open/close the gripper")
         hd["cmd_reset"] = gui.add_command("Reset trial", hotkey="R")
         p.inputs = [hd[n] for n in ("grip", "released", "k_mode", "slot", "reset", "learning",
-                                    "exploration", "path", "save", "load",
-                                    "record", "record_dir", "cmd_grip", "cmd_reset")]
+                                    "exploration", "learner_name", "save", "load",
+                                    "record", "cmd_grip", "cmd_reset")]
         cid = client.client_id
 
         def op(fn: Callable[[Any], None]) -> Callable[[Any], Any]:
@@ -688,7 +751,7 @@ class TeleopApp:
             def cb(event: Any) -> None:  # plain def: file I/O runs in viser's thread pool
                 if event.client_id is None or event.client_id != self.operator_id:
                     return
-                self.on_learner_file(cid, kind, str(hd["path"].value))
+                self.on_learner_file(cid, kind, str(hd["learner_name"].value))
 
             return cb
 
@@ -703,10 +766,9 @@ class TeleopApp:
                 _log.info("ignored a record toggle from watching browser %s", event.client_id)
                 self._sync_recording()
                 return
-            self.on_record(cid, bool(event.target.value), str(hd["record_dir"].value))
+            self.on_record(cid, bool(event.target.value))
 
         hd["record"].on_update(record_cb)
-        hd["record_dir"].on_update(op(lambda e: self._set_record_dir(str(e.target.value))))
         return p
 
     @staticmethod
@@ -719,7 +781,10 @@ class TeleopApp:
         return not (cid == self._operator and self._settings.k_mode == "slider")
 
     def _set_operator_locked(self, cid: int) -> None:
-        """Give control to browser ``cid`` (caller holds ``self._lock``)."""
+        """Give control to browser ``cid`` if it has the operator link (caller holds ``self._lock``)."""
+        panel = self._panels.get(cid)
+        if panel is None or not panel.may_operate:
+            return
         old = self._operator
         if old is not None and old != cid:
             self.mouse.end_drag(old)
@@ -731,11 +796,10 @@ class TeleopApp:
 
     def _apply_roles_locked(self) -> None:
         """Enable the operator's inputs and gizmo; disable everybody else's."""
-        ids = sorted(self._panels)
         for cid, panel in self._panels.items():
             is_op = cid == self._operator
             hd = panel.handles
-            others = tuple(f"browser {i}" for i in ids if i != cid)
+            others = tuple(f"browser {i}" for i in sorted(self._heirs_locked(but=cid)))
             for h in panel.inputs:
                 h.disabled = not is_op
             hd["k"].disabled = self._slider_disabled(cid)
@@ -744,12 +808,12 @@ class TeleopApp:
             # Nobody to hand over to: say so rather than offer a button that does nothing.
             hd["handover_to"].disabled = hd["handover"].disabled = not (is_op and others)
             hd["handover_hint"].content = (
-                "" if others else "*No other browser is watching.*"
+                "" if others else "*No other page with the operator link is open.*"
             )
             if is_op:
-                n = len(others)
-                watching = (f" {n} other browser{'s' if n > 1 else ''} watching (hand over in the Operator folder)."
-                            if n else "")
+                n = len(self._panels) - 1
+                watching = (f" {n} other browser{'s' if n > 1 else ''} watching"
+                            + (" (hand over in the Operator folder)." if others else ".") if n else "")
                 hd["role"].content = (f"**You are the operator** (browser {cid}). "
                                       f"Drag the gizmo to steer the gripper.{watching}")
                 if panel.gizmo is None:
@@ -761,7 +825,9 @@ class TeleopApp:
                     who = f"nobody for a moment (browser {self._vacated} left; waiting in case it reloads)"
                 else:
                     who = "nobody"
-                hd["role"].content = f"*Watching* (you are browser {cid}) — the operator is {who}."
+                how = (" This page has the operator link: reload it to take over." if panel.may_operate
+                       else " This page has the watch-only link.")
+                hd["role"].content = f"*Watching* (you are browser {cid}) — the operator is {who}.{how}"
                 if panel.gizmo is not None:
                     panel.dragging = False
                     panel.gizmo.remove()
@@ -907,64 +973,65 @@ class TeleopApp:
         with self.session.lock:
             self.session.reset_trial()
 
-    def on_learner_file(self, client_id: int, kind: str, path: str) -> None:
-        """Save or load the learner; a user error becomes a notification, not a traceback."""
+    def on_learner_file(self, client_id: int, kind: str, name: str) -> None:
+        """Save or load the learner named ``name`` in the server's learners folder.
+
+        The page names a learner, never a path (``web.files``); a user error
+        becomes a notification, not a traceback.
+        """
         client = self._panels.get(client_id)
         try:
-            if not path.strip():
-                raise ConfigError("give a file name for the learner, e.g. learner.npz")
-            file = Path(path.strip()).expanduser()
             if kind == "save":
-                # The page creates no folders: whoever reaches it could write anywhere the server can.
-                if not file.parent.is_dir():
-                    raise ConfigError(f"there is no folder {str(file.parent)!r} to save into "
-                                      "(the page saves into an existing folder only)")
-                self.session.save_learner(file)
+                file = self.learners.save(self.session, name)
             else:
-                self.session.load_learner(file)
-            # Relative to where the server was started: say where exactly.
-            title, body, colour = f"Learner {'saved' if kind == 'save' else 'loaded'}", str(file.resolve()), "green"
-        except (TeleopError, OSError, ValueError) as exc:
+                file = self.learners.load(self.session, name)
+            title, body, colour = f"Learner {'saved' if kind == 'save' else 'loaded'}", file, "green"
+        except TeleopError as exc:
             _log.warning("learner %s failed: %s", kind, exc)
             title, body, colour = f"Could not {kind} the learner", str(exc), "red"
+        if kind == "save":
+            text = self._learners_text()
+            with self._lock:
+                for panel in self._panels.values():
+                    panel.handles["learners"].content = text
         if client is not None:
             client.client.add_notification(title, body, auto_close_seconds=5.0, color=colour)
 
-    def on_record(self, client_id: int, on: bool, directory: str) -> None:
-        """The record toggle: start recording into ``directory``, or stop.
+    def _learners_text(self) -> str:
+        names = self.learners.names()
+        return ("In the learners folder: " + ", ".join(f"`{n[:-4]}`" for n in names)) if names else \
+            "*No saved learner yet.*"
+
+    def on_record(self, client_id: int, on: bool) -> None:
+        """The record toggle: start recording into the server's folder, or stop.
 
         Only the two Session methods run here (the recorder's writer thread does
-        the writing); the directory is created if missing. A user error or a
-        failed write becomes a notification; every panel then shows the real state.
+        the writing); the folder (:attr:`record_dir`) is created if missing and
+        the server names the file. A failure becomes a notification; every panel
+        then shows the real state.
 
         Args:
             client_id: The operator's browser.
             on: The toggle's new state.
-            directory: Folder for the new ``session-YYYYmmdd-HHMMSS.mcap``.
         """
         panel = self._panels.get(client_id)
         note: tuple[str, str, str] | None = None
         with self._rec_lock:
             try:
                 if on and self.session.recording is None:
-                    d = Path(directory.strip()).expanduser()
-                    if not directory.strip():
-                        raise ConfigError("give a directory for the recording, e.g. recordings")
-                    if d.exists() and not d.is_dir():
-                        raise ConfigError(f"{str(d)!r} is a file; give a directory for the recording")
+                    d = self.record_dir
                     try:
                         d.mkdir(parents=True, exist_ok=True)
                     except OSError as exc:
-                        raise RecordingError(
-                            f"cannot create the recording directory {str(d)!r}: {exc.strerror or exc}"
-                        ) from exc
-                    with self._lock:
-                        self.record_dir = directory.strip()
+                        raise RecordingError(f"cannot create the recording folder: {exc.strerror or exc}") from exc
+                    if not d.is_dir():
+                        raise RecordingError("the recording folder is not a folder")
                     path = self.session.start_recording(d)
-                    note = ("Recording", str(path), "blue")
+                    self.recording_failure = None
+                    note = ("Recording", path.name, "blue")
                 elif not on and self.session.recording is not None:
                     path = self.session.stop_recording()
-                    note = ("Recording saved", str(path), "green")
+                    note = ("Recording saved", path.name if path is not None else "", "green")
             except (TeleopError, OSError) as exc:
                 _log.warning("record toggle (%s) failed: %s", "on" if on else "off", exc)
                 note = ("Could not start recording" if on else "Recording failed", str(exc), "red")
@@ -972,27 +1039,56 @@ class TeleopApp:
         if note is not None and panel is not None:
             panel.client.add_notification(note[0], note[1], auto_close_seconds=6.0, color=note[2])
 
-    def _set_record_dir(self, directory: str) -> None:
-        """The operator edited the directory (used at the next start)."""
-        with self._lock:
-            self.record_dir = directory
-            for panel in self._panels.values():  # the watchers see it too (the source holds it already)
-                panel.handles["record_dir"].value = directory
+    def _watch_recording(self) -> None:
+        """Notice within a fraction of a second when the recorder stopped writing (disk full, disk gone)."""
+        while not self._stop.wait(0.2):
+            try:
+                self._check_recording()
+            except Exception:  # noqa: BLE001 - the watch must outlive a bug in one check
+                self._frame_errors.exception("recording watch", "checking the recording failed")
 
-    @staticmethod
-    def _recording_text(path: Path | None) -> str:
-        return f"Recording to `{path}`" if path is not None else "*Not recording.*"
+    def _check_recording(self) -> None:
+        """Stop a recording whose writer failed, and say so in every panel and to ``on_recording_failed``."""
+        recorder = getattr(self.session, "recorder", None)
+        error = getattr(recorder, "error", None)
+        if not error:
+            return
+        with self._rec_lock:
+            if getattr(self.session, "recorder", None) is not recorder:
+                return  # stopped meanwhile (the toggle, or the server's end)
+            name = recorder.path.name
+            try:
+                self.session.stop_recording()
+            except TeleopError:
+                pass  # it says what `error` says: the file holds what was written before
+            self.recording_failure = f"{name}: {error}"
+        _log.error("the recording %s failed: %s; the session goes on without it", name, error)
+        if self.on_recording_failed is not None:
+            self.on_recording_failed(self.recording_failure)
+        self._sync_recording()
+        with self._lock:
+            clients = [p.client for p in self._panels.values()]
+        for client in clients:
+            client.add_notification("Recording failed", f"{self.recording_failure}. The session goes on; the file "
+                                    "holds what was written before.", auto_close_seconds=10.0, color="red")
+
+    def _recording_text(self, path: Path | None) -> str:
+        if path is not None:
+            return f"Recording to `{path.name}`"
+        if self.recording_failure is not None:
+            return f"**Recording failed:** {self.recording_failure}. Not recording."
+        return f"*Not recording.* Files go to the server's folder `{self.record_dir.name or self.record_dir}`."
 
     def _sync_recording(self) -> None:
-        """Show the session's recording state (toggle, file, directory) in every panel."""
+        """Show the session's recording state (toggle, file) in every panel."""
         recording = self.session.recording
         with self._lock:
             self._shown_recording = recording
+            text = self._recording_text(recording)
             for panel in self._panels.values():
                 hd = panel.handles
                 hd["record"].value = recording is not None
-                hd["record_file"].content = self._recording_text(recording)
-                hd["record_dir"].value = self.record_dir
+                hd["record_file"].content = text
 
     def on_handover(self, client_id: int, label: str) -> None:
         """The operator hands control to ``"browser <id>"``."""
@@ -1001,7 +1097,7 @@ class TeleopApp:
         except ValueError:
             return
         with self._lock:
-            if client_id != self._operator or target not in self._panels:
+            if client_id != self._operator or target not in self._heirs_locked(but=client_id):
                 return
             panel = self._panels.get(client_id)
             if panel is not None:
@@ -1068,8 +1164,9 @@ class TeleopApp:
             do_status = now - last_status >= status_period * 0.9
             try:
                 self._render_frame(do_bars, do_status, do_scene=do_scene)
-            except Exception:  # keep drawing; a broken frame must not freeze the page
-                _log.exception("render frame failed")
+            except Exception as exc:  # keep drawing; a broken frame must not freeze the page
+                # The next frame fails the same way: one traceback per kind, then a count.
+                self._frame_errors.exception(f"render: {type(exc).__name__}", "render frame failed")
             last_step = step
             if do_bars:
                 last_bars = now
@@ -1206,6 +1303,11 @@ def serve(
     seed: int = 0,
     web_config: WebConfig | None = None,
     record: str | Path | None = None,
+    learners: str | Path | None = None,
+    token: str | None = None,
+    no_token: bool = False,
+    allow_hosts: tuple[str, ...] = (),
+    max_clients: int | None = None,
     until: Callable[[], bool] | None = None,
     out: Callable[[str], None] = print,
 ) -> int:
@@ -1220,7 +1322,15 @@ def serve(
         web_config: Drawing settings (host and port are taken from the arguments).
         record: Directory to record the session into from the start (created if
             missing; one ``session-YYYYmmdd-HHMMSS.mcap``); also the record
-            toggle's directory. None: not recording until the toggle is turned on.
+            toggle's directory. None: not recording until the toggle is turned on,
+            which records into :data:`DEFAULT_RECORD_DIR`.
+        learners: The folder the page saves learners into and loads them from
+            (``web.files.DEFAULT_LEARNER_DIR`` when None).
+        token: The operator link's token (``--token``); a random one when None.
+            The watch link's token is derived from it (``web.security.Tokens``).
+        no_token: Serve without tokens, every page may steer (loopback only).
+        allow_hosts: Host names besides ``localhost`` to answer to (a reverse proxy's).
+        max_clients: Browsers connected at once at most (``WebConfig.max_clients`` when None).
         until: Polled twice a second; True stops the server (tests, benchmarks).
         out: Where the URL and status lines go.
 
@@ -1230,14 +1340,24 @@ def serve(
         half-written file behind.
 
     Raises:
-        ConfigError: Bad slot, port or learner file.
+        ConfigError: Bad slot, port, token, learner file or learners folder.
         RecordingError: ``record`` cannot be created or written.
     """
     from dataclasses import replace
 
     if load_learner is not None and not Path(load_learner).is_file():
         raise ConfigError(f"--load-learner: no such file {str(load_learner)!r}")
-    cfg = replace(web_config or WebConfig(), host=host, port=port)  # validates the port
+    if no_token and token is not None:
+        raise ConfigError("--token and --no-token exclude each other")
+    tokens = (security.Tokens.disabled() if no_token
+              else security.Tokens.from_operator(token) if token is not None else security.Tokens.generate())
+    limits = {} if max_clients is None else {"max_clients": max_clients}
+    cfg = replace(web_config or WebConfig(), host=host, port=port, allow_hosts=tuple(allow_hosts), **limits)
+    # Before anything starts: --no-token off loopback, a bad --allow-host.
+    security.AccessPolicy(tokens=tokens, bind_host=host, allow_hosts=cfg.allow_hosts, max_clients=cfg.max_clients)
+    learner_dir = Path(learners if learners is not None else DEFAULT_LEARNER_DIR).expanduser()
+    if learner_dir.exists() and not learner_dir.is_dir():
+        raise ConfigError(f"--learners: {str(learner_dir)!r} is a file; give a folder")
     session, mouse = make_session(slot, seed=seed, load_learner=load_learner)
     if record is not None:
         # Before the server starts: a bad directory is one error line, no server.
@@ -1256,17 +1376,30 @@ def serve(
         out(f"teleop: recording to {path}")
     try:
         check_host(host, port)
+        rec_shown = str(record) if record is not None else DEFAULT_RECORD_DIR
         if host not in _LOOPBACK:
-            out(f"warning: serving on {host!r}: anyone who can reach this machine can steer the arm")
-        app = TeleopApp(session, mouse, cfg, record_dir=record)
+            out(f"warning: serving on {host!r}: anyone who can reach this machine and has the operator link can "
+                f"steer the arm, save and load learners in {str(learner_dir)!r} and start and stop recordings in "
+                f"{rec_shown!r}; the token in the link is all that stops them, and plain http shows it to anyone "
+                "on the way: put a TLS proxy in front (docs/remote.md)")
+        if not tokens.enabled:
+            out("warning: --no-token: any page or program on this machine that finds the port can steer the arm, "
+                "save and load learners and record")
+        app = TeleopApp(session, mouse, cfg, record_dir=record, learner_dir=learner_dir, tokens=tokens)
     except BaseException:
         session.stop_recording()
         raise
+    app.on_recording_failed = lambda why: out(
+        f"teleop: the recording failed: {why}; the session goes on without it (turn Record on for a new file)")
     previous = stop_on_signals()
     try:
         app.start()
         note_port_taken(port, app.port, out)
-        out(f"teleop: open {app.url} in a browser (Ctrl-C stops)")
+        if app.watch_url is not None:
+            out(f"teleop: watch-only link (sees the arm, steers nothing): {app.watch_url}")
+            out(f"teleop: open {app.url} in a browser to operate; keep this link secret (Ctrl-C stops)")
+        else:
+            out(f"teleop: open {app.url} in a browser (Ctrl-C stops)")
         while until is None or not until():
             time.sleep(0.5)
             err = app.stats().error
@@ -1341,7 +1474,13 @@ def restore_signals(previous: dict[int, Any]) -> None:
 
 
 def cli_main(args: Any) -> int:
-    """``teleop serve``: argparse namespace to :func:`serve`."""
+    """``teleop serve``: argparse namespace to :func:`serve` (the token may come from ``TELEOP_TOKEN``)."""
+    import os
+
+    no_token = bool(getattr(args, "no_token", False))
+    token = getattr(args, "token", None)
+    if token is None and not no_token:
+        token = os.environ.get("TELEOP_TOKEN") or None  # kept out of the process list
     return serve(
         host=args.host,
         port=args.port,
@@ -1349,4 +1488,9 @@ def cli_main(args: Any) -> int:
         load_learner=args.load_learner,
         seed=args.seed,
         record=getattr(args, "record", None),
+        learners=getattr(args, "learners", None),
+        token=token,
+        no_token=no_token,
+        allow_hosts=tuple(getattr(args, "allow_host", None) or ()),
+        max_clients=getattr(args, "max_clients", None),
     )

@@ -31,6 +31,7 @@ from teleop.errors import ConfigError
 from teleop.replay import RecordedSession, load, recorded_bars
 from teleop.sim import load_model
 from teleop.paths import scene_path
+from web import security
 from web.app import (SlotMarker, bar_segments, check_host, frame_camera, note_port_taken, restore_signals,
                      slot_positions, stop_on_signals)
 
@@ -60,7 +61,7 @@ class PlaybackApp:
 
     def __init__(self, recording: RecordedSession, *, model_path: str | Path | None = None,
                  host: str = "127.0.0.1", port: int = 8080, env_map: bool = True, shadows: bool = True,
-                 render_hz: float = 30.0) -> None:
+                 render_hz: float = 30.0, tokens: security.Tokens | None = None) -> None:
         if not recording.steps:
             raise ConfigError(f"{str(recording.recording.path)!r} holds no control steps to play back")
         self.rs = recording
@@ -81,7 +82,11 @@ class PlaybackApp:
         """Frames drawn so far (for tests and the status line)."""
 
         check_host(host, port)
-        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        # A link with a token, as for teleop serve: the page drives the shared timeline.
+        self.tokens = tokens if tokens is not None else security.Tokens.generate()
+        self.guard = security.Guard(security.AccessPolicy(tokens=self.tokens, bind_host=host))
+        self._host = host
+        self.server = security.start_server(self.guard, host=host, port=port)
         self.server.gui.configure_theme(control_width="medium", show_share_button=False, brand_color=(40, 90, 170))
         self.server.gui.set_panel_label("teleop replay")
         self.scene = ViserMujocoScene(self.server, self.model, num_envs=1)
@@ -169,6 +174,11 @@ class PlaybackApp:
     @property
     def port(self) -> int:
         return int(self.server.get_port())
+
+    @property
+    def url(self) -> str:
+        """The link to the playback (it carries the token)."""
+        return _url(self)
 
     @property
     def index(self) -> int:
@@ -323,6 +333,11 @@ class PlaybackApp:
             self._stop.wait(period)
 
 
+def _url(app: PlaybackApp) -> str:
+    shown = "127.0.0.1" if app._host in ("", "0.0.0.0", "::") else f"[{app._host}]" if ":" in app._host else app._host
+    return f"http://{shown}:{app.port}{app.tokens.path('operator')}"
+
+
 def serve(path: str | Path, *, model_path: str | Path | None = None, host: str = "127.0.0.1", port: int = 8080,
           until: Callable[[], bool] | None = None, out: Callable[[str], None] = print) -> int:
     """Play a recording back in the browser until Ctrl-C (or ``until()``).
@@ -336,10 +351,9 @@ def serve(path: str | Path, *, model_path: str | Path | None = None, host: str =
     try:
         app.start()
         note_port_taken(port, app.port, out)
-        shown = "127.0.0.1" if host in ("", "0.0.0.0") else host
         if rs.recording.truncated:
             out(f"teleop: {rs.recording.path} was cut off (a crash or a partial copy): playing what it recovered")
-        out(f"teleop: replaying {rs.recording.path} ({app.n} steps) at http://{shown}:{app.port} (Ctrl-C stops)")
+        out(f"teleop: replaying {rs.recording.path} ({app.n} steps) at {app.url} (Ctrl-C stops)")
         while until is None or not until():
             time.sleep(0.5)
     except KeyboardInterrupt:
