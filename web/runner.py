@@ -227,7 +227,8 @@ class RealTimeLoop:
         period: Control period [s], e.g. ``SimConfig.control_dt``.
         clock: Monotonic clock [s]; injectable for tests.
         history: How many steps' wall times (and timings) to keep for latency
-            measurements.
+            measurements (about 150 s at 20 Hz: a longer one kept filling,
+            and growing the server, for many minutes of a session).
         trace: Keep a :class:`StepTiming` per step in :attr:`timings`.
     """
 
@@ -237,7 +238,7 @@ class RealTimeLoop:
         period: float,
         *,
         clock: Callable[[], float] = time.perf_counter,
-        history: int = 20000,
+        history: int = 3000,
         trace: bool = False,
     ) -> None:
         if not (period > 0 and period < 10):
