@@ -243,6 +243,17 @@ def _print_peg(b: PegBench) -> None:
 def cli_main(args: argparse.Namespace) -> int:
     """``teleop bench <which>``: runs one benchmark and prints its ratio to the baseline."""
     which = args.which
+    if getattr(args, "minutes", None) is not None and which != "soak":
+        raise ConfigError("--minutes applies to teleop bench soak only")
+    if which == "soak":
+        import importlib.util
+
+        if importlib.util.find_spec("playwright") is None:
+            raise ConfigError("bench soak drives a real chromium through playwright, which is not installed: "
+                              "pip install -e '.[test]' (and Debian's chromium: apt-get install chromium)")
+        from web.bench_soak import cli_main as soak
+
+        return soak(args.minutes)
     if which == "ship":
         b = bench_ship()
         _print_ship(b, 10, 1000)

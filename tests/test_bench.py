@@ -32,3 +32,22 @@ def test_bench_peg_smoke_measures_session_against_raw_mj_step() -> None:
     # The baseline is the same physics without the Python around it: it cannot be slower
     # by much (timing noise aside), and the session cannot be free.
     assert 0.05 < b.ratio < 1.5
+
+
+def test_bench_minutes_applies_to_the_soak_only() -> None:
+    with pytest.raises(bench.ConfigError, match="--minutes applies to teleop bench soak only"):
+        bench.cli_main(argparse.Namespace(which="peg", minutes=1.0))
+
+
+@pytest.mark.slow
+@pytest.mark.browser
+def test_bench_soak_runs_a_short_soak_and_prints_each_figure_against_its_baseline() -> None:
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "teleop.cli", "bench", "soak", "--minutes", "0.5"],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    for words in ("RSS:", "after the warm-up", "late or missed control periods", "ratio to the warm-up",
+                  "recording:", "100 connect/disconnect cycles", "against the start"):
+        assert words in r.stdout, r.stdout
