@@ -702,3 +702,104 @@ def test_viser_internals_the_guard_relies_on_are_in_place(make_app) -> None:
         assert security.check_viser_internals(plain) == []
     finally:
         plain.stop()
+
+
+# -- through a TLS reverse proxy (docs/remote.md) -----------------------------------------------
+
+_NGINX_CONF = """
+daemon off;
+master_process off;
+worker_processes 1;
+pid {d}/nginx.pid;
+error_log {d}/error.log;
+events {{}}
+http {{
+    access_log off;  # the request line holds the token
+    client_body_temp_path {d}/body;
+    proxy_temp_path {d}/proxy;
+    fastcgi_temp_path {d}/fastcgi;
+    uwsgi_temp_path {d}/uwsgi;
+    scgi_temp_path {d}/scgi;
+    map $http_upgrade $connection_upgrade {{
+        default upgrade;
+        ''      close;
+    }}
+    server {{
+        listen 127.0.0.1:{port} ssl;
+        ssl_certificate {d}/cert.pem;
+        ssl_certificate_key {d}/key.pem;
+        location / {{
+            proxy_pass http://127.0.0.1:{upstream};
+            proxy_http_version 1.1;
+            proxy_set_header Upgrade $http_upgrade;
+            proxy_set_header Connection $connection_upgrade;
+            proxy_set_header Host $http_host;
+            proxy_read_timeout 1h;
+        }}
+    }}
+}}
+"""
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.browser
+@pytest.mark.skipif(shutil.which("nginx") is None and not Path("/usr/sbin/nginx").exists()
+                    or shutil.which("openssl") is None, reason="needs Debian's nginx-light and openssl")
+def test_the_operator_link_works_through_a_tls_proxy_and_nothing_else_does(make_app, browser, tmp_path: Path) -> None:
+    import ssl
+
+    app = make_app()
+    d = tmp_path / "nginx"
+    d.mkdir()
+    subprocess.run(["openssl", "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "1", "-subj", "/CN=localhost",
+                    "-keyout", str(d / "key.pem"), "-out", str(d / "cert.pem")], check=True, capture_output=True)
+    port = _free_port()
+    (d / "nginx.conf").write_text(_NGINX_CONF.format(d=d, port=port, upstream=app.port))
+    nginx = shutil.which("nginx") or "/usr/sbin/nginx"
+    proxy = subprocess.Popen([nginx, "-c", str(d / "nginx.conf"), "-p", str(d)],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        def up() -> bool:
+            try:
+                http.client.HTTPSConnection("localhost", port, timeout=2,
+                                            context=ssl._create_unverified_context()).connect()
+                return True
+            except OSError:
+                return proxy.poll() is not None
+        wait_until(up, timeout=20)
+        assert proxy.poll() is None, proxy.stderr.read() if proxy.stderr else ""
+        public = f"https://localhost:{port}"
+        ctx = browser.new_context(ignore_https_errors=True, viewport={"width": 640, "height": 480})
+        try:
+            page = ctx.new_page()
+            page.goto(public + "/")  # the bare address through the proxy: no scene
+            assert "needs the link with its token" in page.inner_text("body")
+            page.goto(public + app.tokens.path("operator"))
+            page.wait_for_function("() => document.body && !document.body.innerText.includes('Connecting...')"
+                                   " && document.body.innerText.includes('You are the operator')", timeout=60_000)
+            assert app.operator_id is not None
+        finally:
+            ctx.close()
+        # Through the proxy too: the upgrade is refused without the token, and from a foreign origin.
+        tls = ssl._create_unverified_context()
+        from websockets.sync.client import connect
+
+        for path, origin in (("/", public), (app.tokens.path("operator"), "https://evil.example")):
+            with pytest.raises(Exception) as info:
+                connect(f"wss://localhost:{port}{path}", ssl=tls, origin=origin,  # type: ignore[arg-type]
+                        subprotocols=[f"viser-v{security.viser.__version__}"], open_timeout=10).close()
+            assert "403" in str(info.value)
+        assert app.guard.refused("token") >= 1 and app.guard.refused("Origin") >= 1
+    finally:
+        proxy.send_signal(signal.SIGQUIT)
+        try:
+            proxy.wait(10)
+        except subprocess.TimeoutExpired:
+            proxy.kill()

@@ -99,7 +99,7 @@ _TOKEN = re.compile(r"[A-Za-z0-9_-]{16,128}")
 _MAX_STR = 1024
 _MAX_TUPLE = 64
 _MAX_INT = 2**31
-_ARENAS = 4  # see web/memory.py
+_ARENAS = 2  # see web/memory.py
 _TRIM_AFTER = 2.0  # [s] after the last disconnect of a burst
 
 
