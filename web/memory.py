@@ -18,7 +18,8 @@ import logging
 __all__ = ["limit_arenas", "resident_mb", "trim"]
 
 _log = logging.getLogger(__name__)
-_M_ARENA_MAX = -8  # mallopt parameter (malloc.h)
+_M_ARENA_MAX = -8  # mallopt parameters (malloc.h)
+_M_MMAP_THRESHOLD = -3
 
 
 def _libc() -> ctypes.CDLL | None:
@@ -35,15 +36,20 @@ def _libc() -> ctypes.CDLL | None:
 _LIBC = _libc()
 
 
-def limit_arenas(n: int) -> bool:
-    """Let glibc create at most ``n`` malloc arenas from now on (process-wide).
+def limit_arenas(n: int, mmap_threshold: int = 256 * 1024) -> bool:
+    """Let glibc create at most ``n`` malloc arenas from now on, and give blocks of
+    ``mmap_threshold`` bytes and more their own mappings (process-wide).
+
+    A fixed threshold turns off glibc's sliding one, which after the first large
+    buffer is freed serves later ones (each new page's scene, a few MB) from the
+    heap, where they stay.
 
     Returns:
-        True if glibc took the setting.
+        True if glibc took the settings.
     """
     if _LIBC is None:
         return False
-    return bool(_LIBC.mallopt(_M_ARENA_MAX, int(n)))
+    return bool(_LIBC.mallopt(_M_ARENA_MAX, int(n))) and bool(_LIBC.mallopt(_M_MMAP_THRESHOLD, int(mmap_threshold)))
 
 
 def trim() -> bool:
