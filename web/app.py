@@ -95,10 +95,9 @@ class WebConfig:
     """When the operator's page goes away while others watch, the role waits this
     long for a new page (the operator reloading: viser sees a new client) before
     the newest remaining page opened with the operator link gets it [s]; 0 hands
-    it over at once. The drag
-    is released at once either way. A reload's new page connected 1.7–3.8 s after
-    the old one left here, with software WebGL and tests running beside it; a busy
-    machine takes longer."""
+    it over at once. The drag is released at once either way. A reload's new page
+    connected 1.7–3.8 s after the old one left here, with software WebGL and tests
+    running beside it; a busy machine takes longer."""
     bar_half_length: float = 0.018
     """Half the length of one predictor bar, perpendicular to the path [m]."""
     gizmo_scale: float = 0.12
@@ -986,7 +985,7 @@ class TeleopApp:
             else:
                 file = self.learners.load(self.session, name)
             title, body, colour = f"Learner {'saved' if kind == 'save' else 'loaded'}", file, "green"
-        except TeleopError as exc:
+        except (TeleopError, OSError, ValueError) as exc:
             _log.warning("learner %s failed: %s", kind, exc)
             title, body, colour = f"Could not {kind} the learner", str(exc), "red"
         if kind == "save":
