@@ -226,6 +226,14 @@ def nonneg_float(text: str) -> float:
     return value
 
 
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    value = finite_float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text}")
+    return value
+
+
 def unit_float(text: str) -> float:
     """argparse type: a number in [0, 1]."""
     value = finite_float(text)
@@ -367,30 +375,54 @@ def _add_serve(sub: argparse._SubParsersAction) -> None:
                    help="a trial's time limit in seconds, 5..600 (default 60; the panel changes it later)")
     p.add_argument("--record", type=record_target, metavar="DIR", default=None,
                    help="record the session from the start into DIR (created if missing; one "
-                        "session-YYYYmmdd-HHMMSS.mcap, closed on Ctrl-C); also the UI record toggle's directory")
+                        "session-YYYYmmdd-HHMMSS.mcap, closed on Ctrl-C); also the UI record toggle's directory "
+                        "(default: recordings)")
+    p.add_argument("--learners", type=Path, metavar="DIR", default=None,
+                   help="the folder the page saves learners into and loads them from, by name (default: learners)")
+    p.add_argument("--token", default=None, metavar="TOKEN",
+                   help="the operator link's secret, 16-128 of A-Z a-z 0-9 _ - (default: $TELEOP_TOKEN, else random); "
+                        "the watch-only link's is derived from it")
+    p.add_argument("--no-token", action="store_true",
+                   help="no secret in the link: any page may steer (loopback only)")
+    p.add_argument("--allow-host", action="append", metavar="NAME", default=None,
+                   help="a host name besides localhost to answer to, e.g. a TLS proxy's public name (repeatable)")
+    p.add_argument("--max-clients", type=positive_int, metavar="N", default=None,
+                   help="browsers connected at once at most (default 16)")
     p.set_defaults(func=_cmd_serve)
 
 
 def _cmd_serve(args: argparse.Namespace) -> int:
     from web import app
 
+    token = args.token
+    if token is None and not args.no_token:
+        token = os.environ.get("TELEOP_TOKEN") or None  # kept out of the process list
     return app.serve(host=args.host, port=args.port, slot=args.slot, load_learner=args.load_learner, seed=args.seed,
-                     record=args.record, max_time=args.max_time)
+                     record=args.record, max_time=args.max_time, learners=args.learners, token=token,
+                     no_token=args.no_token, allow_hosts=tuple(args.allow_host or ()), max_clients=args.max_clients)
 
 
 def _add_bench(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="benchmarks, each printing a ratio to a baseline from the same run")
-    p.add_argument("which", choices=["ship", "peg", "web", "replay"], help="what to measure")
+    p.add_argument("which", choices=["ship", "peg", "web", "replay", "soak"], help="what to measure")
+    p.add_argument("--minutes", type=positive_float, default=None, metavar="M",
+                   help="soak: how long the served session runs (default 30)")
     p.set_defaults(func=_cmd_bench)
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    if args.which == "web":  # the browser's benchmarks live with the browser app
+    if args.minutes is not None and args.which != "soak":
+        raise ConfigError("--minutes applies to teleop bench soak only")
+    if args.which in ("web", "soak"):  # the browser's benchmarks live with the browser app
         import importlib.util
 
         if importlib.util.find_spec("playwright") is None:
-            raise ConfigError("bench web drives a real chromium through playwright, which is not installed: "
+            raise ConfigError(f"bench {args.which} drives a real chromium through playwright, which is not installed: "
                               "pip install -e '.[test]' (and Debian's chromium: apt-get install chromium)")
+        if args.which == "soak":
+            from web.bench_soak import cli_main as soak
+
+            return soak(args.minutes)
         from web.bench_web import bench_web
 
         return bench_web()

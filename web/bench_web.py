@@ -105,10 +105,11 @@ def _factory(spec: str) -> Callable[..., Any]:
 
 
 
-def _open(browser: Any, port: int, viewport: tuple[int, int] = (640, 480)) -> Any:
+def _open(browser: Any, url: str, viewport: tuple[int, int] = (640, 480)) -> Any:
+    """A fresh page on ``url`` (an app's operator or watch link), once viser's client is up."""
     ctx = browser.new_context(viewport={"width": viewport[0], "height": viewport[1]})
     page = ctx.new_page()
-    page.goto(f"http://127.0.0.1:{port}/")
+    page.goto(url)
     page.wait_for_function(_READY_JS, timeout=60_000)
     return page
 
@@ -190,7 +191,7 @@ def measure_latency(
             # it holding the GIL. Chromium is already started, so it does not inherit.
             stack.enter_context(realtime_threads(server_priority) if server_priority else nullcontext())
             before = set(app.server.get_clients())
-            page = _open(browser, app.port, viewport)
+            page = _open(browser, app.url, viewport)
             cid = _wait(lambda: set(app.server.get_clients()) - before, 10, "the page's client")
             client = app.server.get_clients()[max(cid)]
             _wait(lambda: app.operator_id == client.client_id, 10, "operator role")
@@ -335,11 +336,11 @@ def _child(spec: str) -> None:
     loop.timings = deque(maxlen=100_000)  # set before start: the loop thread keeps them
     if app is not None:
         app.start()
-        port = app.port
+        links = {"url": app.url, "watch_url": app.watch_url or app.url}
     else:
         loop.start()
-        port = 0
-    print(json.dumps({"port": port}), flush=True)
+        links = {"url": "", "watch_url": ""}
+    print(json.dumps(links), flush=True)
     for line in sys.stdin:
         if line.strip() == "mark":
             st = loop.stats()
@@ -430,7 +431,8 @@ class _Child:
             [sys.executable, "-c", f"from web.bench_web import _child; _child({json.dumps(spec)!r})"],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1,
         )
-        self.port = int(self._read()["port"])
+        links = self._read()
+        self.url, self.watch_url = str(links["url"]), str(links["watch_url"])
 
     def _read(self) -> dict[str, Any]:
         assert self.proc.stdout is not None
@@ -511,9 +513,9 @@ def measure_load(
         b = server.mark()
         with sync_playwright() as pw:
             browser = launch(pw, browser_args, nice=browser_nice)
-            op = _open(browser, server.port, viewport)
+            op = _open(browser, server.url, viewport)
             time.sleep(1.0)
-            others = [_open(browser, server.port, viewport) for _ in range(watchers)]
+            others = [_open(browser, server.watch_url, viewport) for _ in range(watchers)]
             time.sleep(1.0)
             uv = _press_handle(op)
             c0, f0 = server.mark(), floor.mark()
