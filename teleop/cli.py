@@ -1,4 +1,4 @@
-"""The ``teleop`` command: serve, run, ship, replay, train, inspect, bench.
+"""The ``teleop`` command: serve, run, ship, replay, train, inspect, bench, figure4.
 
 Argument parsing happens here and only here; each subcommand turns its flags
 into the frozen config of the module that does the work. Errors a user can
@@ -292,6 +292,36 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     return app.cli_main(args)
 
 
+def nonneg_int(text: str) -> int:
+    """argparse type: an integer >= 0."""
+    return _int_in(text, 0, None, "an integer >= 0")
+
+
+def _add_figure4(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("figure4", help="reproduce Figure 4 headless: a scripted hand drives the browser's mouse inbox")
+    p.add_argument("--seed", type=seed_int, default=0, help="master seed (default 0)")
+    p.add_argument("--training-trials", type=nonneg_int, default=21, metavar="N",
+                   help="training trials on a seeded shuffle of the three slots (default 21)")
+    p.add_argument("--demo-trials", type=nonneg_int, default=None, metavar="N",
+                   help="of those, the first ones the hand demonstrates whole (default 12, or all if fewer)")
+    p.add_argument("--scenario-trials", type=nonneg_int, default=10, metavar="N",
+                   help="scenario trials: the actor alone, one brief correction (default 10)")
+    p.add_argument("--out", type=out_dir, default="out/figure4", help="output directory (default out/figure4)")
+    p.set_defaults(func=_cmd_figure4)
+
+
+def _cmd_figure4(args: argparse.Namespace) -> int:
+    # MuJoCo picks its OpenGL backend when first imported: offscreen, without a display.
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from teleop import figure4
+
+    if args.demo_trials is None:
+        args.demo_trials = min(12, args.training_trials)
+    elif args.demo_trials > args.training_trials:
+        args._parser.error(f"--demo-trials {args.demo_trials} is more than --training-trials {args.training_trials}")
+    return figure4.cli_main(args)
+
+
 def _add_bench(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="benchmarks, each printing a ratio to a baseline from the same run")
     p.add_argument("which", choices=["ship", "peg", "web", "replay"], help="what to measure")
@@ -424,6 +454,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_replay(sub)
     _add_inspect(sub)
     _add_train(sub)
+    _add_figure4(sub)
     for sub_parser in sub.choices.values():  # so that errors found after parsing name their command
         sub_parser.set_defaults(_parser=sub_parser)
     return parser
