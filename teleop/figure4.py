@@ -263,6 +263,10 @@ class Correction:
     """The slot the actor's predicted path headed for right after the release."""
 
 
+MODES = ("demonstrate", "supervise", "scenario")
+"""What the hand does in a trial (see :class:`ScriptedHand`)."""
+
+
 class ScriptedHand:
     """A person at the mouse, scripted: drags with human timing, grip presses as commands.
 
@@ -319,8 +323,8 @@ class ScriptedHand:
     # -- trial edges -------------------------------------------------------------
     def begin_trial(self, slot: str, mode: str, obs: Observation | None) -> None:
         """A new trial aimed at ``slot``; ``obs`` is its first observation (home, peg on its stand)."""
-        if mode not in ("demonstrate", "supervise", "scenario"):
-            raise ConfigError(f"hand mode must be demonstrate, supervise or scenario, got {mode!r}")
+        if mode not in MODES:
+            raise ConfigError(f"hand mode must be one of {', '.join(MODES)}, got {mode!r}")
         self.slot, self.mode = slot, mode
         self.t = 0.0
         self.dragging = False
@@ -587,10 +591,6 @@ class ScriptedHand:
 
 # -- the reproduction ------------------------------------------------------------------
 
-MODES = ("demonstrate", "supervise", "scenario")
-"""What the hand does in a trial (see :class:`ScriptedHand`)."""
-
-
 @dataclass(frozen=True)
 class Figure4Config:
     """One reproduction of Figure 4: how many trials of each kind, and the hand."""
@@ -649,15 +649,18 @@ class ScenarioTrial:
     """Trial number in the session, from 1."""
     slot: str
     """The hidden target slot."""
-    predicted_slot_at_fork: str | None
-    """Before the trial: where the actor's prediction from the top of the lift heads (the
-    target was chosen among the other slots)."""
+    predicted_slot_from_grasp: str | None
+    """When this target was picked: where the actor's prediction from the grasp on the stand
+    headed (the target is neither that slot nor the last trial's)."""
     predicted_slot_before: str | None
     """Where the actor's prediction headed when the hand stepped in (held peg)."""
     predicted_slot_after: str | None
     """Where it headed right after the hand let go."""
     correction_s: float | None
-    """Length of the one correction, from press to release [s]; None: no correction."""
+    """Length of the one correction, from press to release (or to the trial's end) [s];
+    None: no correction."""
+    released: bool
+    """The hand let go before the trial ended (else the trial cannot count as the actor's)."""
     correction_reason: str | None
     """What the hand saw when it stepped in."""
     help_before_s: float
@@ -738,8 +741,8 @@ def summarise(training: list[TrainingTrial], scenario: list[ScenarioTrial]) -> d
     switched = [s for s in wrong if s.predicted_slot_after == s.slot]
     out["scenario_trials"] = len(scenario)
     out["corrected"] = len(corrected)
-    out["success_after_correction"] = (sum(s.outcome == "success" for s in corrected) / len(corrected)
-                                       if corrected else None)
+    out["success_after_correction"] = (sum(s.outcome == "success" and s.released for s in corrected)
+                                       / len(corrected) if corrected else None)
     out["success"] = sum(s.outcome == "success" for s in scenario) / len(scenario) if scenario else None
     out["median_correction_s"] = float(np.median([s.correction_s for s in corrected])) if corrected else None
     out["wrong_slot_predicted_before"] = len(wrong) / len(scenario) if scenario else None
@@ -847,14 +850,14 @@ class Reproduction:
         with tqdm(total=len(plan), unit="trial", desc="figure4", disable=not self.progress, leave=False,
                   dynamic_ncols=True) as bar:
             for i, (slot, mode) in enumerate(plan):
-                at_fork = None
+                from_grasp = None
                 if slot is None:  # a scenario trial: the target was picked during the last trial
-                    slot, at_fork = self._next_scenario
+                    slot, from_grasp = self._next_scenario
                 nxt = plan[i + 1][0] if i + 1 < len(plan) else None
                 u = self._scenario_u[i + 1 - cfg.training_trials] if nxt is None and i + 1 < len(plan) else None
                 result, exemplar = self._trial(slot, mode, nxt, u)
                 if mode == "scenario":
-                    row = self._scenario_row(result, slot, at_fork)
+                    row = self._scenario_row(result, slot, from_grasp)
                     scenario.append(row)
                     if exemplar is not None:
                         exemplars.append((row, exemplar))
@@ -865,16 +868,17 @@ class Reproduction:
                 bar.update(1)
         return Figure4Result(cfg, training, scenario, _choose_exemplar(exemplars), self.parameters())
 
-    def _scenario_row(self, result, slot: str, at_fork: str | None) -> ScenarioTrial:
+    def _scenario_row(self, result, slot: str, from_grasp: str | None) -> ScenarioTrial:
         hand = self.hand
         held = [c for c in hand.corrections if c.held]
         c = held[0] if held else None
         before = sum((x.end_t if x.end_t is not None else hand.t) - x.start_t for x in hand.corrections if not x.held)
         return ScenarioTrial(
-            trial=result.trial, slot=slot, predicted_slot_at_fork=at_fork,
+            trial=result.trial, slot=slot, predicted_slot_from_grasp=from_grasp,
             predicted_slot_before=None if c is None else c.heading_before,
             predicted_slot_after=None if c is None else c.heading_after,
-            correction_s=None if c is None or c.end_t is None else round(c.end_t - c.start_t, 9),
+            correction_s=None if c is None else round((hand.t if c.end_t is None else c.end_t) - c.start_t, 9),
+            released=c is not None and c.end_t is not None,
             correction_reason=None if c is None else c.reason,
             help_before_s=round(before, 9), outcome=result.outcome, time_s=result.time_s,
             person_share=result.supervisor_active_share,
@@ -1161,23 +1165,23 @@ def payload(result: Figure4Result) -> dict:
 
 
 def summary_line(result: Figure4Result, out: Path) -> str:
-    """The one line ``teleop figure4`` ends with: the four aims' numbers."""
+    """The one line ``teleop figure4`` ends with: the aims' numbers and where the files are."""
     s = result.summary()
     met = aims(s)
-    n = len(result.scenario)
-    corrected = s["corrected"]
+    corrected = [x for x in result.scenario if x.correction_s is not None]
+    ok = sum(x.outcome == "success" and x.released for x in corrected)
+    none = len(result.scenario) - len(corrected)
 
-    def share(v: float | None) -> str:
-        return "n/a" if v is None else f"{v:.2f}"
+    def num(v: float | None, unit: str = "") -> str:
+        return "n/a" if v is None else f"{v:.2f}{unit}"
 
-    median = "n/a" if s["median_correction_s"] is None else f"{s['median_correction_s']:.2f} s"
     train_ok = sum(t.outcome == "success" for t in result.training)
     return (
         f"teleop figure4: seed {result.config.seed}: training {train_ok}/{len(result.training)} succeeded, "
-        f"person's share over the last 5 {share(s.get('person_share_last5'))}; scenario: "
-        f"{sum(x.outcome == 'success' for x in result.scenario if x.correction_s is not None)}/{corrected} "
-        f"succeeded after one correction (median {median}), wrong slot predicted before "
-        f"{share(s['wrong_slot_predicted_before'])} of {n}, switched to the target {share(s['switched_to_target'])}; "
+        f"person's share over the last 5 {num(s.get('person_share_last5'))}; scenario: {ok}/{len(corrected)} "
+        f"succeeded after one correction (median {num(s['median_correction_s'], ' s')}"
+        f"{f', {none} needed none' if none else ''}), wrong slot predicted before in "
+        f"{num(s['wrong_slot_predicted_before'])}, then switched to the target in {num(s['switched_to_target'])}; "
         f"aims met {sum(a['met'] for a in met.values())}/{len(met)} -> {out / 'results.json'}, {out / 'fig4.png'}"
     )
 
