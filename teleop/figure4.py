@@ -21,13 +21,19 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
 from teleop.errors import ConfigError, check_count, check_number
 from teleop.supervisors import MouseSupervisor
 from teleop.tasks.peg import SLOTS, Observation, PegGeometry
+
+if TYPE_CHECKING:
+    import argparse
+
+    from teleop.offscreen import SideView
+    from teleop.session import StepRecord, TrialResult
 
 __all__ = [
     "AIMS",
@@ -37,6 +43,7 @@ __all__ = [
     "Frame",
     "HandConfig",
     "INTERPRETATIONS",
+    "MODES",
     "Reproduction",
     "Route",
     "ScenarioTrial",
@@ -335,7 +342,6 @@ class ScriptedHand:
         self.pressed: str | None = None
         self.corrections: list[Correction] = []
         self.scenario_done = False
-        self.steps_dragged = 0
         self._wobble = np.zeros(2)
         self._track: list[np.ndarray] = []
         self._approach: Route | None = None
@@ -501,7 +507,6 @@ class ScriptedHand:
         self._wobble = _ar1(self.rng, self._wobble, cfg.wobble, self._rho)
         self.mouse.set_target(cursor + self._wobble, client_id=self.client_id)
         self.drag_t += self.dt
-        self.steps_dragged += 1
 
     def _aim_tip(self, obs: Observation, route: Route, s: float, cursor: np.ndarray) -> np.ndarray:
         """Near the board a person aims the peg, not the gripper: the cursor's height follows
@@ -721,17 +726,17 @@ class Figure4Result:
     training: list[TrainingTrial]
     scenario: list[ScenarioTrial]
     exemplar: Exemplar | None
-    parameters: dict
+    parameters: dict[str, Any]
     """The session's, the mouse's and the reproduction's parameters."""
 
-    def summary(self) -> dict:
+    def summary(self) -> dict[str, Any]:
         """The aggregates of issue 12's aims, plus counts, for results.json."""
         return summarise(self.training, self.scenario)
 
 
-def summarise(training: list[TrainingTrial], scenario: list[ScenarioTrial]) -> dict:
+def summarise(training: list[TrainingTrial], scenario: list[ScenarioTrial]) -> dict[str, Any]:
     """Training success and late person share; the scenario's aggregates."""
-    out: dict = {}
+    out: dict[str, Any] = {}
     if training:
         last = training[-5:]
         out["training_success"] = sum(t.outcome == "success" for t in training) / len(training)
@@ -760,7 +765,7 @@ AIMS = (
 """Issue 12's aims for figure4: (aggregate, comparison, threshold)."""
 
 
-def aims(summary: dict) -> dict:
+def aims(summary: dict[str, Any]) -> dict[str, dict[str, Any]]:
     """Each aim's value, threshold and whether it is met."""
     out = {}
     for name, op, bound in AIMS:
@@ -810,7 +815,7 @@ class Reproduction:
                                  config.hand, np.random.default_rng(hand_seq), control_dt=self.dt,
                                  heading_s=config.heading_s)
         self._next_scenario: tuple[str, str | None] | None = None
-        self.on_step: Callable[[Observation, object], None] | None = None
+        self.on_step: Callable[[Observation, StepRecord], None] | None = None
         """Called after every control step with the observation before it and its StepRecord."""
 
     def _shuffle(self, n: int) -> list[str]:
@@ -868,7 +873,7 @@ class Reproduction:
                 bar.update(1)
         return Figure4Result(cfg, training, scenario, _choose_exemplar(exemplars), self.parameters())
 
-    def _scenario_row(self, result, slot: str, from_grasp: str | None) -> ScenarioTrial:
+    def _scenario_row(self, result: TrialResult, slot: str, from_grasp: str | None) -> ScenarioTrial:
         hand = self.hand
         held = [c for c in hand.corrections if c.held]
         c = held[0] if held else None
@@ -884,7 +889,8 @@ class Reproduction:
             person_share=result.supervisor_active_share,
         )
 
-    def _trial(self, slot: str, mode: str, next_slot: str | None, u: float | None):
+    def _trial(self, slot: str, mode: str, next_slot: str | None,
+               u: float | None) -> tuple[TrialResult, Exemplar | None]:
         """Run one trial with the hand in ``mode``.
 
         Args:
@@ -952,7 +958,7 @@ class Reproduction:
         return Frame(step=step, qpos=self.session.sim.data.qpos.copy() if qpos is None else qpos,
                      bars=self.session.predict_from(s), ahead=ahead, heading=self.hand.heading(obs))
 
-    def parameters(self) -> dict:
+    def parameters(self) -> dict[str, Any]:
         """Every parameter: the session's (as the browser's), the mouse's, the hand's, the trials'."""
         from dataclasses import asdict
 
@@ -1022,7 +1028,8 @@ def bar_segments(start: np.ndarray, path: np.ndarray, *, spacing: float = 0.012,
     return np.array(out)
 
 
-def draw_figure(exemplar: Exemplar, path: Path, *, geometry: PegGeometry, caption: str = "", view=None) -> None:
+def draw_figure(exemplar: Exemplar, path: Path, *, geometry: PegGeometry, caption: str = "",
+                view: SideView | None = None) -> None:
     """fig4.png: (a) the actor heading for a wrong slot, (b) the brief correction, (c) the actor finishing.
 
     Each panel is an offscreen render of the same scene (:class:`teleop.offscreen.SideView`)
@@ -1066,7 +1073,7 @@ def draw_figure(exemplar: Exemplar, path: Path, *, geometry: PegGeometry, captio
     plt.close(fig)
 
 
-def _draw_overlay(ax, view, e: Exemplar, frame: Frame, geometry: PegGeometry) -> None:
+def _draw_overlay(ax: Any, view: SideView, e: Exemplar, frame: Frame, geometry: PegGeometry) -> None:
     """Paths so far, the bars and predicted end at this moment, and the target's arrow."""
     person = e.person[: frame.step]
     path = e.path[: frame.step + 1]
@@ -1094,7 +1101,7 @@ def _draw_overlay(ax, view, e: Exemplar, frame: Frame, geometry: PegGeometry) ->
     ax.text(tail[0] - 4, tail[1] - 6, "target", color="#ff3030", fontsize=8, ha="right", va="bottom")
 
 
-def _placeholder(view, qpos: np.ndarray, path: Path) -> None:
+def _placeholder(view: SideView, qpos: np.ndarray, path: Path) -> None:
     """fig4.png when no scenario trial had a correction: the scene, and a note saying so."""
     import matplotlib
 
@@ -1131,7 +1138,7 @@ INTERPRETATIONS = (
 """Every reading of an ambiguous sentence of the paper this reproduction needed."""
 
 
-def payload(result: Figure4Result) -> dict:
+def payload(result: Figure4Result) -> dict[str, Any]:
     """results.json: parameters, interpretations, every trial, the aggregates and the aims."""
     from dataclasses import asdict
 
@@ -1186,7 +1193,7 @@ def summary_line(result: Figure4Result, out: Path) -> str:
     )
 
 
-def cli_main(args) -> int:
+def cli_main(args: argparse.Namespace) -> int:
     """``teleop figure4``: parse-level values in, results.json and fig4.png out."""
     from teleop.headless import write_json
     from teleop.offscreen import SideView

@@ -10,7 +10,6 @@ import textwrap
 from dataclasses import asdict
 
 import numpy as np
-import pytest
 
 from teleop.figure4 import Figure4Config, Reproduction, aims, bar_segments
 from teleop.session import Session
