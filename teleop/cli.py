@@ -1,4 +1,4 @@
-"""The ``teleop`` command: serve, run, ship, replay, train, inspect, bench.
+"""The ``teleop`` command: serve, run, ship, replay, train, inspect, bench, figure4.
 
 Argument parsing happens here and only here; each subcommand turns its flags
 into the frozen config of the module that does the work. Errors a user can
@@ -402,6 +402,37 @@ def _cmd_serve(args: argparse.Namespace) -> int:
                      no_token=args.no_token, allow_hosts=tuple(args.allow_host or ()), max_clients=args.max_clients)
 
 
+def nonneg_int(text: str) -> int:
+    """argparse type: an integer >= 0."""
+    return _int_in(text, 0, None, "an integer >= 0")
+
+
+def _add_figure4(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("figure4", help="reproduce Figure 4 headless: a scripted hand drives the browser's mouse inbox")
+    p.add_argument("--seed", type=seed_int, default=0, help="master seed (default 0)")
+    p.add_argument("--training-trials", type=nonneg_int, default=21, metavar="N",
+                   help="training trials on a seeded shuffle of the three slots (default 21)")
+    p.add_argument("--demo-trials", type=nonneg_int, default=None, metavar="N",
+                   help="of those, the first ones the hand demonstrates whole (default 12, or all if fewer)")
+    p.add_argument("--scenario-trials", type=nonneg_int, default=10, metavar="N",
+                   help="scenario trials: the actor alone, one brief correction (default 10)")
+    p.add_argument("--max-time", type=time_limit, default=60.0, metavar="S",
+                   help="a trial's time limit in seconds, 5..600 (default 60, as teleop serve)")
+    p.add_argument("--out", type=out_dir, default="out/figure4", help="output directory (default out/figure4)")
+    p.set_defaults(func=_cmd_figure4)
+
+
+def _cmd_figure4(args: argparse.Namespace) -> int:
+    from teleop import figure4  # MUJOCO_GL was set before the parser was built (_main)
+
+    demo = min(12, args.training_trials) if args.demo_trials is None else args.demo_trials
+    if demo > args.training_trials:
+        args._parser.error(f"--demo-trials {demo} is more than --training-trials {args.training_trials}")
+    config = figure4.Figure4Config(seed=args.seed, training_trials=args.training_trials, demo_trials=demo,
+                                   scenario_trials=args.scenario_trials, max_time=args.max_time)
+    return figure4.main(config, args.out)
+
+
 def _add_bench(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="benchmarks, each printing a ratio to a baseline from the same run")
     p.add_argument("which", choices=["ship", "peg", "web", "replay", "soak"], help="what to measure")
@@ -551,6 +582,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_replay(sub)
     _add_inspect(sub)
     _add_train(sub)
+    _add_figure4(sub)
     for sub_parser in sub.choices.values():  # so that errors found after parsing name their command
         sub_parser.set_defaults(_parser=sub_parser)
     return parser
@@ -597,6 +629,11 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _main(argv: Sequence[str] | None) -> int:
+    words = list(sys.argv[1:] if argv is None else argv)
+    if words[:1] == ["figure4"]:
+        # MuJoCo picks its OpenGL backend when first imported, and building the
+        # parser imports it: offscreen rendering, without a display, must be chosen now.
+        os.environ.setdefault("MUJOCO_GL", "egl")
     try:
         parser = build_parser()
         args, extra = parser.parse_known_args(argv)

@@ -31,7 +31,6 @@ session takes no steps. Files are named, never given as paths (``web.files``).
 
 from __future__ import annotations
 
-import inspect
 import logging
 import math
 import socket
@@ -49,6 +48,7 @@ from mjviser import ViserMujocoScene
 
 from teleop.errors import ConfigError, RecordingError, TeleopError
 from teleop.recording.session import recording_of, start_recording, stop_recording
+from teleop.supervisors.mouse import BROWSER_MAX_TIME, person_session
 from teleop.tasks.peg import SLOTS
 from web import security
 from web.files import DEFAULT_LEARNER_DIR, LEARNER_NAME_HELP, LearnerFolder
@@ -67,7 +67,7 @@ _K_MODES = {"learned (visitation)": "auto", "slider": "slider"}
 _RELEASED = {"actor drives": "actor", "hold still": "hold"}
 MOVE_KEYS: dict[str, tuple[float, float]] = {"I": (0.0, 1.0), "K": (0.0, -1.0), "J": (-1.0, 0.0), "L": (1.0, 0.0)}
 """Keyboard teleoperation: key -> direction (x, z) in the arm's plane (up, down, left, right)."""
-DEFAULT_MAX_TIME = 60.0
+DEFAULT_MAX_TIME = BROWSER_MAX_TIME
 """A browser trial's time limit [s]: a person needs longer than the scripted supervisor's 30 s."""
 _FRONT = 0.07
 """Overlays (bars, target marker) sit this far in front of the arm's plane, towards
@@ -475,12 +475,8 @@ def make_session(
     max_time: float = DEFAULT_MAX_TIME,
     wait_for_start: bool = True,
 ) -> tuple[Any, Any]:
-    """Build the session the browser drives, with a mouse supervisor.
-
-    The person's rule (README, "Who drives"): while the person drags or presses
-    keys their command takes over (``supervisor_min_weight`` 1: k = 0, which
-    the panel can lower), released the actor drives, and every trial waits at
-    home until the person acts or presses Start.
+    """The session the browser drives and its mouse inbox (``teleop.supervisors.mouse.person_session``),
+    optionally continuing a saved learner.
 
     Args:
         slot: Target slot, one of :data:`SLOTS`.
@@ -496,21 +492,8 @@ def make_session(
     Raises:
         ConfigError: An unknown slot.
     """
-    if slot not in SLOTS:
-        raise ConfigError(f"unknown slot {slot!r}; allowed: {', '.join(SLOTS)}")
-    from teleop.session import SessionConfig
-    from teleop.sim import SimConfig
-    from teleop.supervisors import MouseSupervisor
-    from teleop.tasks.peg import PegConfig, peg_session
-
-    sim_config = SimConfig()
-    kwargs: dict[str, Any] = {"max_speed": float(sim_config.max_speed)}
-    if "workspace" in inspect.signature(MouseSupervisor).parameters:
-        kwargs["workspace"] = tuple(float(v) for v in sim_config.workspace)
-    kwargs.update(mouse_kwargs or {})
-    mouse = MouseSupervisor(**kwargs)
-    config = SessionConfig(slot=slot, seed=seed, supervisor_min_weight=1.0, wait_for_start=wait_for_start)
-    session = peg_session(config, supervisor=mouse, task_config=PegConfig(max_time=max_time))
+    session, mouse = person_session(slot, seed=seed, max_time=max_time, wait_for_start=wait_for_start,
+                                    mouse_kwargs=mouse_kwargs)
     if load_learner is not None:
         session.load_learner(load_learner)
     return session, mouse

@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -16,7 +16,7 @@ from teleop.tasks.peg import Observation
 
 _log = logging.getLogger(__name__)
 
-__all__ = ["MouseSupervisor"]
+__all__ = ["BROWSER_MAX_TIME", "MouseSupervisor", "person_session"]
 
 
 class MouseSupervisor(Supervisor):
@@ -271,3 +271,51 @@ class MouseSupervisor(Supervisor):
         if speed > self._max_speed:
             v *= self._max_speed / speed
         return np.array([v[0], v[1], grip])
+
+
+BROWSER_MAX_TIME = 60.0
+"""A browser trial's time limit [s]: a person needs longer than the scripted supervisor's 30 s."""
+
+
+def person_session(
+    slot: str = "upper",
+    *,
+    seed: int = 0,
+    max_time: float = BROWSER_MAX_TIME,
+    wait_for_start: bool = True,
+    mouse_kwargs: dict[str, Any] | None = None,
+) -> tuple[Any, MouseSupervisor]:
+    """The session a person drives from the browser, and its mouse inbox.
+
+    The person's rule (README, "Who drives"): while the person drags or presses
+    keys their command takes over (``supervisor_min_weight`` 1: k = 0, which the
+    panel can lower); released, the actor drives; every trial waits at home
+    until the person acts or presses Start. ``teleop serve`` and ``teleop
+    figure4`` build their sessions here, so both run the same rules.
+
+    Args:
+        slot: Target slot, one of ``teleop.tasks.peg.SLOTS``.
+        seed: Master seed of the session.
+        max_time: A trial's time limit [s].
+        wait_for_start: Trials wait for the person (False: they start at once, for tests).
+        mouse_kwargs: Extra keyword arguments of :class:`MouseSupervisor` (``stale_after``,
+            ``clock``, ...).
+
+    Returns:
+        ``(session, mouse)``.
+
+    Raises:
+        ConfigError: An unknown slot or a bad setting.
+    """
+    from teleop.session import SessionConfig
+    from teleop.sim import SimConfig
+    from teleop.tasks.peg import PegConfig, check_slot, peg_session
+
+    check_slot(slot)
+    sim_config = SimConfig()
+    mouse = MouseSupervisor(max_speed=float(sim_config.max_speed),
+                            workspace=tuple(float(v) for v in sim_config.workspace),  # type: ignore[arg-type]
+                            **(mouse_kwargs or {}))
+    config = SessionConfig(slot=slot, seed=seed, supervisor_min_weight=1.0, wait_for_start=wait_for_start)
+    session = peg_session(config, sim_config=sim_config, supervisor=mouse, task_config=PegConfig(max_time=max_time))
+    return session, mouse
