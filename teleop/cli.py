@@ -392,12 +392,12 @@ def _add_serve(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_serve(args: argparse.Namespace) -> int:
-    from web import app
+    from web import serving
 
     token = args.token
     if token is None and not args.no_token:
         token = os.environ.get("TELEOP_TOKEN") or None  # kept out of the process list
-    return app.serve(host=args.host, port=args.port, slot=args.slot, load_learner=args.load_learner, seed=args.seed,
+    return serving.serve(host=args.host, port=args.port, slot=args.slot, load_learner=args.load_learner, seed=args.seed,
                      record=args.record, max_time=args.max_time, learners=args.learners, token=token,
                      no_token=args.no_token, allow_hosts=tuple(args.allow_host or ()), max_clients=args.max_clients)
 

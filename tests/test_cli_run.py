@@ -158,7 +158,7 @@ def test_replayed_supervisor_runs_the_recorded_trials_and_says_what_differs(tmp_
 def test_a_port_in_use_is_said_and_the_next_free_one_served(tmp_path):
     import socket
 
-    from web.app import serve
+    from web.serving import serve
 
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))

@@ -20,7 +20,7 @@ from teleop.session import Session, SessionConfig
 from teleop.supervisors import MouseSupervisor, ScriptedSupervisor
 from teleop.tasks.peg import peg_session
 from teleop.recording.session import start_recording, stop_recording
-from web.app import recording_path
+from teleop.recording.session import recording_path
 
 
 def _scripted_session(**config: object) -> Session:

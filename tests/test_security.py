@@ -27,7 +27,7 @@ import pytest
 from conftest import wait_until
 from teleop.errors import ConfigError
 from web import security
-from web.app import recording_path
+from teleop.recording.session import recording_path
 from web.files import LearnerFolder, learner_name
 from web.wsclient import CAMERA, Refused, open_raw
 
@@ -411,7 +411,7 @@ def test_a_watcher_cannot_set_attributes_of_its_widgets(make_app) -> None:
     wait_until(lambda: "Watching" in app._panels[lid].handles["role"].content, timeout=10)
     # The operator's actions still reach every panel.
     op.send({"type": "GuiUpdateMessage", "uuid": _uuid(app, oid, "k_mode"), "updates": {"value": "slider"}})
-    wait_until(lambda: app._settings.k_mode == "slider", timeout=10)
+    wait_until(lambda: app.settings.k_mode == "slider", timeout=10)
     wait_until(lambda: all(p.handles["k_mode"].value == "slider" for p in app._panels.values()), timeout=10)
     op.send({"type": "GuiUpdateMessage", "uuid": _uuid(app, oid, "k"), "updates": {"value": 0.37}})
     wait_until(lambda: abs(app.session.k_slider - 0.37) < 1e-9, timeout=10)
@@ -451,7 +451,7 @@ def test_messages_of_unexpected_types_and_shapes_are_dropped(make_app, caplog) -
     op.send_raw(b"\xc1\xff\x00 not msgpack")
     op.send_raw(b"\x93\x01\x02\x03")  # a msgpack list, not a message
     wait_until(lambda: app.guard.dropped() >= 20 * len(bad) + 3, timeout=10)
-    assert op.open and app._settings.k_mode == "auto"  # the connection and the settings are unharmed
+    assert op.open and app.settings.k_mode == "auto"  # the connection and the settings are unharmed
     logged = [r for r in caplog.records if r.name == "web.security"]
     assert len(logged) <= 2 * len(app.guard.faults.counts)  # per kind: the first in full, then the count at 10
     assert app.loop.stats().error is None
@@ -570,7 +570,7 @@ def test_a_recording_that_fails_says_so_in_the_panel_and_the_session_goes_on(mak
 
 
 def test_teleop_serve_says_on_the_console_when_its_recording_fails(tmp_path: Path) -> None:
-    from web.app import serve
+    from web.serving import serve
 
     said: list[str] = []
     stop = threading.Event()

@@ -46,7 +46,7 @@ class Person:
 
     def press(self) -> None:
         """Press on the handle (a little off its centre) and start a drag."""
-        from web.app import pointer_on_plane
+        from web.scene import pointer_on_plane
 
         handle = np.asarray(self.app._panels[self.app.operator_id].grip_handle.position, dtype=float)
         u, v = self.v.to_page(handle + np.array([0.006, 0.0, 0.004]))
@@ -123,7 +123,7 @@ class Person:
 @pytest.mark.slow
 def test_a_person_teaches_the_actor_and_corrects_it_with_real_drags(make_app, open_viewer) -> None:
     app = make_app(wait_for_start=True, slot="upper", seed=3)
-    v = open_viewer(app.server, viewport=VIEWPORT)
+    v = open_viewer(app, viewport=VIEWPORT)
     wait_until(lambda: app.operator_id == v.client_id and "/teleop/handle" in v.node_names(), timeout=20)
     person = Person(app, v)
     text = lambda: v.page.inner_text("body")  # noqa: E731
@@ -147,7 +147,7 @@ def test_a_person_teaches_the_actor_and_corrects_it_with_real_drags(make_app, op
     # A new target the actor cannot know: the middle slot. The actor heads for the upper one ...
     v.page.get_by_text("Target slot", exact=True).locator("xpath=ancestor::*[.//input][1]").locator("input").first.click()
     v.page.get_by_role("option", name="middle").click()
-    wait_until(lambda: app._settings.slot == "middle", timeout=10)
+    wait_until(lambda: app.settings.slot == "middle", timeout=10)
     # (the slot applies from the next trial: this one still waits)
     v.focus_scene()
     v.page.keyboard.press("Space")

@@ -21,10 +21,11 @@ import numpy as np
 import pytest
 
 from conftest import Viewer, wait_until
-from web.app import WebConfig, bar_segments
+from web.app import WebConfig
+from web.scene import bar_segments
 from web.runner import RealTimeLoop
 from teleop.recording.session import start_recording, stop_recording
-from web.app import recording_path
+from teleop.recording.session import recording_path
 
 # -- headless pieces ---------------------------------------------------------------
 
@@ -185,12 +186,12 @@ def test_page_loads_and_scene_nodes_exist(make_app, open_viewer) -> None:
 def test_k_slider_changes_k_in_the_session(make_app, open_viewer) -> None:
     app = make_app()
     v = _operator(app, open_viewer)
-    assert app._settings.k_mode == "auto"
+    assert app.settings.k_mode == "auto"
     slider = _slider(v, "k (slider)")
     wait_until(lambda: slider.get_attribute("aria-disabled") == "true", timeout=10)  # k is learned: no slider
     v.page.get_by_text("k from").locator("xpath=ancestor::*[.//input][1]").locator("input").first.click()
     v.page.get_by_role("option", name="slider").click()
-    wait_until(lambda: app._settings.k_mode == "slider", timeout=10)
+    wait_until(lambda: app.settings.k_mode == "slider", timeout=10)
     session = app.session
     k0 = session.k_slider
     want = round(k0 + 0.05, 2)
@@ -199,7 +200,7 @@ def test_k_slider_changes_k_in_the_session(make_app, open_viewer) -> None:
     slider.focus()
     for _ in range(5):
         v.page.keyboard.press("ArrowRight")
-    wait_until(lambda: math.isclose(app._settings.k, want, abs_tol=1e-9), timeout=10)
+    wait_until(lambda: math.isclose(app.settings.k, want, abs_tol=1e-9), timeout=10)
     wait_until(lambda: session.k_mode == "slider" and abs(session.k_slider - want) < 1e-9, timeout=10)
     # While the person drags their command takes over (k = 0) ...
     gx, gz = session.task.sim.gripper_xz()
@@ -282,7 +283,7 @@ def test_a_watching_browser_cannot_command(make_app, open_viewer) -> None:
     wait_until(lambda: "Watching" in watcher.page.inner_text("body"), timeout=10)
     assert "/teleop/handle" not in watcher.node_names()
     k0 = app.session.status().k
-    settings0 = (app._settings.k, app._settings.k_mode, app._settings.slot)
+    settings0 = (app.settings.k, app.settings.k_mode, app.settings.slot)
     # The controls are disabled in the page ...
     thumb = _slider(watcher, "k (slider)")
     wait_until(lambda: thumb.get_attribute("aria-disabled") == "true", timeout=10)
@@ -296,7 +297,7 @@ def test_a_watching_browser_cannot_command(make_app, open_viewer) -> None:
             watcher.send(_drag_message("/teleop/handle", owner, phase, (0.7, 0.3)))
     time.sleep(0.5)
     assert not app.mouse.active
-    assert (app._settings.k, app._settings.k_mode, app._settings.slot) == settings0
+    assert (app.settings.k, app.settings.k_mode, app.settings.slot) == settings0
     assert app.session.status().k == pytest.approx(k0, abs=0.2)  # only the learned schedule may move it
     assert app.mouse.grip is None
 
@@ -357,13 +358,13 @@ def test_the_operator_hands_over_control_in_the_page(make_app, open_viewer) -> N
     # sent by hand (the k slider, a drag on the handle) are ignored.
     wait_until(lambda: _slider(op, "k (slider)").get_attribute("aria-disabled") == "true", timeout=10)
     k_uuid = app._panels[op.client_id].handles["k"]._impl.uuid
-    settings0 = (app._settings.k, app._settings.k_mode)
+    settings0 = (app.settings.k, app.settings.k_mode)
     op.send({"type": "GuiUpdateMessage", "uuid": k_uuid, "updates": {"value": 0.93}})
     for phase in ("start", "update"):
         op.send(_drag_message("/teleop/handle", str(op.client_id), phase, (0.7, 0.3)))
     time.sleep(0.5)
     assert not app.mouse.dragging
-    assert (app._settings.k, app._settings.k_mode) == settings0
+    assert (app.settings.k, app.settings.k_mode) == settings0
 
 
 @pytest.mark.browser
@@ -445,12 +446,12 @@ def test_bad_input_from_a_browser_is_clamped_or_ignored(make_app, open_viewer) -
     assert math.isfinite(k) and 0.0 <= k <= 1.0
     # The box shows the k in force again after a rejected value, not what was typed.
     handle = app._panels[v.client_id].handles["k"]
-    wait_until(lambda: handle.value == app._settings.k == app.session.k_slider, timeout=5)
+    wait_until(lambda: handle.value == app.settings.k == app.session.k_slider, timeout=5)
     # With k from the learned schedule the slider is disabled, and its number box moves nothing.
     app.on_k(v.client_id, 0.25)
     app.on_k_mode(v.client_id, "learned (visitation)")
     app.on_k(v.client_id, 0.75)
-    assert app.session.k_slider == app._settings.k == 0.25 and handle.value == 0.25 and handle.disabled
+    assert app.session.k_slider == app.settings.k == 0.25 and handle.value == 0.25 and handle.disabled
     app.on_k_mode(v.client_id, "slider")
     # The same code paths, called directly, with values no widget could produce.
     for value in (float("nan"), float("inf"), None, "x", 1e9):
@@ -470,7 +471,7 @@ def test_bad_input_from_a_browser_is_clamped_or_ignored(make_app, open_viewer) -
         data = app.session.task.sim.data
         assert np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))
     assert app.loop.stats().error is None
-    assert 0.0 <= app._settings.k <= 1.0
+    assert 0.0 <= app.settings.k <= 1.0
 
 
 @contextlib.contextmanager

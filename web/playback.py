@@ -32,8 +32,9 @@ from teleop.replay import RecordedSession, load, recorded_bars
 from teleop.sim import load_model
 from teleop.paths import scene_path
 from web import security
-from web.app import (SlotMarker, bar_segments, check_host, frame_camera, note_port_taken, restore_signals,
-                     slot_positions, stop_on_signals)
+from web.address import check_host, note_port_taken
+from web.scene import SlotMarker, bar_segments, frame_camera, slot_positions
+from web.serving import restore_signals, stop_on_signals
 
 __all__ = ["PlaybackApp", "SPEEDS", "serve"]
 

@@ -30,7 +30,7 @@ from teleop.errors import ConfigError, ModelError
 from teleop.paths import read_regular, scene_path
 from teleop.recording.writer import Recorder, session_filename
 
-__all__ = ["LEARNER_ATTACHMENT", "SessionRecorder", "model_files", "model_sha256", "recording_of", "start_recording",
+__all__ = ["LEARNER_ATTACHMENT", "SessionRecorder", "model_files", "model_sha256", "recording_of", "recording_path", "start_recording",
            "stop_recording"]
 
 LEARNER_ATTACHMENT = "learner.npz.gz"
@@ -207,6 +207,12 @@ class SessionRecorder:
 def recording_of(session: Any) -> SessionRecorder | None:
     """The recorder observing ``session``, or None."""
     return next((o for o in list(session.observers) if isinstance(o, SessionRecorder)), None)
+
+
+def recording_path(session: Any) -> Path | None:
+    """The file ``session`` is being recorded to, or None."""
+    rec = recording_of(session)
+    return None if rec is None else rec.path
 
 
 def start_recording(session: Any, path: str | Path) -> Path:
