@@ -29,7 +29,8 @@ import numpy as np
 from teleop.errors import ConfigError
 from teleop.paths import scene_path
 from teleop.recording.writer import Recorder
-from teleop.replay import _STATE_SPEC, _Segment, _start_segment, _worker_sim
+from teleop.replay import STATE_SPEC
+from teleop.verify import _Segment, _start_segment, _worker_sim
 from teleop.sim import SimConfig
 from teleop.tasks import ship
 
@@ -308,7 +309,7 @@ def _physics_alone(model_path: str, sim_config: SimConfig, item: tuple[_Segment,
     seg, ctrl, end = item
     sim = _worker_sim(model_path, sim_config)
     m, d = sim.model, sim.data
-    mujoco.mj_setState(m, d, seg.state, _STATE_SPEC)
+    mujoco.mj_setState(m, d, seg.state, STATE_SPEC)
     mujoco.mj_forward(m, d)
     for c in ctrl:
         d.ctrl[:] = c
@@ -388,7 +389,8 @@ def bench_replay(*, trials: int = 4, repeats: int = 30, verify_trials: int = 8, 
     """
     from teleop.recording import read_recording
     from teleop.recording.session import start_recording, stop_recording
-    from teleop.replay import _VERIFY_TOPICS, _fork_map, _segments, _worker_sim, sim_config_of, verify
+    from teleop.replay import sim_config_of
+    from teleop.verify import _VERIFY_TOPICS, _fork_map, _segments, _worker_sim, verify
     from teleop.session import SessionConfig
     from teleop.supervisors import ScriptedSupervisor
     from teleop.tasks.peg import peg_session

@@ -161,7 +161,7 @@ def record_target(text: str) -> Path:
 def learner_file(text: str) -> Path:
     """argparse type: where to save a learner: a new file, or an older learner it replaces
     (never a recording or any other file), checked before any work."""
-    from teleop.learner import check_replaceable
+    from teleop.npzfile import check_replaceable
 
     path = new_file(text)
     try:
@@ -491,11 +491,12 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         from web import playback
 
         return playback.serve(args.file, model_path=args.model, host=args.host, port=args.port)
-    from teleop import replay
 
     # Exit 0: complete file, re-simulated exactly. 1: a deviation, or a file cut off
     # (its recovered prefix is verified, but the recording is incomplete). 2: unusable.
-    r = replay.verify(args.file, args.model, jobs=args.jobs)
+    from teleop.verify import verify
+
+    r = verify(args.file, args.model, jobs=args.jobs)
     where = "" if r.worst_step is None else f" at step {r.worst_step}"
     line = (
         f"{r.path}: {plural(r.steps, 'step')} in {plural(r.trials, 'trial')} re-simulated; max |qpos deviation| = "
@@ -557,9 +558,10 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from teleop import replay
 
-    r = replay.train(args.files, args.save_learner, model_path=args.model, epochs=args.epochs, seed=args.seed)
+    from teleop.train import train
+
+    r = train(args.files, args.save_learner, model_path=args.model, epochs=args.epochs, seed=args.seed)
     for name in r.cut_off:
         print(f"teleop train: warning: {name} was cut off (crash or partial copy); trained on it up to its last flush",
               file=sys.stderr)

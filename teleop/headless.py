@@ -165,7 +165,7 @@ def run(cfg: RunConfig, *, progress: bool = True, on_trial: Callable[[TrialResul
     """
     from tqdm import tqdm
 
-    from teleop.learner import check_replaceable
+    from teleop.npzfile import check_replaceable
 
     if cfg.save_learner is not None:  # before any work: a refusal after the run would lose the learner
         check_replaceable(cfg.save_learner)

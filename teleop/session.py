@@ -30,7 +30,8 @@ import numpy as np
 
 from teleop.errors import ConfigError, check_count, check_number
 from teleop.gain import ConstantGain
-from teleop.learner import SupervisedActorCritic, load_extra
+from teleop.learner import SupervisedActorCritic
+from teleop.npzfile import load_extra
 from teleop.tasks.base import Task
 
 if TYPE_CHECKING:

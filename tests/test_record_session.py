@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from teleop import replay
+from teleop import verify as resim
 from teleop.errors import ConfigError, RecordingError
 from teleop.headless import RunConfig, run
 from teleop.recording import read_recording
@@ -207,7 +208,7 @@ def test_browser_style_session_replays_exactly(tmp_path: Path) -> None:
     assert False in learning and learning[-1] is True and learning.index(False) < len(learning) - 1
     assert (settings[0]["k_mode"], settings[1]["k"]) == ("slider", 0.4)  # set_k_mode, then set_k
     assert {m.data["supervisor_active"] for m in rec.steps} == {True, False}
-    result = replay.verify(path, jobs=1)
+    result = resim.verify(path, jobs=1)
     assert result.steps == 100 and result.compared == 100 and result.trials == 2
     assert result.max_deviation == 0.0
     # The bars the person saw are rebuilt exactly from the learner snapshot.
@@ -270,7 +271,7 @@ def test_sigkill_mid_session_keeps_every_trial_before_the_last_flush(tmp_path: P
     assert [m.data["step"] for m in rec.states] == list(range(len(rec.states)))
     assert n - len(rec.states) <= 1  # a step's messages are queued together
     # What survived re-simulates exactly.
-    result = replay.verify(path)
+    result = resim.verify(path)
     assert result.truncated and result.max_deviation == 0.0 and result.compared >= 3 * 100
 
 
@@ -302,5 +303,5 @@ def test_a_recording_made_through_the_browser_replays_exactly(tmp_path: Path, ma
     with session.lock:
         moved = np.linalg.norm(np.asarray(session.task.sim.gripper_xz()) - start)
     assert moved > 0.01
-    result = replay.verify(path, jobs=1)
+    result = resim.verify(path, jobs=1)
     assert result.compared == len(active) and result.max_deviation == 0.0

@@ -17,6 +17,8 @@ from mcap.reader import make_reader
 
 from conftest import wait_until
 from teleop import replay
+from teleop import verify as resim
+from teleop.train import train as train_from
 from teleop.cli import main
 from teleop.errors import ConfigError, RecordingError
 from teleop.headless import RunConfig, run
@@ -48,11 +50,11 @@ def _cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]
 
 
 def test_headless_recording_replays_with_deviation_zero(recorded: Path) -> None:
-    r = replay.verify(recorded)
+    r = resim.verify(recorded)
     assert r.exact and r.max_deviation == 0.0 and r.worst_step is None
     assert r.steps == r.compared == len(read_recording(recorded).inputs) and r.trials == 2
     assert not r.truncated and r.sim_seconds == pytest.approx(r.steps * 0.05)
-    assert replay.verify(recorded, jobs=1).max_deviation == 0.0
+    assert resim.verify(recorded, jobs=1).max_deviation == 0.0
 
 
 def test_verify_reads_the_steps_load_lays_out(recorded: Path) -> None:
@@ -60,7 +62,7 @@ def test_verify_reads_the_steps_load_lays_out(recorded: Path) -> None:
     actions, recorded states and trial start states as :func:`replay.load` gives."""
     rs = replay.load(recorded)
     nq = len(rs.steps[0].qpos)
-    segs, skipped = replay._segments(read_recording(recorded, topics=replay._VERIFY_TOPICS), nq)
+    segs, skipped = resim._segments(read_recording(recorded, topics=resim._VERIFY_TOPICS), nq)
     assert len(segs) == len(rs.trials()) == 2 and skipped == 0
     for seg, trial in zip(segs, rs.trials()):
         steps = [st for st in rs.steps if st.trial == trial]
@@ -72,7 +74,7 @@ def test_verify_reads_the_steps_load_lays_out(recorded: Path) -> None:
     full = read_recording(recorded)
     for m in full.inputs:
         del m.data["trial"]  # optional in /inputs: then the /step messages tell the trial
-    again, _ = replay._segments(full, nq)
+    again, _ = resim._segments(full, nq)
     assert [s.step_ids.tolist() for s in again] == [s.step_ids.tolist() for s in segs]
     assert all(np.array_equal(a.state, b.state) for a, b in zip(again, segs))
 
@@ -86,7 +88,7 @@ def test_fork_map_computes_every_item_once_in_order() -> None:
         time.sleep(0.002)
         return x * x
 
-    assert replay._fork_map(square_or_die, list(range(12)), 3) == [x * x for x in range(12)]
+    assert resim._fork_map(square_or_die, list(range(12)), 3) == [x * x for x in range(12)]
 
     def fail_on_7(x: int) -> int:
         if x == 7:
@@ -94,7 +96,7 @@ def test_fork_map_computes_every_item_once_in_order() -> None:
         return x
 
     with pytest.raises(ValueError, match="seven"):
-        replay._fork_map(fail_on_7, list(range(10)), 2)
+        resim._fork_map(fail_on_7, list(range(10)), 2)
 
 
 def test_verify_reports_a_deviation(tmp_path: Path) -> None:
@@ -107,7 +109,7 @@ def test_verify_reports_a_deviation(tmp_path: Path) -> None:
             s.task.sim.data.qvel[0] += 1e-9
         s.step()
     stop_recording(s)
-    r = replay.verify(path, jobs=1)
+    r = resim.verify(path, jobs=1)
     assert 0.0 < r.max_deviation < 1e-5 and r.worst_step is not None and 40 <= r.worst_step < 60
     assert not r.exact
 
@@ -120,11 +122,11 @@ def test_the_model_without_visuals_has_the_same_physics_bit_for_bit(recorded: Pa
     cfg = replay.sim_config_of(read_recording(recorded))
     full, bare = ArmSim(None, cfg), ArmSim(None, cfg, visual=False)
     assert (full.model.ngeom, bare.model.ngeom, bare.model.nmat) == (45, 20, 0)
-    segs, _ = replay._segments(read_recording(recorded, topics=replay._VERIFY_TOPICS), full.model.nq)
+    segs, _ = resim._segments(read_recording(recorded, topics=resim._VERIFY_TOPICS), full.model.nq)
     held = 0
     for seg in segs:
-        replay._start_segment(full, seg)
-        replay._start_segment(bare, seg)
+        resim._start_segment(full, seg)
+        resim._start_segment(bare, seg)
         for a in seg.actions:
             full.step(a)
             bare.step(a)
@@ -141,17 +143,17 @@ def test_a_deviation_of_the_model_without_visuals_is_checked_on_the_full_one(
     from teleop.sim import ArmSim
 
     cfg = replay.sim_config_of(read_recording(recorded))
-    mp = str(replay.scene_path())
+    mp = str(resim.scene_path())
 
     def nudged(visual: bool) -> ArmSim:
         sim = ArmSim(mp, cfg, visual=visual)
         sim.model.opt.gravity[2] *= 1 + 1e-9  # a world that differs a little
         return sim
 
-    monkeypatch.setattr(replay, "_WORKER_SIM", {(mp, repr(cfg), False): nudged(False)})
-    assert replay.verify(recorded, jobs=1).max_deviation == 0.0  # the full model's run
-    replay._WORKER_SIM[(mp, repr(cfg), True)] = nudged(True)
-    assert replay.verify(recorded, jobs=1).max_deviation > 0.0  # both differ: reported
+    monkeypatch.setattr(resim, "_WORKER_SIM", {(mp, repr(cfg), False): nudged(False)})
+    assert resim.verify(recorded, jobs=1).max_deviation == 0.0  # the full model's run
+    resim._WORKER_SIM[(mp, repr(cfg), True)] = nudged(True)
+    assert resim.verify(recorded, jobs=1).max_deviation > 0.0  # both differ: reported
 
 
 def test_cli_verify_prints_one_line_and_exits_0(recorded: Path) -> None:
@@ -237,7 +239,7 @@ def test_a_cut_file_still_verifies_its_prefix(tmp_path: Path, capsys: pytest.Cap
         last_chunk = max(c.chunk_start_offset for c in make_reader(f).get_summary().chunk_indexes)
     p = tmp_path / "half.mcap"
     p.write_bytes(data[: last_chunk + 40])  # a crash while writing the last chunk
-    r = replay.verify(p, jobs=1)
+    r = resim.verify(p, jobs=1)
     assert r.truncated and r.max_deviation == 0.0 and r.compared > 50
     code, out, err = _cli(capsys, "replay", str(p), "--verify", "--jobs", "1")
     assert code == 1 and out == "" and "cut off" in err and "deviation| = 0 " in err
@@ -264,8 +266,8 @@ def test_a_recording_cut_before_its_first_step_is_refused(recorded: Path, tmp_pa
 def test_recording_of_another_model_verifies_with_that_model(other_model: tuple[Path, Path]) -> None:
     scene, path = other_model
     with pytest.raises(RecordingError, match="different model"):
-        replay.verify(path)
-    assert replay.verify(path, scene, jobs=1).max_deviation == 0.0
+        resim.verify(path)
+    assert resim.verify(path, scene, jobs=1).max_deviation == 0.0
     # The recording holds its MJCF: extract it and replay with it.
     out = scene.parent / "extracted"
     assert main(["inspect", str(path), "--extract-model", str(out)]) == 0
@@ -424,13 +426,13 @@ def test_training_on_a_fresh_learners_recording_rebuilds_that_learner(tmp_path: 
     path = tmp_path / "fresh.mcap"
     session, _ = run(RunConfig(session=SessionConfig(slot="upper", seed=6, k=0.3), supervisor="intermittent",
                                trials=2, record=path), progress=False)
-    result = replay.train([path], tmp_path / "l.npz")
+    result = train_from([path], tmp_path / "l.npz")
     assert result.transitions == session.steps and result.trials == 2
     trained = SupervisedActorCritic.load(tmp_path / "l.npz")
     assert np.array_equal(trained.actor_weights, session.learner.actor_weights)
     assert np.array_equal(trained.critic_weights, session.learner.critic_weights)
     with pytest.raises(ConfigError):
-        replay.train([], tmp_path / "none.npz")
+        train_from([], tmp_path / "none.npz")
 
 
 # -- browser playback (teleop replay FILE --serve) -------------------------------------------

@@ -577,7 +577,7 @@ def _record_box(v: Viewer):
 
 @pytest.mark.browser
 def test_record_toggle_in_the_browser_writes_a_file_that_replays_exactly(make_app, open_viewer, tmp_path) -> None:
-    from teleop import replay
+    from teleop import verify as resim
     from teleop.recording import read_recording
 
     target = tmp_path / "recs"  # the server's folder (--record DIR), not there yet
@@ -618,7 +618,7 @@ def test_record_toggle_in_the_browser_writes_a_file_that_replays_exactly(make_ap
     assert "note" in kinds
     changes = [m.data for m in rec.events if m.data["kind"] == "operator_change"]
     assert [(c["client_id"], c["previous"]) for c in changes] == [(watcher.client_id, op.client_id)]
-    result = replay.verify(path, jobs=1)
+    result = resim.verify(path, jobs=1)
     assert result.compared == len(rec.steps) > 5 and result.max_deviation == 0.0
     assert app.loop.stats().error is None
 
