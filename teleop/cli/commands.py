@@ -1,174 +1,38 @@
-"""The ``teleop`` command: serve, run, ship, replay, train, inspect, bench, figure4.
+"""The subcommands that came first: ship, run, serve, figure4, bench, replay, inspect, train.
 
-Argument parsing happens here and only here; each subcommand turns its flags
-into the frozen config of the module that does the work. Errors a user can
-cause are one line on stderr and exit status 2; Ctrl-C is 130; a closed stdout
-pipe ends the command quietly with 141 (see docs/robustness.md).
-"""
+Each ``_add_NAME`` declares its flags; each ``_cmd_NAME`` turns them into the frozen
+config of the module that does the work."""
 
 from __future__ import annotations
 
 import argparse
 import os
-import re
 import sys
-import tempfile
 from pathlib import Path
-from typing import Sequence
 
-from teleop.errors import ConfigError, TeleopError
-
-__all__ = ["main"]
-
-
-class _Parser(argparse.ArgumentParser):
-    """An ArgumentParser whose errors are one line, not a usage block.
-
-    A value such as ``-1e3`` or ``-1,0,0`` is a value, not an option: argparse's own
-    test for negative numbers knows only ``-1`` and ``-1.5``.
-    """
-
-    def __init__(self, *args, **kwargs) -> None:
-        kwargs.setdefault("allow_abbrev", False)  # --trial is not --trials: a typo is an error, not a guess
-        super().__init__(*args, **kwargs)
-        # (private in argparse, but read at parse time in every version we support)
-        self._negative_number_matcher = _NEGATIVE_VALUE
-
-    def error(self, message: str) -> None:  # noqa: D401 - argparse API
-        raise UsageError(self.prog, f"{message} (see '{self.prog} --help')")
-
-
-class UsageError(ConfigError):
-    """A command line that does not parse; printed as ``PROG: error: MESSAGE``."""
-
-    def __init__(self, prog: str, message: str) -> None:
-        super().__init__(message)
-        self.prog = prog
-
-
-_NEGATIVE_VALUE = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?(,.*)?$")
-"""A token that starts with a minus and a number: ``-1``, ``-.5``, ``-1e3``, ``-1,0,0``."""
-
-
-def plural(n: int, one: str, many: str | None = None) -> str:
-    """``"1 trial"``, ``"3 trials"``."""
-    return f"{n} {one if n == 1 else (many or one + 's')}"
-
-
-def positive_int(text: str) -> int:
-    """argparse type: an integer >= 1."""
-    return _int_in(text, 1, None, "a positive integer")
-
-
-MAX_RUN_TRIALS = 1_000_000
-"""Most trials one ``teleop run`` runs: results.json keeps every one (and at a few
-tenths of a second each, a million trials is days of work)."""
-
-
-def run_trials_int(text: str) -> int:
-    """argparse type: a number of ``teleop run`` trials, 1..:data:`MAX_RUN_TRIALS`."""
-    return _int_in(text, 1, MAX_RUN_TRIALS, f"a positive integer up to {MAX_RUN_TRIALS}")
-
-
-def _int_in(text: str, lo: int, hi: int | None, what: str) -> int:
-    """An integer in [lo, hi] (hi None: no upper bound), or ArgumentTypeError naming ``what``."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
-    if value < lo or (hi is not None and value > hi):
-        raise argparse.ArgumentTypeError(f"expected {what}, got {value}")
-    return value
-
-
-def time_limit(text: str) -> float:
-    """argparse type: a trial's time limit, 5..600 s."""
-    value = finite_float(text)
-    if not 5.0 <= value <= 600.0:
-        raise argparse.ArgumentTypeError(f"expected a time limit of 5..600 s, got {text}")
-    return value
-
-
-def seed_int(text: str) -> int:
-    """argparse type: an integer >= 0 (a seed)."""
-    return _int_in(text, 0, None, "an integer >= 0")
-
-
-def port_int(text: str) -> int:
-    """argparse type: a TCP port, 0..65535 (0: any free port)."""
-    return _int_in(text, 0, 65535, "a port number 0..65535")
-
-
-def _creatable(path: Path, text: str) -> None:
-    """Raises ArgumentTypeError unless ``path`` could be created: its nearest existing
-    ancestor is a writable directory. Creates nothing."""
-    parent = path.absolute().parent
-    while not parent.exists() and parent != parent.parent:
-        parent = parent.parent
-    if not parent.is_dir():
-        raise argparse.ArgumentTypeError(f"cannot write to {text!r}: {str(parent)!r} is not a directory")
-    _probe(parent, text)
-
-
-def _probe(folder: Path, text: str) -> None:
-    """Raises ArgumentTypeError unless a file can be created in ``folder`` (tried, then removed).
-
-    A real attempt: permission bits say nothing for root, or for /proc.
-    """
-    try:
-        fd, name = tempfile.mkstemp(prefix=".teleop-write-test-", dir=folder)
-        os.close(fd)
-        os.unlink(name)
-    except OSError as exc:
-        raise argparse.ArgumentTypeError(f"cannot write to {text!r}: {exc.strerror or exc}") from None
-
-
-def out_dir(text: str) -> Path:
-    """argparse type: a directory that exists and is writable, or can be created.
-
-    Creates nothing (a command that fails later leaves no empty folder); the
-    command creates it when it writes its results.
-    """
-    path = Path(text)
-    if path.exists():
-        if not path.is_dir():
-            raise argparse.ArgumentTypeError(f"cannot write to {text!r}: it is a file, not a directory")
-        _probe(path, text)
-    else:
-        _creatable(path, text)
-    return path
-
-
-def new_file(text: str) -> Path:
-    """argparse type: a file that can be written (replaced if it exists), checked before any work."""
-    path = Path(text)
-    if path.is_dir():
-        raise argparse.ArgumentTypeError(f"{text!r} is a directory; give a file name")
-    if path.exists():
-        _probe(path.absolute().parent, text)  # it is replaced through a new file next to it
-    else:
-        _creatable(path, text)
-    return path
-
-
-def record_target(text: str) -> Path:
-    """argparse type: a new recording file, or an existing folder to put one in."""
-    if not text.strip():
-        raise argparse.ArgumentTypeError("give a file name (or a folder) for the recording")
-    return Path(text)
-
-
-def learner_file(text: str) -> Path:
-    """argparse type: where to save a learner: a new file, or an older learner it replaces
-    (never a recording or any other file), checked before any work."""
-    from teleop.npzfile import check_replaceable
-
-    path = new_file(text)
-    try:
-        check_replaceable(path)
-    except ConfigError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-    return path
+from teleop.cli.args import (
+    _LEARNER_FLAGS,
+    MAX_RUN_TRIALS,
+    _help,
+    existing_file,
+    finite_float,
+    k_value,
+    learner_file,
+    nonneg_float,
+    nonneg_int,
+    out_dir,
+    plural,
+    port_int,
+    positive_float,
+    positive_int,
+    record_target,
+    run_trials_int,
+    seed_int,
+    sigma_triple,
+    time_limit,
+    unit_float,
+)
+from teleop.errors import ConfigError
 
 
 def _add_ship(sub: argparse._SubParsersAction) -> None:
@@ -192,83 +56,6 @@ def _cmd_ship(args: argparse.Namespace) -> int:
 
     return ship_report.main(cases=ship.parse_cases(args.cases), runs=args.runs, trials=args.trials, seed=args.seed,
                             out=args.out, td_scale=args.td_scale)
-
-
-def k_value(text: str) -> float | str:
-    """argparse type: "auto" or a number in [0, 1]."""
-    if text == "auto":
-        return "auto"
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected 'auto' or a number in [0, 1], got {text!r}") from None
-    if not 0.0 <= value <= 1.0:  # also rejects NaN
-        raise argparse.ArgumentTypeError(f"expected 'auto' or a number in [0, 1], got {text}")
-    return value
-
-
-def finite_float(text: str) -> float:
-    """argparse type: a finite number."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if value != value or value in (float("inf"), float("-inf")):
-        raise argparse.ArgumentTypeError(f"expected a finite number, got {text}")
-    return value
-
-
-def nonneg_float(text: str) -> float:
-    """argparse type: a finite number >= 0."""
-    value = finite_float(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text}")
-    return value
-
-
-def positive_float(text: str) -> float:
-    """argparse type: a finite number > 0."""
-    value = finite_float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text}")
-    return value
-
-
-def unit_float(text: str) -> float:
-    """argparse type: a number in [0, 1]."""
-    value = finite_float(text)
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text}")
-    return value
-
-
-def sigma_triple(text: str) -> tuple[float, float, float]:
-    """argparse type: three numbers >= 0 separated by commas (σ of vx, vz, grip)."""
-    parts = text.split(",")
-    if len(parts) != 3:
-        raise argparse.ArgumentTypeError(f"expected three numbers VX,VZ,GRIP, got {text!r}")
-    return tuple(nonneg_float(p.strip()) for p in parts)  # type: ignore[return-value]
-
-
-def existing_file(text: str) -> Path:
-    """argparse type: a path to an existing regular file (never a FIFO or a device, whose
-    reading can block or never end)."""
-    import stat
-
-    from teleop.paths import file_kind
-
-    path = Path(text)
-    try:
-        mode = os.stat(path).st_mode
-    except FileNotFoundError:
-        raise argparse.ArgumentTypeError(f"no such file: {text}") from None
-    except OSError as exc:
-        raise argparse.ArgumentTypeError(f"cannot read {text!r}: {exc.strerror or exc}") from None
-    if stat.S_ISDIR(mode):
-        raise argparse.ArgumentTypeError(f"{text!r} is a directory, not a file")
-    if not stat.S_ISREG(mode):
-        raise argparse.ArgumentTypeError(f"{text!r} is {file_kind(mode)}; only a regular file is read")
-    return path
 
 
 def _add_run(sub: argparse._SubParsersAction) -> None:
@@ -316,35 +103,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
         stochastic_k=args.stochastic_k, eval=args.eval, eval_every=args.eval_every, load_learner=args.load_learner,
         save_learner=args.save_learner, record=args.record, model=args.model, learner=learner,
         failure_cut=args.failure_cut, stall_cut=args.stall_cut))
-
-
-_LEARNER_FLAGS = ("alpha", "beta", "gamma", "lam", "sigma", "td_scale", "rule", "critic_init", "actor_delta_clip")
-"""The ``LearnerConfig`` fields ``teleop run`` takes as flags (``--td-scale`` for ``td_scale``)."""
-
-
-def field_docs(cls: type) -> dict[str, str]:
-    """The first line of each field's docstring in a dataclass's source (attribute docstrings)."""
-    import ast
-    import inspect
-
-    try:
-        tree = ast.parse(inspect.getsource(cls))
-    except (OSError, TypeError, SyntaxError):
-        return {}
-    body = tree.body[0].body if tree.body and isinstance(tree.body[0], ast.ClassDef) else []
-    out: dict[str, str] = {}
-    for a, b in zip(body, body[1:]):
-        if (isinstance(a, ast.AnnAssign) and isinstance(a.target, ast.Name) and isinstance(b, ast.Expr)
-                and isinstance(b.value, ast.Constant) and isinstance(b.value.value, str)):
-            out[a.target.id] = b.value.value.strip().split("\n")[0].rstrip(".")
-    return out
-
-
-def _help(cls: type, name: str, default: object) -> str:
-    """A flag's help: the field's docstring and the default in force."""
-    if isinstance(default, tuple):
-        default = ",".join(f"{v:g}" for v in default)
-    return f"{field_docs(cls).get(name, name)} (default {default})".replace("%", "%%")
 
 
 def _add_learner_flags(p: argparse.ArgumentParser, defaults: object) -> None:
@@ -400,11 +158,6 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     return serving.serve(host=args.host, port=args.port, slot=args.slot, load_learner=args.load_learner, seed=args.seed,
                      record=args.record, max_time=args.max_time, learners=args.learners, token=token,
                      no_token=args.no_token, allow_hosts=tuple(args.allow_host or ()), max_clients=args.max_clients)
-
-
-def nonneg_int(text: str) -> int:
-    """argparse type: an integer >= 0."""
-    return _int_in(text, 0, None, "an integer >= 0")
 
 
 def _add_figure4(sub: argparse._SubParsersAction) -> None:
@@ -571,87 +324,3 @@ def _cmd_train(args: argparse.Namespace) -> int:
         f"{100 * r.supervised_share:.0f}% supervised -> {args.save_learner}"
     )
     return 0
-
-
-def build_parser() -> argparse.ArgumentParser:
-    """The full ``teleop`` parser."""
-    parser = _Parser(prog="teleop", description="A MuJoCo teleoperation simulator with a supervised actor-critic learner.")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    _add_ship(sub)
-    _add_run(sub)
-    _add_serve(sub)
-    _add_bench(sub)
-    _add_replay(sub)
-    _add_inspect(sub)
-    _add_train(sub)
-    _add_figure4(sub)
-    for sub_parser in sub.choices.values():  # so that errors found after parsing name their command
-        sub_parser.set_defaults(_parser=sub_parser)
-    return parser
-
-
-EXIT_PIPE_CLOSED = 141
-"""Exit status when the reader of stdout went away (``teleop inspect F | head -1``):
-128 + SIGPIPE, what a shell reports for any tool that a closed pipe ends."""
-
-
-def _pipe_closed() -> bool:
-    """Whether stdout or stderr is a pipe whose reader has gone (poll says POLLERR)."""
-    import select
-
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            poller = select.poll()
-            poller.register(stream.fileno(), select.POLLOUT)
-            if any(ev & (select.POLLERR | select.POLLHUP) for _, ev in poller.poll(0)):
-                return True
-        except (AttributeError, ValueError, OSError):
-            continue
-    return False
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``teleop`` console script."""
-    try:
-        code = _main(argv)
-        sys.stdout.flush()  # a closed pipe shows here, not as an error at the interpreter's exit
-        return code
-    except BrokenPipeError:
-        if not _pipe_closed():
-            raise  # a socket's, say: a bug, with its traceback
-        # The reader went away: nothing more can be said. Point both streams at
-        # /dev/null so the interpreter's own flush at exit is quiet too.
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        for stream in (sys.stdout, sys.stderr):
-            try:
-                os.dup2(devnull, stream.fileno())
-            except (AttributeError, ValueError, OSError):
-                pass
-        return EXIT_PIPE_CLOSED
-
-
-def _main(argv: Sequence[str] | None) -> int:
-    words = list(sys.argv[1:] if argv is None else argv)
-    if words[:1] == ["figure4"]:
-        # MuJoCo picks its OpenGL backend when first imported, and building the
-        # parser imports it: offscreen rendering, without a display, must be chosen now.
-        os.environ.setdefault("MUJOCO_GL", "egl")
-    try:
-        parser = build_parser()
-        args, extra = parser.parse_known_args(argv)
-        if extra:  # named by the subcommand's parser, which knows its own flags
-            getattr(args, "_parser", parser).error(f"unrecognized arguments: {' '.join(extra)}")
-        return int(args.func(args) or 0)
-    except UsageError as exc:
-        print(f"{exc.prog}: error: {exc}", file=sys.stderr)
-        return 2
-    except TeleopError as exc:
-        print(f"teleop: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("teleop: interrupted", file=sys.stderr)
-        return 130
-
-
-if __name__ == "__main__":
-    sys.exit(main())
