@@ -355,8 +355,7 @@ def bench_replay(*, trials: int = 4, repeats: int = 30, verify_trials: int = 8, 
     recording, alternating (against drift of the machine's load); the ratio of
     the median step times is the overhead. Many short pairs rather than a few
     long ones: on a shared machine the speed of the same run drifts by 10-20 %
-    within seconds, which a median over many alternations cancels (30 pairs: with 15,
-    single runs of the benchmark gave 0.94-1.16 where 45 pairs gave 1.074). Wall time (the writer thread runs
+    within seconds, which a median over many alternations cancels. Wall time (the writer thread runs
     concurrently) is what a session sees but is noisy on a shared machine;
     process CPU time (both threads) is the steadier measure of the same cost.
     It is split into the control thread's CPU time and the rest (the writer thread).

@@ -99,9 +99,8 @@ class WebConfig:
     """When the operator's page goes away while others watch, the role waits this
     long for a new page (the operator reloading: viser sees a new client) before
     the newest remaining page opened with the operator link gets it [s]; 0 hands
-    it over at once. The drag is released at once either way. A reload's new page
-    connected 1.7–3.8 s after the old one left here, with software WebGL and tests
-    running beside it; a busy machine takes longer."""
+    it over at once. The drag is released at once either way. The default leaves a
+    reload on a busy machine time to come back (docs/benchmarks.md)."""
     bar_half_length: float = 0.015
     """Half the length of one predictor bar, perpendicular to the path [m]."""
     bars_horizon: float = 3.0
@@ -116,18 +115,16 @@ class WebConfig:
     """Nice value requested for the server's threads before they start (needs
     privileges; refused quietly otherwise); None leaves the priority alone."""
     realtime_priority: int = 10
-    """SCHED_RR priority (1..99) asked for the control thread alone, 0 for none.
-    Measured with four software-rendering browsers on two shared cores: about 9 %
-    of control periods overran without it, under 1 % with it (``teleop bench web``).
+    """SCHED_RR priority (1..99) asked for the control thread alone, 0 for none: it
+    keeps browsers on the same machine from delaying the steps (docs/benchmarks.md).
     The thread sleeps most of each period, and Linux caps real-time threads at
     95 % of a core, so a runaway step cannot freeze the machine."""
     server_priority: int = 5
     """SCHED_RR priority (1..99, below ``realtime_priority``) for the server's other
     threads (viser's event loop and pool, the render thread), 0 for none. They share
     the GIL with the control thread: one preempted by a browser while holding it
-    stalls the control step (see ``web.runner.realtime_threads``). Measured with
-    four browsers on two cores: GIL waits of the control thread of up to 370 ms
-    without it, under 30 ms with it. Together they use about a tenth of a core."""
+    stalls the control step (see ``web.runner.realtime_threads``). Together they use
+    about a tenth of a core."""
     max_clients: int = 16
     """Browsers (websockets) connected at once at most; further ones are refused."""
     allow_hosts: tuple[str, ...] = ()

@@ -2,19 +2,10 @@
 
 What it measures, and with what: Debian's chromium, headless, WebGL and
 compositing in software in the GPU process, by Mesa's llvmpipe where Mesa is
-installed (``web.browser.LLVMPIPE_ARGS``; about twice as fast as SwiftShader
-here: end to end p50 69-73 against 81-90 ms, p95 95-102 against 132-139 ms,
-alternating runs of 100 moves), else by SwiftShader (``web.browser.CHROMIUM_ARGS``);
-a 640x480 viewport, the scene without environment map and shadows, everything
-on loopback. The output says which. ``--disable-gpu`` instead (software
-compositing) reads every frame back into the page's main thread and so delays
-pointer events: mouse -> inbox was 88 ms p50 / 113 ms p95 with it, 34 / 67 ms
-without (60 moves each). Tried and left out, gaining nothing beyond the noise on
-a shared two-core machine: a 480x360 viewport (at 320x240 the panel leaves too
-little canvas to drag on), half the device scale factor (frames every 39
-instead of 45 ms), ``--disable-features=RafAlignedMouseInputEvents``, hiding
-the floor grid; ``--disable-frame-rate-limit --disable-gpu-vsync`` makes the
-GPU process draw flat out on a whole core.
+installed (``web.browser.LLVMPIPE_ARGS``, the faster of the two), else by
+SwiftShader (``web.browser.CHROMIUM_ARGS``); a 640x480 viewport, the scene
+without environment map and shadows, everything on loopback. The output says
+which. The flags chosen, and those tried and left out, are in docs/benchmarks.md.
 
 1. **Latency** (server and browser in this process, one operator page):
    *mouse -> inbox*: from ``page.mouse.move`` during a drag of the handle to the new

@@ -28,10 +28,8 @@ OFFLINE_ARGS: tuple[str, ...] = (
 RENDER_ARGS: tuple[str, ...] = ("--use-angle=swiftshader", "--enable-unsafe-swiftshader")
 """Flags for drawing without a GPU: WebGL and compositing by SwiftShader in the GPU process.
 
-``--disable-gpu`` also draws WebGL in SwiftShader but composites in software, so
-every frame is read back into the page's main thread, which then holds pointer
-events: a mouse move reached the drag handler 71 ms after it was sent (p50),
-against 30 ms with these flags (``teleop bench web`` measures it end to end).
+Not ``--disable-gpu``: it composites in software, reading every frame back into
+the page's main thread, which then holds pointer events (docs/benchmarks.md).
 """
 CHROMIUM_ARGS: tuple[str, ...] = OFFLINE_ARGS + RENDER_ARGS
 """Command-line flags for a headless, offline, GPU-less Chromium."""

@@ -101,10 +101,9 @@ def realtime_threads(priority: int) -> Iterator[bool]:
     Why the server's threads at all, and not just the control thread: every
     thread of the process shares one GIL. An ordinary thread that holds the GIL
     and is then preempted by a busy program (a software-rendering browser) keeps
-    the real-time control thread waiting for the GIL until the OS runs it again:
-    measured, waits of 100-400 ms with four browsers on two cores (``teleop
-    bench web``), a priority inversion that the control thread's own priority
-    cannot fix. Give them a priority below the control thread's.
+    the real-time control thread waiting for the GIL until the OS runs it again,
+    a priority inversion that the control thread's own priority cannot fix
+    (docs/benchmarks.md). Give them a priority below the control thread's.
 
     Yields:
         True if the calling thread (and so the threads it starts) runs real-time.
@@ -310,9 +309,8 @@ class RealTimeLoop:
     def _sleep_until(self, due: float) -> None:
         """Sleep until ``due`` on the loop clock (or until stopped).
 
-        No early wake-up with a busy wait for the last stretch: measured with
-        four browsers, spinning 2 ms per period while holding the GIL starved the
-        server's other threads: three to four times the late periods.
+        No early wake-up with a busy wait for the last stretch: spinning while
+        holding the GIL starves the server's other threads (docs/benchmarks.md).
         """
         wait = due - self._clock()
         if wait > 0:
