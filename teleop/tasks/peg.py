@@ -260,6 +260,7 @@ class PegTask(Task):
         config: Task parameters.
         geometry: Slot, board and stand positions read from the model.
         slot: The current target slot.
+        peg_offset: The current trial's shift of the peg's start along x [m].
         unstable_reason: Why the last ``unstable`` trial ended, or None.
     """
 
@@ -321,12 +322,15 @@ class PegTask(Task):
         check_number("max_time", seconds, positive=True)
         self._next_limit = float(seconds)
 
-    def reset(self, rng: np.random.Generator | None = None, *, target: str | None = None) -> Observation:
+    def reset(self, rng: np.random.Generator | None = None, *, target: str | None = None,
+              peg_offset: float | None = None) -> Observation:
         """Starts a trial: keyframe ``home``, peg on its stand (jittered by the rng).
 
         Args:
             rng: Draws the peg's start jitter from now on; None keeps the task's.
             target: New target slot; None keeps the current one.
+            peg_offset: This trial's shift of the peg along x [m] instead of a draw
+                (a recorded trial's start, :attr:`peg_offset`); within ``peg_jitter``.
 
         Returns:
             The first observation.
@@ -339,8 +343,12 @@ class PegTask(Task):
             self.config = replace(self.config, max_time=self._next_limit)
             self._next_limit = None
         dx = 0.0
-        if self.rng is not None and self.config.peg_jitter > 0:
+        if peg_offset is not None:
+            check_number("peg_offset", peg_offset, lo=-self.config.peg_jitter, hi=self.config.peg_jitter)
+            dx = float(peg_offset)
+        elif self.rng is not None and self.config.peg_jitter > 0:
             dx = float(self.rng.uniform(-self.config.peg_jitter, self.config.peg_jitter))
+        self.peg_offset = dx
         self.sim.reset(peg_offset=(dx, 0.0))
         self._steps = 0
         self._lost = 0
