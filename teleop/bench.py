@@ -283,7 +283,7 @@ def _print_replay(r: dict[str, float]) -> None:
     print(f"  max |qpos deviation|: {r['max_deviation']:.3g}")
 
 
-BENCHMARKS = ("ship", "peg", "replay")
+BENCHMARKS = ("ship", "peg", "replay", "env")
 """The benchmarks of the headless core; ``teleop bench web`` and ``soak`` live in ``web/``."""
 
 
@@ -295,6 +295,12 @@ def main(which: str) -> int:
         _print_peg(bench_peg())
     elif which == "replay":
         _print_replay(bench_replay())
+    elif which == "env":
+        from teleop.envs._gym import require_gymnasium
+        from teleop.envs.bench import bench_env, print_env
+
+        require_gymnasium("teleop bench env")
+        print_env(bench_env())
     else:
         raise ConfigError(f"unknown benchmark {which!r}; valid: {', '.join(BENCHMARKS)}")
     return 0
