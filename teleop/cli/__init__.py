@@ -1,4 +1,4 @@
-"""The ``teleop`` command: serve, run, ship, replay, train, inspect, bench, figure4.
+"""The ``teleop`` command: serve, run, ship, replay, train, inspect, bench, figure4, export.
 
 Argument parsing happens in this package and only here: ``args`` checks every
 flag's value, ``commands`` (and one module per later command) declare each
@@ -16,6 +16,7 @@ import sys
 from typing import Sequence
 
 from teleop.cli import commands
+from teleop.cli.export import _add_export
 from teleop.cli.args import UsageError, _Parser, plural  # noqa: F401  (plural: used by tests)
 from teleop.errors import TeleopError
 
@@ -23,7 +24,8 @@ __all__ = ["main"]
 
 
 COMMANDS = (commands._add_ship, commands._add_run, commands._add_serve, commands._add_bench,
-            commands._add_replay, commands._add_inspect, commands._add_train, commands._add_figure4)
+            commands._add_replay, commands._add_inspect, commands._add_train, commands._add_figure4,
+            _add_export)
 """Each adds one subcommand to the parser, in the order ``teleop --help`` lists them."""
 
 
