@@ -23,7 +23,7 @@ state and checked against the task's reset), and stepping the recorded actions
 reproduces the recorded observations bit for bit (a test).
 
 A trial is exported only whole: one the recording began in the middle of, one
-still running when it stopped, or one cut off with the file is dropped and
+still running when it stopped, or one cut off with the file is left out and
 named. The datasets root is Minari's (``MINARI_DATASETS_PATH``, else
 ``~/.minari/datasets``); ``--out DIR`` uses DIR as that root for this export.
 """
@@ -91,7 +91,7 @@ class ExportResult:
     """Minari's datasets root it is in (what ``MINARI_DATASETS_PATH`` must name to load it)."""
     episodes: int
     steps: int
-    dropped: list[str] = field(default_factory=list)
+    left_out: list[str] = field(default_factory=list)
     """One line per trial left out: file, trial, why."""
     cut_off: list[Path] = field(default_factory=list)
     """Recordings that were cut off (a crash or a partial copy)."""
@@ -158,7 +158,7 @@ def recorded_episodes(path: Path, model_path: Path | None = None,
         expect: The task and controller parameters of the files before (all must agree).
 
     Returns:
-        (episodes, one line per dropped trial, whether the file was cut off, its task/sim parameters).
+        (episodes, one line per trial left out, whether the file was cut off, its task/sim parameters).
 
     Raises:
         RecordingError: Not a usable recording, or another model (one line).
@@ -184,7 +184,7 @@ def recorded_episodes(path: Path, model_path: Path | None = None,
     by_trial: dict[int, list[Any]] = {}
     for st in rs.steps:
         by_trial.setdefault(st.trial, []).append(st)
-    episodes, dropped = [], []
+    episodes, left_out = [], []
     for trial, steps in by_trial.items():
         start, end = rs.trial_starts.get(trial), rs.trial_ends.get(trial)
         why = None
@@ -203,10 +203,10 @@ def recorded_episodes(path: Path, model_path: Path | None = None,
             if dx is None:
                 why = "its start state is not the task's reset (a peg shift within the jitter)"
         if why is not None:
-            dropped.append(f"{name}: trial {trial} dropped ({why})")
+            left_out.append(f"{name}: trial {trial} left out ({why})")
             continue
         episodes.append(_episode(path, trial, steps, start, end, dx, limits.get(trial, first_limit)))
-    return episodes, dropped, bool(rs.recording.truncated), mine
+    return episodes, left_out, bool(rs.recording.truncated), mine
 
 
 def _episode(path: Path, trial: int, steps: list[Any], start: dict[str, Any], end: dict[str, Any], dx: float,
@@ -272,18 +272,18 @@ def export(config: ExportConfig) -> ExportResult:
         raise ConfigError(f"--minari: bad dataset id {config.dataset_id!r} ({exc or 'see Minari'}); "
                           "e.g. teleop/peg/scripted-v0") from None
     episodes: list[TrialEpisode] = []
-    dropped: list[str] = []
+    left_out: list[str] = []
     cut: list[Path] = []
     params = None
     for path in config.files:
         eps, gone, truncated, params = recorded_episodes(path, config.model_path, params)
         episodes += eps
-        dropped += gone
+        left_out += gone
         if truncated:
             cut.append(path)
     if not episodes:
         raise ConfigError("no whole trial in " + ", ".join(repr(str(p)) for p in config.files)
-                          + (f" ({'; '.join(d.split(': ', 1)[1] for d in dropped)})" if dropped else ""))
+                          + (f" ({'; '.join(d.split(': ', 1)[1] for d in left_out)})" if left_out else ""))
     from teleop.envs import PEG_ID
     from teleop.envs import register_envs
 
@@ -325,5 +325,5 @@ def export(config: ExportConfig) -> ExportResult:
         finally:
             env.close()
     return ExportResult(path=target, root=root, episodes=len(episodes),
-                        steps=int(sum(len(e.actions) for e in episodes)), dropped=dropped, cut_off=cut,
+                        steps=int(sum(len(e.actions) for e in episodes)), left_out=left_out, cut_off=cut,
                         outcomes=outcomes)

@@ -120,7 +120,7 @@ def test_a_cut_off_recording_exports_its_whole_trials_and_names_the_dropped(reco
     kept = ds.total_episodes
     assert 1 <= kept < 3 and f"exported {kept} episode" in out.out
     # The trial the cut went through is named; the ones after it left nothing to name.
-    assert f"trial {kept + 1} dropped (cut off with the file)" in out.err and "was cut off" in out.err
+    assert f"trial {kept + 1} left out (cut off with the file)" in out.err and "was cut off" in out.err
     assert all(o and r for o, r, *_ in _replay(ds.recover_environment(), ds))
 
 
@@ -139,8 +139,8 @@ def test_a_trial_the_recording_began_in_is_dropped(tmp_path, monkeypatch, capsys
     stop_recording(s)
     assert main(["export", str(path), "--minari", "mid-v0", "--out", str(tmp_path)]) == 0
     err = capsys.readouterr().err
-    assert "trial 1 dropped (the recording began during it)" in err
-    assert "trial 3 dropped (still running when the recording stopped)" in err
+    assert "trial 1 left out (the recording began during it)" in err
+    assert "trial 3 left out (still running when the recording stopped)" in err
     ds = _load(tmp_path, "mid-v0", monkeypatch)
     assert ds.total_episodes == 1
     assert all(o and r for o, r, *_ in _replay(ds.recover_environment(), ds))
@@ -165,3 +165,23 @@ def test_bad_input_is_one_line_and_exit_2(recordings, tmp_path, capsys) -> None:
         err = capsys.readouterr().err.strip()
         assert words in err and "\n" not in err and "Traceback" not in err, err
     assert not (tmp_path / "x-v0").exists() and not (tmp_path / "y-v0").exists()
+
+
+def test_a_browser_rule_session_round_trips(tmp_path, monkeypatch, capsys) -> None:
+    """The browser's rules (trials wait for the person, a drag takes over, the actor drives
+    released), played by the scripted hand of ``teleop figure4`` on the mouse inbox."""
+    from teleop.figure4.reproduction import Figure4Config, Reproduction
+
+    rep = Reproduction(Figure4Config(training_trials=2, demo_trials=1, scenario_trials=1, seed=0))
+    path = start_recording(rep.session, tmp_path / "person.mcap")
+    rep.run()
+    stop_recording(rep.session)
+    assert main(["export", str(path), "--minari", "person-v0", "--out", str(tmp_path)]) == 0
+    capsys.readouterr()
+    ds = _load(tmp_path, "person-v0", monkeypatch)
+    assert ds.total_episodes >= 3
+    eps = list(ds.iterate_episodes())
+    # The person drove the demonstration; later the actor drove most steps, released.
+    assert eps[0].infos["supervisor_active"][:-1].mean() > 0.9
+    assert eps[-1].infos["supervisor_active"][:-1].mean() < 0.5
+    assert all(o and r for o, r, *_ in _replay(ds.recover_environment(), ds))

@@ -23,14 +23,14 @@ def _cmd_export(args: argparse.Namespace) -> int:
     from teleop.export import ExportConfig, export
 
     r = export(ExportConfig(files=tuple(args.files), dataset_id=args.minari, out=args.out, model_path=args.model))
-    for line in r.dropped:
+    for line in r.left_out:
         print(f"teleop export: warning: {line}", file=sys.stderr)
     for path in r.cut_off:
         print(f"teleop export: warning: {path} was cut off (crash or partial copy); its whole trials are exported",
               file=sys.stderr)
-    outcomes = ", ".join(f"{n} {name}" for name, n in sorted(r.outcomes.items()))
+    outcomes = "outcomes " + ", ".join(f"{n} {name}" for name, n in sorted(r.outcomes.items()))
     print(f"exported {plural(r.episodes, 'episode')} ({plural(r.steps, 'step')}; {outcomes}) from "
           f"{plural(len(args.files), 'recording')} -> {r.path}"
-          + (f"; dropped {plural(len(r.dropped), 'trial')}" if r.dropped else ""))
+          + (f"; left out {plural(len(r.left_out), 'trial')}" if r.left_out else ""))
     print(f"  load it with minari.load_dataset({args.minari!r}) where MINARI_DATASETS_PATH={r.root}")
     return 1 if r.cut_off else 0
