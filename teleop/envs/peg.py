@@ -162,9 +162,10 @@ class PegInsertionEnv(gym.Env):
                 "time": float(obs.time), "peg_offset": float(self.task.peg_offset)}
 
     def _mark_target(self, frame: np.ndarray) -> None:
-        """A yellow square just in front of the target slot's opening (the UI's arrow)."""
+        """A yellow square behind the board at the target slot's height (the UI marks it with an
+        arrow), where the arm and the peg never come."""
         geo = self.task.geometry
-        u, v = self._view.project(np.array([[geo.wall_x - 0.025, geo.slot_z[self.task.slot]]]))[0]
+        u, v = self._view.project(np.array([[geo.wall_x + geo.wall_depth + 0.02, geo.slot_z[self.task.slot]]]))[0]
         r = max(2, self.width // 80)
         u0, v0 = int(round(u)) - r, int(round(v)) - r
         frame[max(v0, 0):max(v0 + 2 * r + 1, 0), max(u0, 0):max(u0 + 2 * r + 1, 0)] = (250, 200, 40)
