@@ -7,12 +7,9 @@ import json
 import os
 import subprocess
 import sys
-import warnings
-
 import gymnasium
 import numpy as np
 import pytest
-from gymnasium.utils.env_checker import check_env
 
 from teleop.envs import ENV_IDS, PEG_ID, SHIP_ID, register_envs
 from teleop.envs.supervised import SupervisorInfo
@@ -48,17 +45,31 @@ def test_importing_teleop_works_without_gymnasium_and_the_envs_say_how_to_instal
     assert r.returncode == 2 and "Traceback" not in r.stderr and "pip install" in r.stderr
 
 
-@pytest.mark.parametrize("env_id", ENV_IDS)
-def test_check_env_passes(env_id: str) -> None:
-    env = gymnasium.make(env_id)
+CHECK = """
+import json, warnings
+import gymnasium
+from gymnasium.utils.env_checker import check_env
+out = {}
+for env_id in ('teleop/PegInsertion-v0', 'teleop/ShipSteering-v0'):
     with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        check_env(env.unwrapped)
-    messages = [str(w.message) for w in caught]
-    if env_id == PEG_ID:
-        assert messages == []
-    else:  # the ship's heading is unbounded, as in the task: gymnasium only warns about that
-        assert all("infinity" in m or "symmetric and normalized" in m for m in messages)
+        warnings.simplefilter('always')
+        check_env(gymnasium.make(env_id).unwrapped)  # for each render mode it also makes and renders one
+    out[env_id] = [str(w.message) for w in caught]
+print(json.dumps(out))
+"""
+
+
+def test_check_env_passes() -> None:
+    # A fresh interpreter as a user has it (no display, MuJoCo not imported yet): check_env also
+    # renders an rgb_array copy of the peg environment, and in this process MuJoCo was imported
+    # before any environment module could choose the offscreen backend.
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "MUJOCO_GL")}
+    r = subprocess.run([sys.executable, "-c", CHECK], capture_output=True, text=True, timeout=180, env=env)
+    assert r.returncode == 0, r.stderr
+    messages = json.loads(r.stdout.strip().splitlines()[-1])
+    assert messages[PEG_ID] == []
+    # The ship's heading is unbounded, as in the task: gymnasium only warns about that.
+    assert messages[SHIP_ID] and all("infinity" in m or "symmetric and normalized" in m for m in messages[SHIP_ID])
 
 
 def _rollout(env: gymnasium.Env, seed: int, n: int) -> tuple[np.ndarray, np.ndarray, list]:
