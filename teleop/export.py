@@ -104,10 +104,10 @@ def _trial_limits(rs: Any, first: float) -> dict[int, float]:
     limit, pending, out = first, None, {}
     for ev in rs.events:
         kind = ev.get("kind")
-        if kind == "settings" and ev.get("max_time") is not None and float(ev["max_time"]) != limit:
-            pending = float(ev["max_time"])
-        elif kind == "note" and ev.get("setting") == "max_time":  # recordings before the settings event
-            pending = float(ev["value"])
+        value = ev.get("max_time") if kind == "settings" else \
+            ev.get("value") if kind == "note" and ev.get("setting") == "max_time" else None  # older recordings
+        if value is not None:
+            pending = float(value) if float(value) != limit else None  # the last change before a reset counts
         elif kind == "trial_start":
             if pending is not None:
                 limit, pending = pending, None

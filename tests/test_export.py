@@ -185,3 +185,15 @@ def test_a_browser_rule_session_round_trips(tmp_path, monkeypatch, capsys) -> No
     assert eps[0].infos["supervisor_active"][:-1].mean() > 0.9
     assert eps[-1].infos["supervisor_active"][:-1].mean() < 0.5
     assert all(o and r for o, r, *_ in _replay(ds.recover_environment(), ds))
+
+
+def test_a_time_limit_counts_from_the_next_reset_and_the_last_change_wins() -> None:
+    from types import SimpleNamespace
+
+    from teleop.export import _trial_limits
+
+    ev = [{"kind": "trial_start", "trial": 1}, {"kind": "settings", "max_time": 5.0},
+          {"kind": "trial_start", "trial": 2}, {"kind": "settings", "max_time": 9.0},
+          {"kind": "settings", "max_time": 5.0}, {"kind": "trial_start", "trial": 3},
+          {"kind": "note", "setting": "max_time", "value": 7.0}, {"kind": "trial_start", "trial": 4}]
+    assert _trial_limits(SimpleNamespace(events=ev), 30.0) == {1: 30.0, 2: 5.0, 3: 5.0, 4: 7.0}

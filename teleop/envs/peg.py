@@ -41,7 +41,8 @@ __all__ = ["OBSERVATIONS", "PegInsertionEnv"]
 OBSERVATIONS = ("learner", "full")
 """``learner``: s = (gripper x [m], z [m], held in {0, 1}), what the paper's actor and critic see.
 ``full``: s, then MuJoCo's qpos and qvel, then the Cartesian controller's 4 targets
-(:meth:`teleop.sim.ArmSim.controller_state`): with the time in the trial, the whole state."""
+(:meth:`teleop.sim.ArmSim.controller_state`): the simulator's state (the time in the
+trial and the task's count of steps with the peg lost aside)."""
 
 POSITION_MARGIN = 0.05
 """The observation's x and z bounds are the controller's workspace widened by this [m]: the
