@@ -205,7 +205,12 @@ def recorded_episodes(path: Path, model_path: Path | None = None,
         if why is not None:
             left_out.append(f"{name}: trial {trial} left out ({why})")
             continue
-        episodes.append(_episode(path, trial, steps, start, end, dx, limits.get(trial, first_limit)))
+        limit = limits.get(trial, first_limit)
+        if end["outcome"] == "timeout" and round(limit / rs.control_dt) != len(steps):
+            # A limit changed while a trial waited at home (it counts from the next reset, but the
+            # events cannot tell that wait from a reset): the timeout itself says what it was.
+            limit = len(steps) * rs.control_dt
+        episodes.append(_episode(path, trial, steps, start, end, dx, limit))
     return episodes, left_out, bool(rs.recording.truncated), mine
 
 
