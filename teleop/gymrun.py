@@ -506,6 +506,7 @@ def plot(r: Run, path: Path, title: str) -> None:
 
 def main(cfg: GymConfig, out: Path) -> int:
     """``teleop gym``: train, evaluate, write ``results.json`` and ``learning.png``."""
+    from teleop.cli.args import plural
     from teleop.headless import write_json
     from teleop.paths import write_files
 
@@ -524,7 +525,7 @@ def main(cfg: GymConfig, out: Path) -> int:
 
     sup = "" if s["supervisor_alone_mean_return"] is None else (
         f", supervisor alone {s['supervisor_alone_mean_return']:.1f} ({pct(s['supervisor_alone_success_rate'])})")
-    print(f"{cfg.env_id}: {s['trials']} trials, success {pct(s['success_rate'])} (trial 1: {s['trial1_success']}), "
+    print(f"{cfg.env_id}: {plural(s['trials'], 'trial')}, success {pct(s['success_rate'])} (trial 1: {s['trial1_success']}), "
           f"mean k {s['mean_k_first10']:.2f} -> {s['mean_k_last10']:.2f}; actor alone {s['actor_alone_mean_return']:.1f} "
           f"({pct(s['actor_alone_success_rate'])}){sup}  -> {out / 'results.json'}")
     if not math.isfinite(s["actor_alone_mean_return"]):

@@ -253,3 +253,10 @@ def test_a_constant_k_blends_at_that_k_and_auto_starts_with_the_supervisor():
     assert r.results[0].mean_k == 0.0  # an empty histogram: the supervisor drives
     weights = r.built.session.gain.state_dict()["weights"]
     assert 0.0016 <= weights.max() <= 0.0016 * 0.999 + 0.0016  # visited tiles got the increment, once per trial
+
+
+def test_the_tiles_flag_takes_widths_and_negative_ranges():
+    from teleop.cli import build_parser
+
+    args = build_parser().parse_args(["gym", "X-v0", "--tiles", "-1:1:0.2,0.5"])
+    assert args.tiles == (TileRange(0.2, -1.0, 1.0), TileRange(0.5))
