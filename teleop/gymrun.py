@@ -3,10 +3,10 @@
 The environment becomes a task (:class:`teleop.tasks.gym.GymTask`) of the same
 :class:`teleop.session.Session` the peg and the ship run on, with the same learner
 (:class:`teleop.learner.SupervisedActorCritic`, CMACs over the observation) and
-the same gain schedulers (:mod:`teleop.gain`). After training, and every
-``eval_every`` trials, the actor alone (k = 1, no exploration, no learning) and
-the supervisor alone (k = 0) run the same evaluation episodes, so the actor's
-return can be set against its supervisor's. Results go to ``results.json`` and
+the same gain schedulers (:mod:`teleop.gain`). Before training, every
+``eval_every`` trials and after the last, the actor alone (k = 1, no exploration,
+no learning) runs the evaluation episodes; the supervisor alone (k = 0) runs the
+same episodes once, so the actor's return can be set against its supervisor's. Results go to ``results.json`` and
 ``learning.png``, written as one set.
 """
 
@@ -15,6 +15,7 @@ from __future__ import annotations
 import copy
 import importlib
 import math
+import os
 import sys
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -81,7 +82,7 @@ class GymPreset:
 
 PRESETS: dict[str, GymPreset] = {
     "MountainCarContinuous-v0": GymPreset(
-        learner=LearnerConfig(alpha=0.1, beta=0.3, gamma=0.99, lam=0.7, sigma=(0.3,), td_scale=0.05),
+        learner=LearnerConfig(alpha=0.1, beta=0.3, gamma=0.99, lam=0.7, sigma=(0.3,), td_scale=1.0),
         tiles_per_dim=(9, 9), histogram=HistogramConfig(increment=0.0016, decay=0.999), trials=100,
         supervisor="mountain_car"),
     "Pendulum-v1": GymPreset(
@@ -122,7 +123,7 @@ class _Function(Supervisor):
 def load_supervisor(spec: str | None) -> Supervisor | None:
     """The supervisor ``spec`` names: a name in :data:`SUPERVISORS`, ``none``, or ``module:callable``.
 
-    ``module:callable`` is imported; a class is instantiated without arguments and used
+    ``module:callable`` is imported (the current folder is searched last); a class is instantiated without arguments and used
     as a teleop supervisor (its ``act`` gets a :class:`GymObservation`); any other
     callable is called each step with the environment's observation and returns the
     action (anything of the action's shape) or None when it is not supervising.
@@ -140,6 +141,8 @@ def load_supervisor(spec: str | None) -> Supervisor | None:
     module_name, _, attr = spec.partition(":")
     if not module_name or not attr:
         raise ConfigError(f"--supervisor {spec!r}: expected module:callable, e.g. mypkg.supervisors:push")
+    if os.getcwd() not in sys.path:
+        sys.path.append(os.getcwd())  # a supervisor in the current folder, searched after everything installed
     try:
         module = importlib.import_module(module_name)
     except Exception as exc:  # noqa: BLE001 - whatever the user's module raises, it is one line
@@ -375,6 +378,8 @@ class Run:
     episode_seeds: list[int]
     evaluations: list[Evaluation]
     supervisor_alone: Evaluation | None
+    eval_every: int
+    """The evaluations' period in force [trials] (0: before training and at the end only)."""
 
 
 def run(cfg: GymConfig, *, progress: bool = True) -> Run:
@@ -413,7 +418,7 @@ def run(cfg: GymConfig, *, progress: bool = True) -> Run:
     finally:
         eval_env.close()
         task.env.close()
-    return Run(built, results, seeds, evaluations, supervisor_alone)
+    return Run(built, results, seeds, evaluations, supervisor_alone, every)
 
 
 def _mean(values: list[float]) -> float | None:
@@ -467,7 +472,7 @@ def payload(r: Run, cfg: GymConfig) -> dict[str, Any]:
         "evaluations": [e.as_dict() for e in r.evaluations],
         "supervisor_alone": None if r.supervisor_alone is None else r.supervisor_alone.as_dict(),
         "parameters": {**b.session.parameters(), "eval_episodes": cfg.eval_episodes,
-                       "eval_every": cfg.eval_every, "preset": b.preset is not None},
+                       "eval_every": r.eval_every, "preset": b.preset is not None},
     }
 
 

@@ -260,3 +260,11 @@ def test_the_tiles_flag_takes_widths_and_negative_ranges():
 
     args = build_parser().parse_args(["gym", "X-v0", "--tiles", "-1:1:0.2,0.5"])
     assert args.tiles == (TileRange(0.2, -1.0, 1.0), TileRange(0.5))
+
+
+def test_a_supervisor_module_in_the_current_folder_is_found(tmp_path, monkeypatch):
+    (tmp_path / "here_sup.py").write_text("def push(obs):\n    return [1.0 if obs[1] >= 0 else -1.0]\n")
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "path", [p for p in sys.path if p not in ("", str(tmp_path))])
+    session = _supervised(_task("MountainCarContinuous-v0"), load_supervisor("here_sup:push"))
+    assert session.run_trial().outcome == "success"
