@@ -58,7 +58,7 @@ def _add_gym(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--supervisor", default=None, metavar="NAME|module:callable",
                    help="mountain_car, pendulum, none (the actor alone), or module:callable "
                         "(default: the environment's built-in one)")
-    p.add_argument("--trials", type=run_trials_int, default=None, help="training trials (episodes; default 100)")
+    p.add_argument("--trials", type=run_trials_int, default=None, help="training trials, one episode each (default 100; Pendulum-v1 200)")
     p.add_argument("--k", type=k_value, default="auto",
                    help="gain while the supervisor acts: auto (visitation histogram) or a value in [0, 1] "
                         "(default auto)")
@@ -73,7 +73,8 @@ def _add_gym(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--gamma", type=unit_float, default=None, help="discount γ")
     p.add_argument("--lam", type=unit_float, default=None, help="trace decay λ")
     p.add_argument("--sigma", type=float_list, default=None, metavar="S[,S...]",
-                   help="exploration σ per action dimension (one value: every dimension)")
+                   help="exploration σ per action dimension (one value: every dimension; default: per environment, "
+                        "else a tenth of each action's range)")
     p.add_argument("--td-scale", type=nonneg_float, default=None, help="footnote 3's scale on δ in the actor update")
     p.add_argument("--critic-init", type=finite_float, default=None, help="initial V(s)")
     p.add_argument("--increment", type=nonneg_float, default=None,
