@@ -14,6 +14,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from teleop import progress
 from teleop.errors import ConfigError, RecordingError
 from teleop.gain import StallCut
 from teleop.paths import signals_deferred, write_files
@@ -24,6 +25,7 @@ from teleop.tasks.peg import SLOTS, PegSetup, peg_session, recorded_configs
 __all__ = [
     "RunConfig",
     "RunFlags",
+    "check_flags",
     "main",
     "make_supervisor",
     "run",
@@ -353,21 +355,34 @@ def _recorded_config(flags: RunFlags) -> tuple[dict[str, Any], PegSetup | None, 
     return base, setup, start
 
 
+def check_flags(flags: RunFlags) -> None:
+    """The refusals the flags alone show (a ConfigError naming the flag), before any work;
+    ``teleop sweep`` checks each cell with it before it starts one."""
+    if flags.eval:
+        # The actor alone: no supervisor, no exploration, no learning. A flag for any of
+        # them would be ignored without a word, so it is refused.
+        moot = [f"--{name.replace('_', '-')}" for name in ("supervisor", "k", "eval_every", "failure_cut",
+                                                            "stall_cut", "stochastic_k")
+                if getattr(flags, name, None) is not None]
+        moot += [f"--{name.replace('_', '-')}" for name in (flags.learner or {})]
+        if moot:
+            raise ConfigError(f"{moot[0]} does not apply with --eval (the actor alone: no supervisor, "
+                              "exploration or learning)")
+    elif flags.supervisor is not None:
+        check_supervisor_name(flags.supervisor)
+    if flags.load_learner is not None and flags.learner:
+        own = next(iter(flags.learner))
+        raise ConfigError(f"--{own.replace('_', '-')} does not apply with --load-learner: a saved learner "
+                          "keeps the parameters it was trained with")
+
+
 def main(flags: RunFlags) -> int:
     """``teleop run``: the flags in, results.json and learning.png out."""
     from teleop.cli import plural
 
     args = flags
+    check_flags(args)
     if args.eval:
-        # The actor alone: no supervisor, no exploration, no learning. A flag for any of
-        # them would be ignored without a word, so it is refused.
-        moot = [f"--{name.replace('_', '-')}" for name in ("supervisor", "k", "eval_every", "failure_cut",
-                                                            "stall_cut", "stochastic_k")
-                if getattr(args, name, None) is not None]
-        moot += [f"--{name.replace('_', '-')}" for name in (args.learner or {})]
-        if moot:
-            raise ConfigError(f"{moot[0]} does not apply with --eval (the actor alone: no supervisor, "
-                              "exploration or learning)")
         if args.load_learner is None:
             print("teleop run: --eval without --load-learner evaluates a fresh actor, which has learnt nothing "
                   "(it will not insert the peg)", file=sys.stderr)
@@ -396,10 +411,6 @@ def main(flags: RunFlags) -> int:
         # it loses confidence"); a blend at the histogram's k would not correct anything.
         k = recorded.get("k", 0.0 if args.supervisor == "intermittent" else "auto")
     learner_overrides = dict(args.learner or {})
-    if args.load_learner is not None and learner_overrides:
-        own = next(iter(learner_overrides))
-        raise ConfigError(f"--{own.replace('_', '-')} does not apply with --load-learner: a saved learner "
-                          "keeps the parameters it was trained with")
     setup = recorded_setup or PegSetup()
     setup = replace(setup, learner=replace(setup.learner, **learner_overrides))
     if args.failure_cut is not None:
@@ -434,7 +445,14 @@ def main(flags: RunFlags) -> int:
     evaluations: list[Evaluation] = []
     faults: list[str] = []
     recorded: list[Path] = []
-    session, results = run(cfg, evaluations=evaluations, recording_faults=faults, save=False, recorded=recorded)
+    done: list[int] = []
+
+    def trial_done(_result: TrialResult) -> None:
+        done.append(1)
+        progress.report(len(done), cfg.trials)
+
+    session, results = run(cfg, on_trial=trial_done, evaluations=evaluations, recording_faults=faults, save=False,
+                           recorded=recorded)
     times = supervisor_times(args.model, seed=seed)
     out: Path = args.out
     payload = {

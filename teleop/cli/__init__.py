@@ -15,7 +15,7 @@ import os
 import sys
 from typing import Sequence
 
-from teleop.cli import commands
+from teleop.cli import commands, sweep
 from teleop.cli.args import UsageError, _Parser, plural  # noqa: F401  (plural: used by tests)
 from teleop.errors import TeleopError
 
@@ -23,7 +23,8 @@ __all__ = ["main"]
 
 
 COMMANDS = (commands._add_ship, commands._add_run, commands._add_serve, commands._add_bench,
-            commands._add_replay, commands._add_inspect, commands._add_train, commands._add_figure4)
+            commands._add_replay, commands._add_inspect, commands._add_train, commands._add_figure4,
+            sweep._add_sweep)
 """Each adds one subcommand to the parser, in the order ``teleop --help`` lists them."""
 
 

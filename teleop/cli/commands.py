@@ -97,12 +97,19 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
 def _cmd_run(args: argparse.Namespace) -> int:
     from teleop import headless
 
+    return headless.main(_run_flags(args))
+
+
+def _run_flags(args: argparse.Namespace):
+    """``teleop run``'s parsed flags as :class:`teleop.headless.RunFlags`."""
+    from teleop import headless
+
     learner = {name: getattr(args, name) for name in _LEARNER_FLAGS if getattr(args, name, None) is not None}
-    return headless.main(headless.RunFlags(
+    return headless.RunFlags(
         out=args.out, supervisor=args.supervisor, slot=args.slot, trials=args.trials, k=args.k, seed=args.seed,
         stochastic_k=args.stochastic_k, eval=args.eval, eval_every=args.eval_every, load_learner=args.load_learner,
         save_learner=args.save_learner, record=args.record, model=args.model, learner=learner,
-        failure_cut=args.failure_cut, stall_cut=args.stall_cut))
+        failure_cut=args.failure_cut, stall_cut=args.stall_cut)
 
 
 def _add_learner_flags(p: argparse.ArgumentParser, defaults: object) -> None:

@@ -11,6 +11,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from teleop import progress
 from teleop.errors import ConfigError
 from teleop.paths import write_together
 from teleop.tasks.ship import (CASES, SHIP_LEARNER, ExperimentResult, RunResult, ShipConfig, _tile_coder_args,
@@ -246,7 +247,11 @@ def main(*, cases: Sequence[str], runs: int, trials: int, seed: int, out: Path, 
     config = ShipConfig() if td_scale is None else ShipConfig(learner=dataclasses.replace(SHIP_LEARNER, td_scale=td_scale))
     total = check_total_trials(config, cases, runs, trials)
     with tqdm(total=total, desc="ship", unit="trial", file=sys.stderr, leave=False) as bar:
-        res = run_experiment(config, cases, runs, trials, seed, progress=bar.update)
+        def step(n: int) -> None:
+            bar.update(n)
+            progress.report(bar.n, total)
+
+        res = run_experiment(config, cases, runs, trials, seed, progress=step)
     out = Path(out)
     payload = json.dumps(results_dict(res), indent=1) + "\n"
     write_together(out, {"results.json": lambda p: p.write_text(payload), "fig3.png": lambda p: plot_figure3(res, p)})
