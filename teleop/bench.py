@@ -283,7 +283,7 @@ def _print_replay(r: dict[str, float]) -> None:
     print(f"  max |qpos deviation|: {r['max_deviation']:.3g}")
 
 
-BENCHMARKS = ("ship", "peg", "replay")
+BENCHMARKS = ("ship", "peg", "replay", "sweep")
 """The benchmarks of the headless core; ``teleop bench web`` and ``soak`` live in ``web/``."""
 
 
@@ -295,6 +295,14 @@ def main(which: str) -> int:
         _print_peg(bench_peg())
     elif which == "replay":
         _print_replay(bench_replay())
+    elif which == "sweep":
+        import importlib.util
+
+        if importlib.util.find_spec("ray") is None:
+            raise ConfigError("bench sweep runs on Ray, which is not installed: pip install 'teleop[sweep]'")
+        from teleop.sweep.bench import main as sweep_main
+
+        return sweep_main()
     else:
         raise ConfigError(f"unknown benchmark {which!r}; valid: {', '.join(BENCHMARKS)}")
     return 0

@@ -55,12 +55,17 @@ def argv_of(cell_dir: Path) -> list[str]:
     return json.loads((cell_dir.parent.parent / "logs" / f"{cell_dir.name}.json").read_text())["argv"]
 
 
-@pytest.fixture(scope="module")
-def shared_ray():
-    if not ray.is_initialized():
-        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+@pytest.fixture(scope="module", autouse=True)
+def _ray_down_at_the_end():
     yield
     ray.shutdown()
+
+
+@pytest.fixture
+def shared_ray():
+    """One embedded Ray for the tests of this file (started by the first that needs it)."""
+    if not ray.is_initialized():
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
 
 
 # ---------------------------------------------------------------- refused before any work
@@ -102,6 +107,10 @@ def test_a_missing_spec_and_a_bad_address_are_one_line(tmp_path, capsys):
     spec = write(tmp_path / "s.toml", RUN_SPEC)
     assert teleop(["sweep", str(spec), "--address", "not an address", "--out", str(tmp_path / "o")]) == 2
     assert capsys.readouterr().err.count("\n") == 1
+    assert teleop(["sweep", str(spec), "--address", f"127.0.0.1:{_free_port()}", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "no Ray head answers there" in err and err.count("\n") == 1
+    assert not (tmp_path / "o").exists()
 
 
 def test_without_ray_it_says_how_to_install_it(tmp_path, capsys, monkeypatch):
@@ -113,6 +122,18 @@ def test_without_ray_it_says_how_to_install_it(tmp_path, capsys, monkeypatch):
     assert teleop(["sweep", str(spec), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "pip install 'teleop[sweep]'" in err
+
+
+def test_bench_sweep_times_each_worker_count_apart_from_rays_start_up():
+    from teleop.sweep.bench import bench_sweep
+
+    ray.shutdown()  # it starts a Ray of its own per worker count
+    b = bench_sweep(workers=(1, 2), trials=1, seeds=1)
+    assert b["cells"] == 2 and b["identical"] == {1: 2, 2: 2}
+    for n in (1, 2):
+        r = b["runs"][n]
+        assert r["wall_s"] > 0 and r["ray_start_s"] > 0 and r["mean_cell_s"] > 0
+    assert not ray.is_initialized()
 
 
 # ---------------------------------------------------------------- cells are the commands
@@ -234,9 +255,10 @@ def _cli(*args, cwd, **kw):
                             stderr=subprocess.PIPE, text=True, start_new_session=True, **kw)
 
 
-def _group_alive(pgid: int) -> list[str]:
-    ps = subprocess.run(["ps", "-eo", "pgid=,pid=,args="], capture_output=True, text=True).stdout
-    return [ln for ln in ps.splitlines() if ln.split()[0] == str(pgid)]
+def _session_alive(sid: int) -> list[str]:
+    """Processes of the session ``sid`` (Ray's workers have process groups of their own)."""
+    ps = subprocess.run(["ps", "-eo", "sid=,pid=,args="], capture_output=True, text=True).stdout
+    return [ln for ln in ps.splitlines() if ln.split()[0] == str(sid)]
 
 
 def test_ctrl_c_stops_cleanly_keeps_finished_cells_and_resume_finishes(tmp_path, shared_ray, capsys):
@@ -247,12 +269,12 @@ def test_ctrl_c_stops_cleanly_keeps_finished_cells_and_resume_finishes(tmp_path,
     while not list((out / "cells").glob("*/results.json")):
         assert p.poll() is None and time.monotonic() < deadline, p.communicate()
         time.sleep(0.1)
-    p.send_signal(signal.SIGINT)
+    os.killpg(p.pid, signal.SIGINT)  # as Ctrl-C does: the terminal's whole foreground group
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130, err
     assert "Traceback" not in err and "interrupted" in err and "--resume continues" in err
     time.sleep(1)
-    assert not _group_alive(p.pid), "Ray's processes outlived the sweep"
+    assert not _session_alive(p.pid), "Ray's processes outlived the sweep"
     done = {c: c.stat().st_mtime_ns for c in (out / "cells").glob("*/results.json")}
     assert 1 <= len(done) < 4
     assert not json.loads((out / "summary.json").read_text())["complete"]
@@ -303,5 +325,5 @@ def test_a_sweep_joins_a_ray_cluster_by_address(tmp_path):
             os.killpg(head.pid, signal.SIGKILL)
             head.wait()
         time.sleep(1)
-        for line in _group_alive(head.pid):
+        for line in _session_alive(head.pid):
             os.kill(int(line.split()[1]), signal.SIGKILL)

@@ -1,4 +1,4 @@
-"""The ``teleop`` command: serve, run, ship, replay, train, inspect, bench, figure4.
+"""The ``teleop`` command: serve, run, ship, replay, train, inspect, bench, figure4, sweep.
 
 Argument parsing happens in this package and only here: ``args`` checks every
 flag's value, ``commands`` (and one module per later command) declare each

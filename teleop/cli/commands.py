@@ -195,7 +195,7 @@ def _cmd_figure4(args: argparse.Namespace) -> int:
 
 def _add_bench(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="benchmarks, each printing a ratio to a baseline from the same run")
-    p.add_argument("which", choices=["ship", "peg", "web", "replay", "soak"], help="what to measure")
+    p.add_argument("which", choices=["ship", "peg", "web", "replay", "soak", "sweep"], help="what to measure")
     p.add_argument("--minutes", type=positive_float, default=None, metavar="M",
                    help="soak: how long the served session runs (default 30)")
     p.set_defaults(func=_cmd_bench)

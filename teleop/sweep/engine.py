@@ -112,6 +112,7 @@ def _connect(cfg: SweepConfig) -> tuple[bool, int, float]:
         workers = cfg.workers or os.cpu_count() or 1
         ray.init(num_cpus=workers, **kwargs)
     else:
+        _check_reachable(cfg.address)
         try:
             ray.init(address=cfg.address, **kwargs)
         except (ConnectionError, RuntimeError, ValueError) as exc:
@@ -125,6 +126,21 @@ def _connect(cfg: SweepConfig) -> tuple[bool, int, float]:
     _ray_objects()
     ray.get(_ping.remote())  # the first worker process is up: the rest of start-up is Ray's, not ours
     return True, workers, time.perf_counter() - t0
+
+
+def _check_reachable(address: str, timeout: float = 5.0) -> None:
+    """A ConfigError unless something listens at HOST:PORT: Ray itself would wait for minutes."""
+    import socket
+
+    if address == "auto" or address.startswith("ray://"):
+        return
+    host, _, port = address.rpartition(":")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            pass
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"--address {address}: no Ray head answers there ({exc.strerror or exc}); start one "
+                          f"with ray start --head --port {port}") from None
 
 
 def _remote(fn=None, **options):
@@ -245,8 +261,11 @@ def run_sweep(cfg: SweepConfig, execute: Execute, *, metric: Callable[[Cell, Pat
     spec = cfg.spec
     finished = {c.id for c in done_cells(cfg.out, spec)}
     report = SweepReport(cells=len(spec.cells), skipped=len(finished))
-    write_files({cfg.out / "sweep.json": lambda p: p.write_text(json.dumps(
-        {"spec": spec.as_dict(), "source": spec.source}, indent=1) + "\n")})
+
+    def write_plan() -> None:  # once Ray is up: a sweep that never started leaves no folder
+        write_files({cfg.out / "sweep.json": lambda p: p.write_text(json.dumps(
+            {"spec": spec.as_dict(), "source": spec.source}, indent=1) + "\n")})
+
     todo = [c for c in spec.cells if c.id not in finished]
     best: tuple[float, str] | None = None
     if metric is not None:
@@ -256,6 +275,7 @@ def run_sweep(cfg: SweepConfig, execute: Execute, *, metric: Callable[[Cell, Pat
                 if value is not None and math.isfinite(value) and (best is None or value < best[0]):
                     best = (value, c.id)
     if not todo:
+        write_plan()
         return report
     import ray
 
@@ -265,6 +285,7 @@ def run_sweep(cfg: SweepConfig, execute: Execute, *, metric: Callable[[Cell, Pat
     try:
         owned, workers, report.ray_start_s = _connect(cfg)
         report.workers = workers
+        write_plan()
         task, board_cls = _ray_objects()
         board = board_cls.remote()
         task = task.options(max_retries=cfg.max_retries, retry_exceptions=False)
