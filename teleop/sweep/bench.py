@@ -58,7 +58,9 @@ def bench_sweep(workers: tuple[int, ...] = (1, 2), trials: int = TRIALS, seeds: 
             walls = [float(json.loads((folder / "logs" / f"{c.id}.json").read_text())["wall_s"])
                      for c in spec.cells]
             out["runs"][n] = {"wall_s": report.wall_s, "ray_start_s": start, "ray_stop_s": stop,
-                              "mean_cell_s": sum(walls) / len(walls)}
+                              "mean_cell_s": sum(walls) / len(walls),
+                              # what the sweep adds to its cells: scheduling, moving and writing their files
+                              "overhead_per_cell_s": (report.wall_s * n - sum(walls)) / len(walls)}
             results[n] = {c.id: (folder / "cells" / c.id / "results.json").read_bytes() for c in spec.cells}
     first = results[workers[0]]
     out["identical"] = {n: sum(r[c] == first[c] for c in r) for n, r in results.items()}
@@ -73,7 +75,8 @@ def main() -> int:
           f"(slots {', '.join(SLOTS)} x seeds 0-{SEEDS - 1}), embedded Ray")
     for n, r in b["runs"].items():
         print(f"  {n} worker{'s' if n > 1 else ' '}: sweep {r['wall_s']:6.1f} s ({r['mean_cell_s']:.1f} s per cell "
-              f"in its worker); Ray start-up {r['ray_start_s']:.1f} s, shutdown {r['ray_stop_s']:.1f} s")
+              f"in its worker, {r['overhead_per_cell_s']:+.2f} s around it); Ray start-up {r['ray_start_s']:.1f} s, "
+              f"shutdown {r['ray_stop_s']:.1f} s")
     print(f"  ratio 1 worker / 2 workers: {one['wall_s'] / two['wall_s']:.2f}x (aim >= 1.7x on an idle 2-core machine); "
           f"with start-up and shutdown: "
           f"{(one['wall_s'] + one['ray_start_s'] + one['ray_stop_s']) / (two['wall_s'] + two['ray_start_s'] + two['ray_stop_s']):.2f}x")

@@ -172,8 +172,11 @@ class _Board:
         return self.cells
 
 
-def _run_cell(execute: Execute, argv: Sequence[str], cell: str, board: Any) -> dict[str, Any]:
-    """A Ray task: runs one cell's command into a temporary folder and returns what it wrote."""
+def _run_cell(execute: Execute, argv: Sequence[str], cell: str, board: Any, cwd: str) -> dict[str, Any]:
+    """A Ray task: runs one cell's command into a temporary folder and returns what it wrote.
+
+    It runs in the driver's folder ``cwd`` where that exists (this machine), so that a
+    relative path in the spec means what it means on the command line."""
     import contextlib
     import io
     import socket
@@ -192,10 +195,16 @@ def _run_cell(execute: Execute, argv: Sequence[str], cell: str, board: Any) -> d
             board.progress.remote(cell, pid, done, total)
 
     log = io.StringIO()
+    home = os.getcwd()
     with tempfile.TemporaryDirectory(prefix="teleop-cell-") as tmp:
         t0 = time.perf_counter()
-        with progress.listening(listener), contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
-            code = execute([*argv, "--out", tmp])
+        try:
+            if os.path.isdir(cwd):
+                os.chdir(cwd)
+            with progress.listening(listener), contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
+                code = execute([*argv, "--out", tmp])
+        finally:
+            os.chdir(home)
         wall = time.perf_counter() - t0
         files = {}
         for name in sorted(os.listdir(tmp)):
@@ -296,7 +305,7 @@ def run_sweep(cfg: SweepConfig, execute: Execute, *, metric: Callable[[Cell, Pat
         while queue or inflight:
             while queue and len(inflight) < workers:
                 cell = queue.pop(0)
-                inflight[task.remote(execute, cell.argv, cell.id, board)] = cell
+                inflight[task.remote(execute, cell.argv, cell.id, board, os.getcwd())] = cell
             ready, _ = ray.wait(list(inflight), num_returns=1, timeout=0.5)
             state = ray.get(board.state.remote())
             for ref in ready:

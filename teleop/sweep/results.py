@@ -335,6 +335,7 @@ def plot(spec: SweepSpec, out: Path, summary_: dict[str, Any], path: Path) -> No
     if metric == "final_eval_ratio":
         ax.axhline(0.85, color="k", ls=":", lw=1)
     ax.set_xticks([t for t, _ in ticks], [s for _, s in ticks], rotation=30, ha="right", fontsize=7)
+    ax.set_xlim(-0.6, max(len(series), 1) - 0.4)
     ax.set_ylabel(metric)
     ax.set_title("final metric: seeds (dots), mean and 95 % interval", fontsize=9)
     fig.suptitle(f"teleop sweep {summary_['spec']}: {summary_['cells_done']} of {summary_['cells']} cells"
