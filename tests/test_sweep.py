@@ -11,8 +11,10 @@ import json
 import os
 import signal
 import socket
+import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -293,7 +295,7 @@ def _free_port() -> int:
 def test_a_sweep_joins_a_ray_cluster_by_address(tmp_path):
     port = _free_port()
     ray_cli = Path(sys.executable).parent / "ray"
-    temp = Path("/tmp") / f"teleop-ray-{os.getpid()}"  # Ray's socket paths must stay short
+    temp = Path(tempfile.gettempdir()) / f"teleop-ray-{os.getpid()}"  # Ray's socket paths must stay short
     head = subprocess.Popen([str(ray_cli), "start", "--head", "--port", str(port), "--num-cpus", "2",
                              "--temp-dir", str(temp), "--include-dashboard", "false", "--disable-usage-stats",
                              "--block"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
@@ -327,3 +329,4 @@ def test_a_sweep_joins_a_ray_cluster_by_address(tmp_path):
         time.sleep(1)
         for line in _session_alive(head.pid):
             os.kill(int(line.split()[1]), signal.SIGKILL)
+        shutil.rmtree(temp, ignore_errors=True)
