@@ -8,4 +8,8 @@ from teleop.errors import ConfigError, ModelError, RecordingError, TeleopError
 
 __version__ = "0.1.0"
 
-__all__ = ["ConfigError", "ModelError", "RecordingError", "TeleopError", "__version__"]
+DISTRIBUTION = "teleop-sac"
+"""The name this package is installed under (``pip install teleop-sac``; "teleop" on PyPI is
+another project). The import package and the command are ``teleop``."""
+
+__all__ = ["ConfigError", "DISTRIBUTION", "ModelError", "RecordingError", "TeleopError", "__version__"]

@@ -285,9 +285,9 @@ def load(path: str | Path, model_path: str | Path | None = None, *, check: bool 
     Raises:
         RecordingError: Not a recording, damaged, incompatible, or a different model (one line).
     """
-    from teleop.recording import read_recording
+    from teleop.recording import CHANNEL_FIELDS, read_recording
 
-    rec = read_recording(path)
+    rec = read_recording(path, topics=CHANNEL_FIELDS)  # the Foxglove scene channels are for Foxglove
     if check:
         check_model(rec, model_path)
     name = str(rec.path)

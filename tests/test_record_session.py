@@ -97,6 +97,7 @@ def test_recording_does_not_change_the_session(tmp_path: Path) -> None:
 def test_each_step_is_recorded_as_its_step_record(tmp_path: Path) -> None:
     """The session's one-put-per-step path writes the fields the three public calls wrote."""
     s = _scripted_session()
+    started_ns = time.time_ns()
     path = start_recording(s, tmp_path / "fields.mcap")
     records, after = [], []
     for _ in range(30):
@@ -105,6 +106,7 @@ def test_each_step_is_recorded_as_its_step_record(tmp_path: Path) -> None:
     stop_recording(s)
     rec = read_recording(path)
     dt = s.task.sim.config.control_dt
+    assert started_ns <= rec.log_time_origin_ns <= time.time_ns()  # a fresh session: session time 0 was then
     assert len(rec.inputs) == len(rec.steps) == len(rec.states) == 30
     for i, (r, (qpos, qvel), m_in, m_step, m_state) in enumerate(
             zip(records, after, rec.inputs, rec.steps, rec.states)):
@@ -118,7 +120,8 @@ def test_each_step_is_recorded_as_its_step_record(tmp_path: Path) -> None:
             "aE": r.a_explore.tolist(), "k": r.k, "a": r.a.tolist(), "r": r.r, "delta": r.delta,
             "supervisor_active": r.supervisor_active}
         assert m_state.data == {"t": i * dt + dt, "step": i, "qpos": qpos.tolist(), "qvel": qvel.tolist()}
-        assert m_in.log_time_ns == m_step.log_time_ns == round(i * dt * 1e9)
+        # Log time: the session's start on the wall clock plus the session time.
+        assert m_in.log_time_ns == m_step.log_time_ns == rec.log_time_origin_ns + round(i * dt * 1e9)
 
 
 def test_a_nonfinite_action_is_an_event_and_a_marked_step(tmp_path: Path) -> None:

@@ -21,11 +21,15 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
+import teleop
+from importlib.metadata import version
+
 from teleop.bench import bench_recording_overhead
 from teleop.errors import ConfigError, RecordingError
 from teleop.recording import (
     CHANNEL_FIELDS,
     CHANNEL_SCHEMAS,
+    EVENT_FIELDS,
     EVENT_KINDS,
     FORMAT_VERSION,
     Recorder,
@@ -53,6 +57,7 @@ def _write_session(path: Path, n_steps: int = 60, *, chunk_size: int = 1 << 20,
     rng = np.random.default_rng(seed)
     state0 = _random_floats(rng, 40)
     sent: dict[str, list[dict[str, Any]]] = {topic: [] for topic in CHANNEL_FIELDS}
+    created_ns = time.time_ns()
     with Recorder(path, metadata=META, attachments=ATTACH, initial_state=state0,
                   chunk_size=chunk_size) as rec:
         rec.event(0.0, "trial_start", trial=0, slot="upper")
@@ -76,7 +81,7 @@ def _write_session(path: Path, n_steps: int = 60, *, chunk_size: int = 1 << 20,
         rec.event(t_end, "trial_end", outcome="success", slot="upper", trial=0)
         sent["/events"].append({"t": t_end, "kind": "trial_end", "outcome": "success", "slot": "upper",
                                 "trial": 0})
-    return {"state0": state0, "sent": sent}
+    return {"state0": state0, "sent": sent, "created_ns": created_ns}
 
 
 @pytest.fixture(scope="module")
@@ -110,7 +115,11 @@ def test_round_trip_is_exact(reference: tuple[Path, dict[str, Any], Recording]) 
     a_sent = np.array([m["a"] for m in given["sent"]["/inputs"]])
     a_got = np.array([m.data["a"] for m in rec.inputs])
     assert a_got.tobytes() == a_sent.tobytes()
-    assert [m.log_time_ns for m in rec.inputs] == [round(i * 0.05 * 1e9) for i in range(80)]
+    # Log times are the wall clock: the origin (Unix epoch, when the recorder started) plus the session time.
+    origin = rec.log_time_origin_ns
+    assert abs(origin - given["created_ns"]) < 60e9
+    assert [m.log_time_ns - origin for m in rec.inputs] == [round(i * 0.05 * 1e9) for i in range(80)]
+    assert rec.software["teleop_version"] == teleop.__version__ == version(teleop.DISTRIBUTION)
     assert len(rec.messages) == sum(len(v) for v in rec.channels.values())
 
 
@@ -178,8 +187,11 @@ def test_reading_some_topics_only(reference: tuple[Path, dict[str, Any], Recordi
 def test_channel_fields_document_every_schema() -> None:
     for topic, fields in CHANNEL_FIELDS.items():
         schema = CHANNEL_SCHEMAS[topic]
-        assert set(schema["properties"]) == {f.name for f in fields} | {"nonfinite"}
-        assert all(f.doc for f in fields)
+        extra = EVENT_FIELDS if topic == "/events" else ()
+        assert set(schema["properties"]) == {f.name for f in fields + extra} | {"nonfinite"}
+        assert all(f.doc for f in fields + extra)
+        assert all(p["description"] for p in schema["properties"].values())
+        assert schema["additionalProperties"] is False  # every field is described, /events' too
     assert {"trial_start", "trial_end", "k_change", "settings", "operator_change", "nonfinite", "note"} == set(EVENT_KINDS)
 
 
@@ -245,7 +257,8 @@ def test_control_step_writes_what_the_three_calls_write(tmp_path: Path) -> None:
     steps[7]["a"][1] = np.nan  # non-finite values take the same path too
     steps[9]["qpos"][0] = -np.inf
     for path, fast in ((tmp_path / "fast.mcap", True), (tmp_path / "three.mcap", False)):
-        with Recorder(path, metadata={}, attachments={}, initial_state=np.zeros(2)) as rec:
+        with Recorder(path, metadata={}, attachments={}, initial_state=np.zeros(2),
+                      log_time_origin_ns=1_800_000_000 * 10**9) as rec:
             for v in steps:
                 t = v["step"] * 0.05
                 if fast:
@@ -315,11 +328,28 @@ def test_fast_message_writer_writes_what_mcap_writes() -> None:
 def test_unencodable_event_field_becomes_a_note(tmp_path: Path) -> None:
     path = tmp_path / "enc.mcap"
     with Recorder(path, metadata={}, attachments={}, initial_state=np.zeros(1)) as rec:
-        rec.event(0.0, "note", thing=object())
-        rec.event(0.1, "k_change", k=np.float32(0.5), where=np.arange(2))
+        rec.event(0.0, "note", value=object())
+        rec.event(0.1, "trial_start", trial=np.int64(1), state=np.arange(2))
     events = [m.data for m in read_recording(path).events]
     assert events[0]["kind"] == "note" and "dropped" in events[0]["text"]
-    assert events[1] == {"t": 0.1, "kind": "k_change", "k": 0.5, "where": [0, 1]}
+    assert events[1] == {"t": 0.1, "kind": "trial_start", "trial": 1, "state": [0, 1]}
+
+
+def test_an_event_field_the_schema_does_not_describe_is_refused(tmp_path: Path) -> None:
+    with Recorder(tmp_path / "ev.mcap", metadata={}, attachments={}, initial_state=np.zeros(1)) as rec:
+        with pytest.raises(ValueError, match="unknown fields.*'where'"):
+            rec.event(0.0, "note", text="x", where=1)
+
+
+def test_every_settings_field_is_an_event_field() -> None:
+    """The settings event carries the whole Settings value: a new setting needs its EVENT_FIELDS entry."""
+    import dataclasses
+
+    from teleop.session import Settings
+
+    described = {f.name: f for f in EVENT_FIELDS}
+    for f in dataclasses.fields(Settings):
+        assert f.name in described, f"Settings.{f.name} is not described in EVENT_FIELDS"
 
 
 @pytest.mark.parametrize("call, match", [

@@ -19,10 +19,14 @@ without this project):
   little-endian float64 bytes, so it is restored bit for bit;
 * one attachment per caller attachment (the MJCF files);
 * four JSON channels with jsonschema (draft 2020-12) schemas, see
-  :data:`CHANNEL_FIELDS`: ``/inputs``, ``/step``, ``/state``, ``/events``.
+  :data:`CHANNEL_FIELDS`: ``/inputs``, ``/step``, ``/state``, ``/events``;
+* when the recorder is given a scene, three more in Foxglove's published
+  schemas (:mod:`~teleop.recording.foxglove`): ``/scene``, ``/tf``, ``/scene/target``.
 
-Log time of every message is the session time ``t`` (in [ns]); publish time is
-the wall clock (Unix epoch, [ns]) at which the control thread handed it over.
+Log time of every message is the wall clock (Unix epoch, [ns]): the
+``log_time_origin_ns`` of the ``teleop`` metadata plus the session time ``t``,
+which the message also carries (format 1 wrote the session time alone);
+publish time is the wall clock at which the control thread handed it over.
 
 Non-finite values are never written silently: a message holding NaN or inf is
 written with those values as ``null`` and ``"nonfinite": true``, followed by an
@@ -36,13 +40,14 @@ records a session's steps).
 """
 
 from teleop.recording.reader import RecordedMessage, Recording, read_recording, summarize
-from teleop.recording.schema import (CHANNEL_FIELDS, CHANNEL_SCHEMAS, EVENT_KINDS, FORMAT_VERSION,
+from teleop.recording.schema import (CHANNEL_FIELDS, CHANNEL_SCHEMAS, EVENT_FIELDS, EVENT_KINDS, FORMAT_VERSION,
                                      SUPPORTED_FORMAT_VERSIONS, FieldSpec)
 from teleop.recording.writer import Recorder, session_filename
 
 __all__ = [
     "CHANNEL_FIELDS",
     "CHANNEL_SCHEMAS",
+    "EVENT_FIELDS",
     "EVENT_KINDS",
     "FORMAT_VERSION",
     "FieldSpec",

@@ -61,7 +61,8 @@ class RecordedMessage:
     channel: str
     """Topic, e.g. ``/step``."""
     log_time_ns: int
-    """Session time [ns]."""
+    """MCAP log time [ns]: :attr:`Recording.log_time_origin_ns` plus the session time (Unix epoch;
+    format 1: the session time alone). The session time itself is :attr:`t`."""
     publish_time_ns: int
     """Wall clock (Unix epoch) [ns] at which the control thread queued it."""
     sequence: int
@@ -103,6 +104,14 @@ class Recording:
         """The ``model_sha256`` entry of the metadata, for the replay layer's model check."""
         value = self.metadata.get("model_sha256")
         return value if isinstance(value, str) else None
+
+    @property
+    def log_time_origin_ns(self) -> int:
+        """Wall clock (Unix epoch) [ns] at session time 0, which every log time counts from; 0 in format 1."""
+        try:
+            return int(self.software.get("log_time_origin_ns", 0))
+        except ValueError:
+            return 0
 
     @property
     def inputs(self) -> list[RecordedMessage]:
@@ -469,7 +478,7 @@ def summarize(recording: Recording) -> dict[str, Any]:
 
     Returns:
         ``path``, ``format_version``, ``truncated``, ``duration_s`` (first to last
-        message, session time [s]), ``messages`` (count per channel), ``trials``,
+        message [s]; log times differ by session time), ``messages`` (count per channel), ``trials``,
         ``outcomes`` (count per outcome of ``trial_end``), ``supervisor_share``
         (fraction of ``/step`` with the supervisor active, None without steps),
         ``nonfinite`` (count of nonfinite events), ``model_sha256``, ``metadata``,

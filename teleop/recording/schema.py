@@ -16,14 +16,17 @@ from typing import Any, Literal, Mapping
 import numpy as np
 from mcap.opcode import Opcode
 
-__all__ = ["CHANNEL_FIELDS", "CHANNEL_SCHEMAS", "EVENT_KINDS", "FORMAT_VERSION", "FieldSpec",
+__all__ = ["CHANNEL_FIELDS", "CHANNEL_SCHEMAS", "EVENT_FIELDS", "EVENT_KINDS", "FORMAT_VERSION", "FieldSpec",
            "SUPPORTED_FORMAT_VERSIONS"]
 
-FORMAT_VERSION = 1
-"""Version of the file layout described in this module; bump on any incompatible change."""
+FORMAT_VERSION = 2
+"""Version of the file layout described in this module; bump on any incompatible change.
 
-SUPPORTED_FORMAT_VERSIONS = frozenset({1})
-"""The ``format_version`` values :func:`read_recording` accepts."""
+2: log times are wall clock (``log_time_origin_ns`` in the ``teleop`` metadata plus
+the session time), Foxglove scene channels. 1: log times were the session time."""
+
+SUPPORTED_FORMAT_VERSIONS = frozenset({1, 2})
+"""The ``format_version`` values :func:`read_recording` accepts (1: its log time origin is 0)."""
 
 
 # Limits on what is read from a file, so that a damaged or hostile length field costs an
@@ -44,7 +47,7 @@ MAX_ATTACHMENT_BYTES = 256 << 20
 MAX_OTHER_RECORD_BYTES = 64 << 20
 """Largest record of any other kind (schemas, channels, indexes, summary) [bytes]."""
 
-FieldKind = Literal["int", "float", "bool", "str", "floats", "any"]
+FieldKind = Literal["int", "float", "bool", "str", "floats", "strs", "any"]
 
 
 _MAGIC = b"\x89MCAP0\r\n"
@@ -58,7 +61,8 @@ class FieldSpec:
     name: str
     """Key in the JSON object."""
     kind: FieldKind
-    """``int``, ``float`` (a JSON number), ``bool``, ``str``, ``floats`` (a list of numbers) or ``any``."""
+    """``int``, ``float`` (a JSON number), ``bool``, ``str``, ``floats`` (a list of numbers), ``strs``
+    (a list of strings) or ``any`` (any JSON value)."""
     nullable: bool = False
     """Whether ``None`` (JSON ``null``) is allowed."""
     required: bool = True
@@ -103,7 +107,7 @@ CHANNEL_FIELDS: Mapping[str, tuple[FieldSpec, ...]] = {
 }
 """The fields of every channel. ``t`` is passed separately to the Recorder methods;
 every message may also carry ``nonfinite: true`` (set by the writer); ``/events``
-messages carry free extra fields."""
+messages carry the fields of :data:`EVENT_FIELDS` that their kind needs."""
 
 EVENT_KINDS: Mapping[str, tuple[str, ...]] = {
     "trial_start": (),
@@ -114,7 +118,46 @@ EVENT_KINDS: Mapping[str, tuple[str, ...]] = {
     "nonfinite": ("channel", "fields"),
     "note": (),
 }
-"""Event kinds and the extra fields each requires (any other fields are free)."""
+"""Event kinds and the extra fields each requires (the others of :data:`EVENT_FIELDS` are optional)."""
+
+EVENT_FIELDS: tuple[FieldSpec, ...] = (
+    FieldSpec("trial", "int", required=False, doc="trial index within the session"),
+    FieldSpec("slot", "str", nullable=True, required=False,
+              doc="target slot (upper, middle, lower); in settings also random; null: as configured"),
+    FieldSpec("state", "floats", required=False,
+              doc="trial_start: full MuJoCo integration state after the reset (mjSTATE_INTEGRATION)"),
+    FieldSpec("controller", "floats", required=False,
+              doc="trial_start: the Cartesian controller's own targets after the reset"),
+    FieldSpec("outcome", "str", required=False, doc="trial_end: success, timeout, failure or reset"),
+    FieldSpec("time_s", "float", required=False, doc="trial_end: trial duration [s]"),
+    FieldSpec("steps", "int", required=False, doc="trial_end: control steps in the trial"),
+    FieldSpec("return_", "float", required=False, doc="trial_end: sum of the trial's rewards"),
+    FieldSpec("s_next", "floats", required=False, doc="trial_end: learner state after the last step"),
+    FieldSpec("channel", "str", required=False, doc="nonfinite: topic of the marked message"),
+    FieldSpec("fields", "strs", required=False, doc="nonfinite: fields that held NaN or inf"),
+    FieldSpec("sequence", "int", required=False, doc="nonfinite: sequence number of the marked message"),
+    FieldSpec("text", "str", required=False, doc="note: what happened, in words"),
+    FieldSpec("trial_step", "int", required=False, doc="note: control step within the trial"),
+    FieldSpec("setting", "str", required=False, doc="note: the setting it concerns (learner, or an older "
+                                                    "recording's changed setting)"),
+    FieldSpec("value", "any", required=False, doc="note: the new value of the setting (older recordings)"),
+    FieldSpec("client_id", "int", nullable=True, required=False,
+              doc="operator_change: browser client now steering, null: nobody"),
+    FieldSpec("previous", "int", nullable=True, required=False,
+              doc="operator_change: browser client that steered before, null: nobody"),
+    FieldSpec("k_mode", "str", required=False, doc="settings: where k comes from, slider or auto"),
+    FieldSpec("k", "float", required=False, doc="settings, k_change: the slider's gain k"),
+    FieldSpec("when_released", "str", required=False,
+              doc="settings: nobody supervising, actor (k = 1) or hold (the world holds still)"),
+    FieldSpec("learning", "bool", required=False, doc="settings: the learner updates"),
+    FieldSpec("exploration", "bool", required=False, doc="settings: exploration noise aE is drawn"),
+    FieldSpec("min_weight", "float", required=False, doc="settings: least weight of the supervisor's action"),
+    FieldSpec("stochastic_k", "bool", required=False, doc="settings: k is the probability of the actor's action"),
+    FieldSpec("max_time", "float", nullable=True, required=False, doc="settings: trial time limit [s]"),
+    FieldSpec("mode", "str", required=False, doc="k_change (older recordings): slider or auto"),
+    FieldSpec("slider", "float", required=False, doc="k_change (older recordings): the slider's k"),
+)
+"""Every extra field an ``/events`` message may carry, whatever its kind (the writer refuses others)."""
 
 _JSON_TYPES: Mapping[str, Any] = {
     "int": {"type": "integer"},
@@ -122,20 +165,22 @@ _JSON_TYPES: Mapping[str, Any] = {
     "bool": {"type": "boolean"},
     "str": {"type": "string"},
     "floats": {"type": "array", "items": {"type": ["number", "null"]}},
+    "strs": {"type": "array", "items": {"type": "string"}},
     "any": {},
 }
 
 
 def _json_schema(topic: str, fields: tuple[FieldSpec, ...]) -> dict[str, Any]:
     """The jsonschema (draft 2020-12) of one channel, built from its :class:`FieldSpec` s."""
+    events = topic == "/events"
     props: dict[str, Any] = {}
-    for f in fields:
+    for f in fields + (EVENT_FIELDS if events else ()):
         prop = dict(_JSON_TYPES[f.kind])
         if f.nullable:
             t = prop.get("type", [])
             t = [t] if isinstance(t, str) else list(t)
             prop["type"] = t + (["null"] if "null" not in t else [])
-        if f.name == "kind" and topic == "/events":
+        if f.name == "kind" and events:
             prop["enum"] = sorted(EVENT_KINDS)
         prop["description"] = f.doc
         props[f.name] = prop
@@ -143,14 +188,18 @@ def _json_schema(topic: str, fields: tuple[FieldSpec, ...]) -> dict[str, Any]:
         "type": "boolean",
         "description": "set when non-finite values were written as null; see the nonfinite event",
     }
-    return {
+    schema: dict[str, Any] = {
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "title": "teleop" + topic.replace("/", "."),
         "type": "object",
         "properties": props,
         "required": [f.name for f in fields if f.required],
-        "additionalProperties": topic == "/events",
+        "additionalProperties": False,
     }
+    if events:  # what each kind requires besides t and kind
+        schema["allOf"] = [{"if": {"properties": {"kind": {"const": kind}}},
+                            "then": {"required": list(needed)}} for kind, needed in EVENT_KINDS.items() if needed]
+    return schema
 
 
 CHANNEL_SCHEMAS: Mapping[str, dict[str, Any]] = {

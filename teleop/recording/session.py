@@ -7,17 +7,23 @@ trial start), what the learner saw (``/step``), the state for playback
 session knows nothing of it: the recorder hears of the session like any other
 observer (:class:`teleop.session.Observer`).
 
-Every log time is the session clock (control steps since the session started
-times ``control_dt``), one monotonic time for all channels; per-trial times
-restart at 0 and cannot order a file. /inputs and /step carry the start of
-their step, /state its end, events the moment they happen.
+Every message's ``t`` is the session clock (control steps since the session
+started times ``control_dt``), one monotonic time for all channels; per-trial
+times restart at 0 and cannot order a file. /inputs and /step carry the start
+of their step, /state its end, events the moment they happen. The log time is
+that clock on the wall: the session's start (the wall clock when recording
+began, less the session time so far) plus ``t``. The Foxglove scene channels
+are drawn from the MJCF with its visual geoms, also when the session runs
+without them.
 """
 
 from __future__ import annotations
 
 import gzip
 import hashlib
+import logging
 import tempfile
+import time
 import xml.etree.ElementTree as ET
 from dataclasses import asdict
 from pathlib import Path
@@ -28,7 +34,11 @@ import numpy as np
 
 from teleop.errors import ConfigError, ModelError
 from teleop.paths import read_regular, scene_path
+from teleop.recording.foxglove import SceneChannels
 from teleop.recording.writer import Recorder, session_filename
+from teleop.sim import load_model
+
+_log = logging.getLogger(__name__)
 
 __all__ = ["LEARNER_ATTACHMENT", "SessionRecorder", "model_files", "model_sha256", "recording_of", "recording_path", "start_recording",
            "stop_recording"]
@@ -96,6 +106,31 @@ def model_sha256(files: dict[str, bytes]) -> str:
     return h.hexdigest()
 
 
+def _scene_of(sim: Any, digest: str) -> SceneChannels | None:
+    """The Foxglove scene of ``sim``'s world, drawn from its MJCF with the visual geoms (a headless
+    session compiles it without them); None, with a warning, if it cannot be built.
+
+    The compiled model is kept per model digest: compiling it again at every recording would
+    stall a live session (this runs under its lock) for tens of ms.
+    """
+    try:
+        model = _VISUAL_MODELS.get(digest)
+        if model is None:
+            model = load_model(sim.model_path)
+            if (model.nq, model.nbody) != (sim.model.nq, sim.model.nbody):
+                model = sim.model  # not the same world: draw what the session has
+            if len(_VISUAL_MODELS) >= 8:
+                _VISUAL_MODELS.clear()
+            _VISUAL_MODELS[digest] = model
+        return SceneChannels(model)
+    except Exception as exc:  # noqa: BLE001 - the recording matters more than its drawing
+        _log.warning("recording without the Foxglove scene channels: %s", exc)
+        return None
+
+
+_VISUAL_MODELS: dict[str, mujoco.MjModel] = {}
+
+
 def _settings_fields(settings: Any) -> dict[str, Any]:
     return asdict(settings)
 
@@ -123,8 +158,9 @@ class SessionRecorder:
         files = model_files(sim.model_path)
         state, controller = sim.integration_state(), sim.controller_state()
         cfg = session.config
+        digest = model_sha256(files)
         metadata: dict[str, Any] = {
-            "model_sha256": model_sha256(files),
+            "model_sha256": digest,
             "model_files": list(files),
             "parameters": session.parameters(),
             "learner": asdict(session.learner.config),
@@ -142,8 +178,10 @@ class SessionRecorder:
             session.learner.save(snap)
             # mtime=0: the same learner gives the same bytes.
             learner_blob = gzip.compress(snap.read_bytes(), 6, mtime=0)
+        origin = time.time_ns() - round(session.session_time * 1e9)
         self.recorder = Recorder(path, metadata=metadata, attachments={**files, LEARNER_ATTACHMENT: learner_blob},
-                                 initial_state=np.concatenate([state, controller]))
+                                 initial_state=np.concatenate([state, controller]), scene=_scene_of(sim, digest),
+                                 log_time_origin_ns=max(origin, 0))
         self.path = self.recorder.path
         self._learner = session.learner
         self._sim = sim

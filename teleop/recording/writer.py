@@ -22,8 +22,10 @@ import numpy as np
 from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
+from teleop import DISTRIBUTION
 from teleop.errors import ConfigError, RecordingError
-from teleop.recording.schema import (CHANNEL_FIELDS, CHANNEL_SCHEMAS, EVENT_KINDS, FORMAT_VERSION,
+from teleop.recording.foxglove import SCENE_CHANNELS, SceneChannels, foxglove_schema
+from teleop.recording.schema import (CHANNEL_FIELDS, CHANNEL_SCHEMAS, EVENT_FIELDS, EVENT_KINDS, FORMAT_VERSION,
                                      MAX_ATTACHMENT_BYTES, MAX_CHUNK_BYTES, MAX_MESSAGE_BYTES, MAX_METADATA_BYTES,
                                      _OP_MESSAGE, _OP_MESSAGE_INDEX, _SCHEMA_NAMES, _accepted, _enc_hook,
                                      _nonfinite_fields, _plain, _prepare, _sha256_of_mapping)
@@ -35,11 +37,12 @@ __all__ = ["Recorder", "session_filename"]
 
 def _software_versions() -> dict[str, str]:
     out = {"python_version": platform.python_version(), "platform": sys.platform}
-    for dist in ("teleop", "mujoco", "mcap", "numpy", "msgspec", "zstandard"):
+    for key, dist in (("teleop", DISTRIBUTION), ("mujoco", "mujoco"), ("mcap", "mcap"), ("numpy", "numpy"),
+                      ("msgspec", "msgspec"), ("zstandard", "zstandard")):
         try:
-            out[f"{dist}_version"] = version(dist)
+            out[f"{key}_version"] = version(dist)
         except PackageNotFoundError:
-            out[f"{dist}_version"] = "unknown"
+            out[f"{key}_version"] = "unknown"
     return out
 
 
@@ -135,7 +138,10 @@ class _Writer(Writer):
             self._Writer__finalize_chunk()  # type: ignore[attr-defined]
 
 
+_EVENT_FIELD_NAMES = frozenset(f.name for f in EVENT_FIELDS)
+
 _CLOSE = object()
+_NOTHING = object()  # no target shown yet
 _CONTROL_STEP = "control step"  # queue items of Recorder.control_step: three messages in one
 _POLL = 0.005  # [s] the writer's sleep while the queue is empty
 _SLICE = 0.0005  # [s] longest the writer works through a backlog before it pauses
@@ -175,6 +181,10 @@ class Recorder:
         initial_state: Full integration state, ``mj_getState(..., mjSTATE_INTEGRATION)``, (n,) float64.
         flush_interval: Longest time [s] a message may wait before it is written to the OS.
         chunk_size: Chunk size [bytes] above which a chunk is written before the flush is due.
+        scene: Also write the Foxglove scene channels (``/scene``, ``/tf``, ``/scene/target``,
+            :mod:`teleop.recording.foxglove`), built from this model; None writes none.
+        log_time_origin_ns: Wall clock (Unix epoch) [ns] at session time 0: every message's
+            log time is this plus its session time. None: now, when the recorder is made.
 
     Raises:
         RecordingError: The file cannot be created or its start cannot be written.
@@ -183,7 +193,8 @@ class Recorder:
 
     def __init__(self, path: str | Path, *, metadata: Mapping[str, Any],
                  attachments: Mapping[str, bytes], initial_state: np.ndarray,
-                 flush_interval: float = 0.5, chunk_size: int = 1 << 20) -> None:
+                 flush_interval: float = 0.5, chunk_size: int = 1 << 20, scene: SceneChannels | None = None,
+                 log_time_origin_ns: int | None = None) -> None:
         if not (isinstance(flush_interval, (int, float)) and 0.0 < flush_interval < math.inf):
             raise ConfigError(f"flush_interval must be a positive number of seconds, got {flush_interval!r}")
         if not (isinstance(chunk_size, int) and 1 <= chunk_size <= MAX_CHUNK_BYTES // 2):
@@ -207,7 +218,16 @@ class Recorder:
         self._closed = False
         self._close_lock = threading.Lock()
         self._messages_written = 0
-        self._topics = list(CHANNEL_FIELDS)
+        origin = time.time_ns() if log_time_origin_ns is None else log_time_origin_ns
+        if not (isinstance(origin, int) and 0 <= origin < 1 << 62):
+            raise ConfigError(f"log_time_origin_ns must be a Unix time in [ns], got {log_time_origin_ns!r}")
+        self.log_time_origin_ns = origin
+        # Log time is an unsigned 64-bit count of ns: origin + t must stay below 2**64.
+        self._t_max = min(1.8e10, ((1 << 64) - 1 - origin) / 1e9 - 1.0)
+        self._scene = scene
+        self._scene_started = False
+        self._target_shown: Any = _NOTHING
+        self._topics = list(CHANNEL_FIELDS) + (list(SCENE_CHANNELS) if scene is not None else [])
         self._accept = {topic: {f.name: _accepted(f) for f in fields if f.name != "t"}
                         for topic, fields in CHANNEL_FIELDS.items()}
         self._required = {topic: frozenset(f.name for f in fields if f.required)
@@ -227,6 +247,7 @@ class Recorder:
             "format_version": str(FORMAT_VERSION),
             **software,
             "start_time_utc": datetime.now(timezone.utc).isoformat(timespec="milliseconds"),
+            "log_time_origin_ns": str(origin),
             "parameters_sha256": _sha256_of_mapping(params_json),
             "initial_state_sha256": hashlib.sha256(raw_state).hexdigest(),
             "attachments_sha256": json.dumps({n: hashlib.sha256(b).hexdigest() for n, b in att.items()},
@@ -249,13 +270,16 @@ class Recorder:
             })
             now = time.time_ns()
             for name, blob in att.items():
-                self._writer.add_attachment(create_time=now, log_time=0, name=name,
+                self._writer.add_attachment(create_time=now, log_time=origin, name=name,
                                             media_type=_media_type(name), data=blob)
             self._channel_ids: dict[str, int] = {}
             for topic in self._topics:
-                schema_id = self._writer.register_schema(
-                    name=_SCHEMA_NAMES[topic], encoding="jsonschema",
-                    data=json.dumps(CHANNEL_SCHEMAS[topic]).encode())
+                if topic in CHANNEL_SCHEMAS:
+                    name, data = _SCHEMA_NAMES[topic], json.dumps(CHANNEL_SCHEMAS[topic]).encode()
+                else:  # Foxglove's published schema, as it is: Foxglove knows the type by its name
+                    name = SCENE_CHANNELS[topic]
+                    data = foxglove_schema(name)
+                schema_id = self._writer.register_schema(name=name, encoding="jsonschema", data=data)
                 self._channel_ids[topic] = self._writer.register_channel(
                     topic=topic, message_encoding="json", schema_id=schema_id)
             self._writer.flush()  # the start of the file is on disk before the first step
@@ -311,6 +335,9 @@ class Recorder:
             raise ValueError(f"event {kind!r} needs fields {missing}")
         if "t" in fields or "kind" in fields:
             raise ValueError("event fields may not be named 't' or 'kind'")
+        unknown = fields.keys() - _EVENT_FIELD_NAMES
+        if unknown:  # the /events schema describes every field (teleop.recording.schema.EVENT_FIELDS)
+            raise ValueError(f"event {kind!r}: unknown fields {sorted(unknown)}; declare them in EVENT_FIELDS")
         self._enqueue("/events", t, {"t": t, "kind": kind, **{k: _plain(v) for k, v in fields.items()}})
 
     def control_step(self, t: float, t_after: float, *, step: int, trial: int, reset: bool,
@@ -348,7 +375,7 @@ class Recorder:
         if self._closed:
             return
         t, t_after = float(t), float(t_after)
-        if not (0.0 <= t <= t_after < 1.8e10):
+        if not (0.0 <= t <= t_after < self._t_max):
             raise ValueError(f"control_step: t and t_after must be session times with 0 <= t <= t_after [s], "
                              f"got {t!r} and {t_after!r}")
         self._queue.put((_CONTROL_STEP, t, time.time_ns(), time.monotonic(), (
@@ -365,7 +392,7 @@ class Recorder:
     def _enqueue(self, topic: str, t: float, data: dict[str, Any]) -> None:
         if self._closed:
             return
-        if not (t >= 0.0 and t < 1.8e10):  # log time is an unsigned 64-bit count of ns
+        if not (t >= 0.0 and t < self._t_max):  # log time is an unsigned 64-bit count of ns
             raise ValueError(f"{topic}: t must be a finite session time >= 0 [s], got {t!r}")
         self._queue.put((topic, t, time.time_ns(), time.monotonic(), data))
 
@@ -493,11 +520,35 @@ class Recorder:
         if bad:
             data["nonfinite"] = True
             payload = self._encoder.encode(data)
+        if self._scene is not None and (topic == "/state" or topic == "/inputs"):
+            self._write_scene(topic, t, pub_ns, data)
         self._add(topic, t, pub_ns, payload)
         if bad:
             self._add("/events", t, pub_ns, self._encoder.encode(
                 {"t": t, "kind": "nonfinite", "channel": topic, "fields": bad,
                  "sequence": self._sequence[topic] - 1}))
+
+    def _write_scene(self, topic: str, t: float, pub_ns: int, data: dict[str, Any]) -> None:
+        """The Foxglove scene messages that go with an /inputs or /state message."""
+        stamp = self.log_time_origin_ns + round(t * 1e9)
+        enc = self._encoder.encode
+        try:
+            if topic == "/state":
+                tf = self._scene.transforms(stamp, data["qpos"])  # type: ignore[union-attr]
+                if tf is not None:
+                    self._add("/tf", t, pub_ns, enc(tf))
+                return
+            if not self._scene_started:
+                self._scene_started = True
+                self._add("/scene", t, pub_ns, enc(self._scene.scene(stamp)))  # type: ignore[union-attr]
+            slot = data.get("slot")
+            if slot != self._target_shown:
+                self._target_shown = slot
+                self._add("/scene/target", t, pub_ns, enc(self._scene.target(stamp, slot)))  # type: ignore[union-attr]
+        except Exception as exc:  # noqa: BLE001 - a drawing problem must not end the recording
+            self._scene = None
+            self._add("/events", t, pub_ns, enc({"t": t, "kind": "note",
+                                                 "text": f"scene channels stopped: {type(exc).__name__}: {exc}"}))
 
     def _write_control_step(self, _topic: str, t: float, pub_ns: int, _mono: float, v: tuple[Any, ...]) -> None:
         """The three messages of a :meth:`control_step` item, as the three public calls make them."""
@@ -518,7 +569,8 @@ class Recorder:
         seq = self._sequence[topic]
         self._sequence[topic] = seq + 1
         try:
-            self._writer.add_message(self._channel_ids[topic], round(t * 1e9), payload, pub_ns, seq)
+            self._writer.add_message(self._channel_ids[topic], self.log_time_origin_ns + round(t * 1e9), payload,
+                                     pub_ns, seq)
         except Exception as exc:  # noqa: BLE001 - the writer thread must never die silently
             self._fail(exc)
         else:
