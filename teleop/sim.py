@@ -266,6 +266,7 @@ class ArmSim:
         self.config = config
         self.model_path = Path(model_path) if model_path is not None else scene_path()
         self.model = load_model(self.model_path, visual=visual)
+        self.visual = visual  # whether self.model has what only draws (a recording's scene uses it)
         m = self.model
         if config.physics_dt is not None:
             m.opt.timestep = config.physics_dt

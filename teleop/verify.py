@@ -166,7 +166,7 @@ def _segments(rec: Recording, nq: int) -> tuple[list[_Segment], int]:
             # "trial" is optional in /inputs; /step names it too (read only when needed).
             from teleop.recording import read_recording
 
-            steps = rec.steps or read_recording(rec.path).steps
+            steps = rec.steps or read_recording(rec.path, topics=("/step",)).steps
             trial_of = {int(m.data["step"]): int(m.data.get("trial", 0)) for m in steps}
             inputs = [d if "trial" in d else {**d, "trial": trial_of.get(int(d["step"]), 0)} for d in inputs]
         segs: list[_Segment] = []

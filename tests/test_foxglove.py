@@ -26,7 +26,8 @@ from mcap.reader import make_reader
 
 import teleop
 from teleop.recording import CHANNEL_FIELDS, CHANNEL_SCHEMAS, read_recording
-from teleop.recording.foxglove import FOXGLOVE_SCHEMAS_VERSION, SCENE_CHANNELS, TARGET_SITES, foxglove_schema
+from teleop.recording.foxglove import (FOXGLOVE_SCHEMAS_VERSION, SCENE_CHANNELS, TARGET_SITES, TF_PERIOD,
+                                      foxglove_schema)
 from teleop.recording.session import start_recording, stop_recording
 from teleop.session import SessionConfig
 from teleop.supervisors import ScriptedSupervisor
@@ -172,15 +173,22 @@ def test_the_scene_shows_the_arm_peg_and_board_moving_and_the_target(session_fil
     assert all(e["frame_locked"] for e in scene["entities"])
     board = next(e for e in scene["entities"] if e["id"] == "board")
     assert board["frame_id"] == "world" and len(board["cubes"]) == 12  # walls, bars and chamfers
-    # One transform message per /state, at its time; every moving frame in each.
+    # Transforms with a /state every TF_PERIOD of session time and after every reset; every moving frame in each.
     tfs = msgs["/tf"]
-    assert [m.log_time for _, m, _ in tfs] == [m.log_time_ns for m in rec.states]
+    states = {m.log_time_ns: m for m in rec.states}
+    tf_times = [m.log_time for _, m, _ in tfs]
+    assert set(tf_times) <= set(states) and tf_times == sorted(tf_times)
+    gaps = np.diff(tf_times) / 1e9
+    assert gaps.max() <= TF_PERIOD + 0.05 + 1e-9 and len(tfs) >= len(rec.states) * 0.05 / TF_PERIOD
+    resets = [m.log_time_ns for m in rec.inputs if m.data["reset"]]
+    dt_ns = round(rec.metadata["control_dt"] * 1e9)
+    assert {t + dt_ns for t in resets} <= set(tf_times)  # the state after each reset: the jump where it is
     moving = frames - {"world"}
     assert all({t["child_frame_id"] for t in d["transforms"]} == moving for _, _, d in tfs)
     # The peg's frame is where its free joint puts it (qpos[5:8] after the arm and fingers).
     sim = peg_session(SessionConfig()).task.sim
     adr = sim._peg_qadr
-    for (_, _, d), st in zip(tfs, rec.states):
+    for (_, msg, d), st in zip(tfs, [states[t] for t in tf_times]):
         peg = next(t for t in d["transforms"] if t["child_frame_id"] == "peg")
         tr, q = peg["translation"], st.data["qpos"]
         assert [tr["x"], tr["y"], tr["z"]] == pytest.approx(q[adr:adr + 3], abs=1e-12)
@@ -242,3 +250,53 @@ def test_the_distribution_name_is_one_pypi_does_not_have_for_another_project() -
     scripts = {ep.name: ep.value for ep in distribution(teleop.DISTRIBUTION).entry_points
                if ep.group == "console_scripts"}
     assert scripts["teleop"] == "teleop.cli:main"  # the command keeps its name
+
+
+def test_the_drawn_geometry_is_where_mujoco_puts_it(session_file: tuple[Path, int, int]) -> None:
+    """Each cube and cylinder, placed by its entity's frame at a recorded step, is at its geom's MuJoCo pose."""
+    path = session_file[0]
+    msgs = _messages(path)
+    (_, _, scene), = msgs["/scene"]
+    rec = read_recording(path)
+    _, tf_msg, tf_data = msgs["/tf"][len(msgs["/tf"]) // 2]  # mid-session: the arm carries the peg
+    i = next(k for k, m in enumerate(rec.states) if m.log_time_ns == tf_msg.log_time)
+    tf = {t["child_frame_id"]: t for t in tf_data["transforms"]}
+    sim = peg_session(SessionConfig()).task.sim  # visual geoms in: the drawn ones
+    m, d = sim.model, sim.data
+    d.qpos[:] = rec.states[i].data["qpos"]
+    mujoco.mj_kinematics(m, d)
+
+    def world(frame: str, pose: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+        p = np.array([pose["position"][k] for k in "xyz"])
+        q = np.array([pose["orientation"][k] for k in "wxyz"])
+        if frame == "world":
+            return p, q
+        t = tf[frame]
+        tp = np.array([t["translation"][k] for k in "xyz"])
+        tq = np.array([t["rotation"][k] for k in "wxyz"])
+        out_p, out_q = np.zeros(3), np.zeros(4)
+        mujoco.mju_rotVecQuat(out_p, p, tq)
+        mujoco.mju_mulQuat(out_q, tq, q)
+        return tp + out_p, out_q
+
+    drawn = []
+    for e in scene["entities"]:
+        for prim in e["cubes"] + e["cylinders"]:
+            p, q = world(e["frame_id"], prim["pose"])
+            drawn.append((e["id"], np.round(p, 9).tolist(), np.abs(np.round(q, 9)).tolist()))
+    expected = []
+    for g in range(m.ngeom):
+        kind = int(m.geom_type[g])
+        if m.geom_group[g] < 3 and kind in (mujoco.mjtGeom.mjGEOM_BOX, mujoco.mjtGeom.mjGEOM_CYLINDER,
+                                            mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_PLANE):
+            q = np.zeros(4)
+            mujoco.mju_mat2Quat(q, d.geom_xmat[g])
+            p = d.geom_xpos[g].copy()
+            if kind == mujoco.mjtGeom.mjGEOM_PLANE:
+                p[2] -= 0.001  # drawn as a slab below the plane
+            body = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, m.geom_bodyid[g])
+            expected.append((body, np.round(p, 9).tolist(), np.abs(np.round(q, 9)).tolist()))
+    assert len(drawn) == len(expected) == 27  # floor, pedestal, 3 joint caps, 3 links, palm, 2 pads, 12 board, 3 stand, peg
+    for (eb, ep, eq), (db, dp, dq) in zip(sorted(expected), sorted(drawn)):
+        assert eb == db
+        assert dp == pytest.approx(ep, abs=1e-7) and dq == pytest.approx(eq, abs=1e-7)

@@ -5,13 +5,14 @@ Three JSON channels, with the schemas that ``@foxglove/schemas`` publishes
 
 * ``/scene`` (``foxglove.SceneUpdate``), once, at the first control step: one
   entity per body that has visible geoms, its primitives in the body's frame;
-* ``/tf`` (``foxglove.FrameTransforms``), with every ``/state``: the world pose
-  of every body that moves (a joint on its way to the world);
+* ``/tf`` (``foxglove.FrameTransforms``), with a ``/state`` every :data:`TF_PERIOD`
+  of session time and at every trial start: the world pose of every body that
+  moves (a joint on its way to the world);
 * ``/scene/target`` (``foxglove.SceneUpdate``), whenever the target slot
   changes: an arrow onto the slot's site and a label; a deletion when there is none.
 
 Frame transforms per body plus one static scene, rather than the primitives
-again at every step: a step then costs seven poses instead of ~40 primitives,
+again at every step: a step then costs seven poses instead of 33 primitives,
 and Foxglove moves the entities (``frame_locked``) between the transforms.
 Separate topics because Foxglove, on a seek, shows the last message of each
 topic before that time: the last ``/tf`` holds every moving body, the one
@@ -49,7 +50,10 @@ TARGET_SITES: Mapping[str, str] = {"upper": "slot_upper", "middle": "slot_middle
 _TARGET_COLOR = {"r": 0.1, "g": 0.85, "b": 0.25, "a": 0.9}
 _PLANE_EXTENT = 1.0  # [m] half size drawn for an infinite MuJoCo plane (size 0)
 _PLANE_THICKNESS = 0.002  # [m]
-_IDENTITY = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+TF_PERIOD = 0.1
+"""Least session time [s] between two ``/tf`` messages (and one at every trial start): 10 Hz,
+which Foxglove interpolates. At every control step (20 Hz) the transforms doubled the
+writer thread's work and took recording's CPU overhead past 10 % (docs/recording.md)."""
 
 
 @functools.cache
@@ -229,7 +233,8 @@ class SceneChannels:
         d.qpos[:] = qpos
         mujoco.mj_kinematics(m, d)
         stamp = _stamp(stamp_ns)
+        pos, quat = d.xpos[self._moving].tolist(), d.xquat[self._moving].tolist()
         return {"transforms": [
             {"timestamp": stamp, "parent_frame_id": "world", "child_frame_id": name,
              "translation": {"x": p[0], "y": p[1], "z": p[2]}, "rotation": {"x": q[1], "y": q[2], "z": q[3], "w": q[0]}}
-            for name, p, q in zip(self._frames, d.xpos[self._moving].tolist(), d.xquat[self._moving].tolist())]}
+            for name, p, q in zip(self._frames, pos, quat)]}

@@ -110,11 +110,12 @@ def _scene_of(sim: Any, digest: str) -> SceneChannels | None:
     """The Foxglove scene of ``sim``'s world, drawn from its MJCF with the visual geoms (a headless
     session compiles it without them); None, with a warning, if it cannot be built.
 
-    The compiled model is kept per model digest: compiling it again at every recording would
-    stall a live session (this runs under its lock) for tens of ms.
+    A session with the visual geoms (the browser's) lends its model (only read); otherwise the
+    compiled model is kept per model digest: compiling it at every recording would stall a
+    live session (this runs under its lock) for tens of ms.
     """
     try:
-        model = _VISUAL_MODELS.get(digest)
+        model = sim.model if getattr(sim, "visual", False) else _VISUAL_MODELS.get(digest)
         if model is None:
             model = load_model(sim.model_path)
             if (model.nq, model.nbody) != (sim.model.nq, sim.model.nbody):

@@ -24,7 +24,7 @@ from mcap.writer import CompressionType, Writer
 
 from teleop import DISTRIBUTION
 from teleop.errors import ConfigError, RecordingError
-from teleop.recording.foxglove import SCENE_CHANNELS, SceneChannels, foxglove_schema
+from teleop.recording.foxglove import SCENE_CHANNELS, TF_PERIOD, SceneChannels, foxglove_schema
 from teleop.recording.schema import (CHANNEL_FIELDS, CHANNEL_SCHEMAS, EVENT_FIELDS, EVENT_KINDS, FORMAT_VERSION,
                                      MAX_ATTACHMENT_BYTES, MAX_CHUNK_BYTES, MAX_MESSAGE_BYTES, MAX_METADATA_BYTES,
                                      _OP_MESSAGE, _OP_MESSAGE_INDEX, _SCHEMA_NAMES, _accepted, _enc_hook,
@@ -227,6 +227,7 @@ class Recorder:
         self._scene = scene
         self._scene_started = False
         self._target_shown: Any = _NOTHING
+        self._tf_due = -math.inf  # session time from which the next /tf is written
         self._topics = list(CHANNEL_FIELDS) + (list(SCENE_CHANNELS) if scene is not None else [])
         self._accept = {topic: {f.name: _accepted(f) for f in fields if f.name != "t"}
                         for topic, fields in CHANNEL_FIELDS.items()}
@@ -534,10 +535,14 @@ class Recorder:
         enc = self._encoder.encode
         try:
             if topic == "/state":
-                tf = self._scene.transforms(stamp, data["qpos"])  # type: ignore[union-attr]
-                if tf is not None:
-                    self._add("/tf", t, pub_ns, enc(tf))
+                if t >= self._tf_due:
+                    tf = self._scene.transforms(stamp, data["qpos"])  # type: ignore[union-attr]
+                    if tf is not None:
+                        self._add("/tf", t, pub_ns, enc(tf))
+                        self._tf_due = t + TF_PERIOD - 1e-9  # steps of 0.05 s: every other one
                 return
+            if data.get("reset"):
+                self._tf_due = -math.inf  # the state after a reset: the jump is shown where it happens
             if not self._scene_started:
                 self._scene_started = True
                 self._add("/scene", t, pub_ns, enc(self._scene.scene(stamp)))  # type: ignore[union-attr]
