@@ -281,6 +281,10 @@ def _print_replay(r: dict[str, float]) -> None:
           f" fastest run {r['physics_speed_all_best']:.0f}x (recorded ctrl, no controller, nothing read);"
           f" --verify reaches {r['verify_speed_all'] / r['physics_speed_all']:.2f} of it")
     print(f"  max |qpos deviation|: {r['max_deviation']:.3g}")
+    extra = r["writer_work_scene_us"] - r["writer_work_us"]
+    print(f"  writer's work per step (this thread, fastest of 5): {r['writer_work_us']:.0f} us; with the Foxglove"
+          f" scene channels {r['writer_work_scene_us']:.0f} us, +{extra:.0f} us ="
+          f" +{100 * extra / r['cpu_us_plain']:.1f} % of a plain step's CPU")
 
 
 BENCHMARKS = ("ship", "peg", "replay")
@@ -384,7 +388,8 @@ def bench_replay(*, trials: int = 4, repeats: int = 30, verify_trials: int = 8, 
         ``verify_speed_cpu`` (re-simulation per CPU second), ``physics_speed_cpu``
         (its physics alone), ``physics_speed_all`` (and ``_best``: the physics alone in
         ``jobs`` processes, wall), ``controller_share`` (of the re-simulation's CPU time),
-        ``model_load_ms``, ``jobs``, ``max_deviation``, ``steps`` (per overhead run), ``repeats``
+        ``model_load_ms``, ``jobs``, ``max_deviation``, ``steps`` (per overhead run), ``repeats``,
+        ``writer_work_us``/``writer_work_scene_us`` (:func:`_scene_work`)
         [µs per step, x real time].
     """
     from teleop.recording import read_recording
@@ -435,6 +440,7 @@ def bench_replay(*, trials: int = 4, repeats: int = 30, verify_trials: int = 8, 
             same = all(_fork_map(physics_alone, items, vas[-1].jobs if forkable else 1))
             ceiling.append(vas[-1].sim_seconds / (time.perf_counter() - t0) if same else math.nan)
         split += [_controller_and_physics(mp, sim_config, segs) for _ in range(2)]
+        scene_work = _scene_work(read_recording(v_file), Path(tmp))
         from teleop.sim import ArmSim
 
         t0 = time.perf_counter()
@@ -465,7 +471,40 @@ def bench_replay(*, trials: int = 4, repeats: int = 30, verify_trials: int = 8, 
         "verify_speed_cpu": sim_s / full, "physics_speed_cpu": sim_s / physics,
         "controller_share": 1.0 - physics / full,
         "max_deviation": max(v.max_deviation for v in v1s + vas), "model_load_ms": model_ms,
+        "writer_work_us": scene_work[0], "writer_work_scene_us": scene_work[1],
     }
+
+
+def _scene_work(rec: Any, directory: Path, repeats: int = 5) -> tuple[float, float]:
+    """The writer thread's work per control step [µs, thread CPU, fastest of ``repeats``], without
+    and with the Foxglove scene channels, on the steps of ``rec``.
+
+    The recorder's own per-step work (encoding, indexing, chunking, zstd) done directly in this
+    thread, the writer thread idle: no polling, no queue, no other thread's load in it, so the
+    two numbers differ by what the scene channels cost, also on a shared machine.
+    """
+    from teleop.recording.foxglove import SceneChannels
+    from teleop.sim import load_model
+
+    scene = SceneChannels(load_model(scene_path()))
+    # What Recorder.control_step queues: (t, (t_after, step, trial, reset, slot, a, s, aS, aA, aE, k, r, delta,
+    # supervisor_active, qpos, qvel)).
+    items = [(i.data["t"], (t.data["t"], i.data["step"], i.data["trial"], i.data["reset"], i.data["slot"], i.data["a"],
+                            s.data["s"], s.data["aS"], s.data["aA"], s.data["aE"], s.data["k"], s.data["r"],
+                            s.data["delta"], s.data["supervisor_active"], t.data["qpos"], t.data["qvel"]))
+             for i, s, t in zip(rec.inputs, rec.steps, rec.states)]
+    best = {False: math.inf, True: math.inf}
+    for rep in range(repeats):
+        for with_scene in (False, True):
+            r = Recorder(directory / f"work{rep}{int(with_scene)}.mcap", metadata={}, attachments={},
+                         initial_state=np.zeros(2), scene=scene if with_scene else None)
+            c0 = time.thread_time()
+            for t, v in items:
+                r._write_control_step("", t, 0, 0.0, v)
+            r._flush()
+            best[with_scene] = min(best[with_scene], (time.thread_time() - c0) / len(items) * 1e6)
+            r.close()
+    return best[False], best[True]
 
 
 def _busy(n: int) -> int:

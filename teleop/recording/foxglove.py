@@ -113,8 +113,8 @@ class SceneChannels:
         for b in range(1, m.nbody):  # parents come before their children
             moves[b] = moves[m.body_parentid[b]] or m.body_jntnum[b] > 0 or m.body_mocapid[b] >= 0
         self.moving = [b for b in range(m.nbody) if moves[b]]
-        self._moving = np.array(self.moving, dtype=int)
-        self._frames = [_body_name(m, b) for b in self.moving]
+        self._tf_bodies = [(_body_name(m, b), b) for b in self.moving]
+        self._qpos, self._xpos, self._xquat = d.qpos, d.xpos, d.xquat  # live views
         self._frame_of = {b: (_body_name(m, b) if moves[b] else "world") for b in range(m.nbody)}
         self._moves = moves
         self.skipped: list[str] = []
@@ -229,12 +229,15 @@ class SceneChannels:
         """The ``/tf`` FrameTransforms for ``qpos``: world pose of every moving body; None if not finite."""
         if not math.isfinite(sum(qpos)):  # the /state message says so with a nonfinite event
             return None
-        m, d = self.model, self.data
-        d.qpos[:] = qpos
-        mujoco.mj_kinematics(m, d)
+        self._qpos[:] = qpos
+        mujoco.mj_kinematics(self.model, self.data)
+        # Whole arrays to lists and plain loops: a third cheaper than fancy indexing (writer thread).
+        pos, quat = self._xpos.tolist(), self._xquat.tolist()
         stamp = _stamp(stamp_ns)
-        pos, quat = d.xpos[self._moving].tolist(), d.xquat[self._moving].tolist()
-        return {"transforms": [
-            {"timestamp": stamp, "parent_frame_id": "world", "child_frame_id": name,
-             "translation": {"x": p[0], "y": p[1], "z": p[2]}, "rotation": {"x": q[1], "y": q[2], "z": q[3], "w": q[0]}}
-            for name, p, q in zip(self._frames, pos, quat)]}
+        out = []
+        for name, b in self._tf_bodies:
+            p = pos[b]
+            w, x, y, z = quat[b]
+            out.append({"timestamp": stamp, "parent_frame_id": "world", "child_frame_id": name,
+                        "translation": {"x": p[0], "y": p[1], "z": p[2]}, "rotation": {"x": x, "y": y, "z": z, "w": w}})
+        return {"transforms": out}
