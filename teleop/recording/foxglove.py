@@ -6,7 +6,7 @@ Three JSON channels, with the schemas that ``@foxglove/schemas`` publishes
 * ``/scene`` (``foxglove.SceneUpdate``), once, at the first control step: one
   entity per body that has visible geoms, its primitives in the body's frame;
 * ``/tf`` (``foxglove.FrameTransforms``), with a ``/state`` every :data:`TF_PERIOD`
-  of session time and at every trial start: the world pose of every body that
+  of session time and after every reset: the world pose of every body that
   moves (a joint on its way to the world);
 * ``/scene/target`` (``foxglove.SceneUpdate``), whenever the target slot
   changes: an arrow onto the slot's site and a label; a deletion when there is none.
@@ -30,7 +30,7 @@ from typing import Any, Mapping
 import mujoco
 import numpy as np
 
-__all__ = ["FOXGLOVE_SCHEMAS_VERSION", "SCENE_CHANNELS", "SceneChannels", "foxglove_schema"]
+__all__ = ["FOXGLOVE_SCHEMAS_VERSION", "SCENE_CHANNELS", "SceneChannels", "TARGET_SITES", "TF_PERIOD", "foxglove_schema"]
 
 FOXGLOVE_SCHEMAS_VERSION = "2.1.0"
 """Version of the npm package ``@foxglove/schemas`` the files in ``foxglove_schemas/`` come from."""
@@ -50,10 +50,11 @@ TARGET_SITES: Mapping[str, str] = {"upper": "slot_upper", "middle": "slot_middle
 _TARGET_COLOR = {"r": 0.1, "g": 0.85, "b": 0.25, "a": 0.9}
 _PLANE_EXTENT = 1.0  # [m] half size drawn for an infinite MuJoCo plane (size 0)
 _PLANE_THICKNESS = 0.002  # [m]
-TF_PERIOD = 0.1
-"""Least session time [s] between two ``/tf`` messages (and one at every trial start): 10 Hz,
-which Foxglove interpolates. At every control step (20 Hz) the transforms doubled the
-writer thread's work and took recording's CPU overhead past 10 % (docs/recording.md)."""
+TF_PERIOD = 0.2
+"""Least session time [s] between two ``/tf`` messages (and one after every reset): 5 Hz,
+between which Foxglove interpolates. Each costs the writer thread about what a control
+step's three other messages cost; at 20 or 10 Hz they took recording past its 10 %
+overhead aim (docs/recording.md)."""
 
 
 @functools.cache

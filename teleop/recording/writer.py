@@ -521,8 +521,12 @@ class Recorder:
         if bad:
             data["nonfinite"] = True
             payload = self._encoder.encode(data)
-        if self._scene is not None and (topic == "/state" or topic == "/inputs"):
-            self._write_scene(topic, t, pub_ns, data)
+        if self._scene is not None:  # checked inline: this runs for every message
+            if topic == "/state":
+                if t >= self._tf_due:
+                    self._write_scene(topic, t, pub_ns, data)
+            elif topic == "/inputs" and (data["reset"] or data["slot"] != self._target_shown):
+                self._write_scene(topic, t, pub_ns, data)
         self._add(topic, t, pub_ns, payload)
         if bad:
             self._add("/events", t, pub_ns, self._encoder.encode(
@@ -530,26 +534,26 @@ class Recorder:
                  "sequence": self._sequence[topic] - 1}))
 
     def _write_scene(self, topic: str, t: float, pub_ns: int, data: dict[str, Any]) -> None:
-        """The Foxglove scene messages that go with an /inputs or /state message."""
+        """The Foxglove scene messages due with an /inputs or /state message (see :meth:`_write`)."""
         stamp = self.log_time_origin_ns + round(t * 1e9)
         enc = self._encoder.encode
+        scene: SceneChannels = self._scene  # type: ignore[assignment]
         try:
             if topic == "/state":
-                if t >= self._tf_due:
-                    tf = self._scene.transforms(stamp, data["qpos"])  # type: ignore[union-attr]
-                    if tf is not None:
-                        self._add("/tf", t, pub_ns, enc(tf))
-                        self._tf_due = t + TF_PERIOD - 1e-9  # steps of 0.05 s: every other one
+                tf = scene.transforms(stamp, data["qpos"])
+                if tf is not None:
+                    self._add("/tf", t, pub_ns, enc(tf))
+                    self._tf_due = t + TF_PERIOD - 1e-9  # steps of 0.05 s: every fourth
                 return
-            if data.get("reset"):
-                self._tf_due = -math.inf  # the state after a reset: the jump is shown where it happens
             if not self._scene_started:
                 self._scene_started = True
-                self._add("/scene", t, pub_ns, enc(self._scene.scene(stamp)))  # type: ignore[union-attr]
-            slot = data.get("slot")
+                self._add("/scene", t, pub_ns, enc(scene.scene(stamp)))
+            if data["reset"]:
+                self._tf_due = -math.inf  # the state after a reset: the jump is shown where it happens
+            slot = data["slot"]
             if slot != self._target_shown:
                 self._target_shown = slot
-                self._add("/scene/target", t, pub_ns, enc(self._scene.target(stamp, slot)))  # type: ignore[union-attr]
+                self._add("/scene/target", t, pub_ns, enc(scene.target(stamp, slot)))
         except Exception as exc:  # noqa: BLE001 - a drawing problem must not end the recording
             self._scene = None
             self._add("/events", t, pub_ns, enc({"t": t, "kind": "note",
