@@ -23,6 +23,7 @@ Frame names are the MuJoCo body names; the root is ``world``.
 from __future__ import annotations
 
 import functools
+import json
 import math
 from pathlib import Path
 from typing import Any, Mapping
@@ -59,8 +60,10 @@ overhead aim (docs/recording.md)."""
 
 @functools.cache
 def foxglove_schema(name: str) -> bytes:
-    """The published JSON schema of ``foxglove.NAME`` (``SceneUpdate``, ``FrameTransforms``), as bytes."""
-    return (_SCHEMA_DIR / f"{name.removeprefix('foxglove.')}.json").read_bytes()
+    """The published JSON schema of ``foxglove.NAME`` (``SceneUpdate``, ``FrameTransforms``), without
+    the indentation of the vendored file (a file holds every schema twice: data and summary)."""
+    text = (_SCHEMA_DIR / f"{name.removeprefix('foxglove.')}.json").read_text(encoding="utf-8")
+    return json.dumps(json.loads(text), separators=(",", ":"), ensure_ascii=False).encode()
 
 
 def _stamp(ns: int) -> dict[str, int]:

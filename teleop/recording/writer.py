@@ -274,13 +274,17 @@ class Recorder:
                 self._writer.add_attachment(create_time=now, log_time=origin, name=name,
                                             media_type=_media_type(name), data=blob)
             self._channel_ids: dict[str, int] = {}
+            schema_ids: dict[str, int] = {}  # one record per schema: SceneUpdate's is 36 kB
             for topic in self._topics:
                 if topic in CHANNEL_SCHEMAS:
                     name, data = _SCHEMA_NAMES[topic], json.dumps(CHANNEL_SCHEMAS[topic]).encode()
-                else:  # Foxglove's published schema, as it is: Foxglove knows the type by its name
+                else:  # Foxglove's published schema: Foxglove knows the type by its name
                     name = SCENE_CHANNELS[topic]
                     data = foxglove_schema(name)
-                schema_id = self._writer.register_schema(name=name, encoding="jsonschema", data=data)
+                schema_id = schema_ids.get(name)
+                if schema_id is None:
+                    schema_id = schema_ids[name] = self._writer.register_schema(name=name, encoding="jsonschema",
+                                                                                data=data)
                 self._channel_ids[topic] = self._writer.register_channel(
                     topic=topic, message_encoding="json", schema_id=schema_id)
             self._writer.flush()  # the start of the file is on disk before the first step
