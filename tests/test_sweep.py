@@ -123,7 +123,7 @@ def test_without_ray_it_says_how_to_install_it(tmp_path, capsys, monkeypatch):
     spec = write(tmp_path / "s.toml", RUN_SPEC)
     assert teleop(["sweep", str(spec), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "pip install 'teleop[sweep]'" in err
+    assert err.count("\n") == 1 and "pip install -e '.[sweep]'" in err
 
 
 def test_bench_sweep_times_each_worker_count_apart_from_rays_start_up():

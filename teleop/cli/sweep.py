@@ -17,7 +17,7 @@ from pathlib import Path
 from teleop.cli.args import UsageError, out_dir, plural, positive_int
 from teleop.errors import ConfigError
 
-INSTALL = "teleop sweep runs on Ray, which is not installed: pip install 'teleop[sweep]'"
+INSTALL = "teleop sweep runs on Ray, which is not installed: pip install -e '.[sweep]'"
 
 
 def _add_sweep(sub: argparse._SubParsersAction) -> None:
