@@ -9,6 +9,8 @@ control step and ``end_trial()`` once per trial.
 * :class:`VisitationGain` — section 3.1's state-visitation histogram.
 * :class:`TrialSchedule` — the two-phase baseline of section 3.1 (k = 0 for the
   first N trials, then k = 1).
+* :class:`TrustGain` — beyond the paper: the histogram with a floor of trust the actor
+  earns by succeeding, so autonomy follows the actor off the supervisor's route.
 
 :class:`HistogramConfig` holds the histogram's parameters; :class:`StallCut`
 (beyond the paper) takes autonomy back where the actor is stuck.
@@ -28,7 +30,7 @@ from teleop.errors import ConfigError, check_number
 from teleop.tiles import TileCoder
 
 __all__ = ["ConstantGain", "GainScheduler", "HistogramConfig", "StallConfig", "StallCut", "TrialSchedule",
-           "VisitationGain"]
+           "TrustConfig", "TrustGain", "VisitationGain"]
 
 
 @dataclass(frozen=True)
@@ -58,6 +60,28 @@ class HistogramConfig:
         """The histogram over ``tiles``."""
         return VisitationGain(tiles, increment=self.increment, decay=self.decay, k_max=self.k_max,
                               failure_cut=self.failure_cut)
+
+
+@dataclass(frozen=True)
+class TrustConfig:
+    """Beyond the paper: the trust floor of :class:`TrustGain` (docs/scheduler.md)."""
+
+    rise: float = 0.02
+    """Trust gained per successful trial (0.02: full trust after 50 successes in a row)."""
+    fall: float = 0.5
+    """Fraction of the trust lost per failed trial (a timeout, leaving the region)."""
+    histogram: bool = True
+    """k(s) = max(histogram k(s), trust); False: k = trust everywhere (an ablation)."""
+
+    def __post_init__(self) -> None:
+        check_number("trust rise", self.rise, lo=0, hi=1)
+        check_number("trust fall", self.fall, lo=0, hi=1)
+        if not isinstance(self.histogram, (bool, np.bool_)):
+            raise ConfigError(f"trust histogram must be True or False, got {self.histogram!r}")
+
+    def build(self, histogram: VisitationGain) -> TrustGain:
+        """The trust gain over ``histogram``."""
+        return TrustGain(histogram, rise=self.rise, fall=self.fall, use_histogram=self.histogram)
 
 
 @dataclass(frozen=True)
@@ -339,6 +363,100 @@ class TrialSchedule:
         return f"TrialSchedule(n_supervised={self.n_supervised}, k_after={self.k_after})"
 
 
+class TrustGain:
+    """Beyond the paper: section 3.1's histogram with a floor of trust the actor earns by succeeding.
+
+    ``k(s) = max(h(s), trust)``, where ``h`` is the visitation histogram (unchanged)
+    and ``trust`` one number for the whole state space: it starts at 0 (the
+    supervisor drives trial 1), rises by ``rise`` (up to the histogram's k_max) after
+    every successful trial and loses ``fall`` of itself after a failed one. Why:
+    the histogram grants autonomy only where the supervisor's route has been, so an
+    actor that finds a better route is handed back to the supervisor, and Eq. 1's
+    supervised term (weight 1 - k) pulls its weights back too, wherever it leaves
+    that route. Trust is earned by results rather than by place, so it follows the
+    actor onto its own route; a failure hands control back at once, everywhere.
+
+    Attributes:
+        histogram: The visitation histogram, updated as :class:`VisitationGain` always is.
+        rise: Trust gained per successful trial.
+        fall: Fraction of trust lost per failed trial.
+        use_histogram: False: k = trust (the histogram is still kept, but not used).
+        trust: The current floor of k.
+    """
+
+    def __init__(self, histogram: VisitationGain, *, rise: float = 0.02, fall: float = 0.5,
+                 use_histogram: bool = True) -> None:
+        """Creates the gain with no trust (k = h(s), 0 everywhere for a new histogram).
+
+        Raises:
+            ConfigError: If rise or fall is outside [0, 1].
+        """
+        if not isinstance(histogram, VisitationGain):
+            raise TypeError(f"histogram must be a VisitationGain, got {type(histogram).__name__}")
+        self.histogram = histogram
+        self.rise = _check_unit("rise", rise)
+        self.fall = _check_unit("fall", fall)
+        self.use_histogram = bool(use_histogram)
+        self.trust = 0.0
+
+    @property
+    def tiles(self) -> TileCoder:
+        """The histogram's tile coder."""
+        return self.histogram.tiles
+
+    @property
+    def weights(self) -> np.ndarray:
+        """The histogram's weights (a view)."""
+        return self.histogram.weights
+
+    @property
+    def n_trials(self) -> int:
+        """Completed trials."""
+        return self.histogram.n_trials
+
+    def k(self, s: ArrayLike) -> float:
+        """``max(h(s), trust)`` (or ``trust`` without the histogram), s of shape ``(D,)``."""
+        if not self.use_histogram:
+            return self.trust
+        return max(self.histogram.k(s), self.trust)
+
+    def k_batch(self, states: ArrayLike) -> np.ndarray:
+        """k for a batch of states, shape ``(n, D)`` -> ``(n,)``."""
+        if not self.use_histogram:
+            return np.full(np.shape(states)[0], self.trust)
+        return np.maximum(self.histogram.k_batch(states), self.trust)
+
+    def observe(self, s: ArrayLike) -> None:
+        """Marks the histogram's tiles at s as visited."""
+        self.histogram.observe(s)
+
+    def cut(self, s: ArrayLike, fraction: float) -> None:
+        """Where the actor stalls (:class:`StallCut`): the histogram at s and the trust lose ``fraction``."""
+        self.histogram.cut(s, fraction)
+        self.trust *= 1.0 - _check_unit("fraction", fraction)
+
+    def end_trial(self, success: bool = True) -> None:
+        """The histogram's update, then trust rises on success and falls on failure."""
+        self.histogram.end_trial(success)
+        if success:
+            self.trust = min(self.histogram.k_max, self.trust + self.rise)
+        else:
+            self.trust = self.trust * (1.0 - self.fall)
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        """The histogram's state and the trust."""
+        return {**self.histogram.state_dict(), "trust": np.array(self.trust)}
+
+    def load_state_dict(self, d: dict[str, np.ndarray]) -> None:
+        """Restores :meth:`state_dict`; a histogram saved without trust (``--k auto``) starts at trust 0."""
+        self.histogram.load_state_dict(d)
+        self.trust = _check_unit("trust", float(_get(d, "trust", (), "TrustGain"))) if "trust" in d else 0.0
+
+    def __repr__(self) -> str:
+        return (f"TrustGain({self.histogram!r}, rise={self.rise}, fall={self.fall}, "
+                f"use_histogram={self.use_histogram})")
+
+
 class StallCut:
     """Beyond the paper: take autonomy back where the actor is stuck (a session observer).
 
@@ -354,7 +472,7 @@ class StallCut:
         cuts: How often autonomy was taken back.
     """
 
-    def __init__(self, gain: VisitationGain, config: StallConfig, control_dt: float) -> None:
+    def __init__(self, gain: VisitationGain | TrustGain, config: StallConfig, control_dt: float) -> None:
         self.gain, self.config = gain, config
         self._track: deque[tuple[float, float]] = deque(maxlen=max(1, round(config.window / control_dt)))
         self.cuts = 0

@@ -15,7 +15,7 @@ from typing import Any, Callable
 import numpy as np
 
 from teleop.errors import ConfigError, RecordingError
-from teleop.gain import StallCut
+from teleop.gain import StallCut, TrustConfig
 from teleop.paths import signals_deferred, write_files
 from teleop.recording.session import recording_of, start_recording, stop_recording
 from teleop.session import Session, SessionConfig, TrialResult
@@ -406,6 +406,10 @@ def main(flags: RunFlags) -> int:
         setup = replace(setup, histogram=replace(setup.histogram, failure_cut=args.failure_cut))
     if args.stall_cut is not None:
         setup = replace(setup, stall=replace(setup.stall, cut=args.stall_cut))
+    if k == "trust":
+        # The session's "auto" k comes from the gain the setup builds: here the trust gain.
+        k = "auto"
+        setup = replace(setup, trust=setup.trust or TrustConfig())
     given = {name: getattr(args, name) for name in ("slot", "seed", "stochastic_k")
              if getattr(args, name, None) is not None}
     if recorded:
@@ -415,6 +419,9 @@ def main(flags: RunFlags) -> int:
         print(f"teleop run: {', '.join(taken + ['the other session parameters'])}"
               f" as recorded in {_replay_file(args.supervisor)}", file=sys.stderr)
     config = {"slot": "upper", "seed": 0, **recorded, **given, "k": k}
+    if setup.trust is not None and args.supervisor == "intermittent":
+        # The human keeps control: an intervention takes over whatever trust the actor has earned.
+        config["supervisor_min_weight"] = 1.0
     session_config = SessionConfig(**config)
     seed = session_config.seed
     cfg = RunConfig(

@@ -83,7 +83,8 @@ def run_summary(name: str) -> dict[str, Any]:
 def ship_summary() -> dict[str, Any]:
     from teleop.tasks import ship
 
-    res = ship.run_experiment(ship.ShipConfig(), list(ship.CASES), 2, 200, 0)
+    # The cases the reference was recorded with; later cases have tests of their own.
+    res = ship.run_experiment(ship.ShipConfig(), ["sac", "two_phase", "rl_alone", "eq2", "sac_stochastic"], 2, 200, 0)
     return {name: [[_digest(r.time_s), _digest(r.returns), _digest(r.w), int(r.success.sum())] for r in runs]
             for name, runs in res.cases.items()}
 

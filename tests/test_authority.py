@@ -189,3 +189,29 @@ def test_a_target_chosen_while_the_trial_waits_is_that_trials():
     assert tick(session, clock).trial == 1 and session.task.slot == "lower"
     session.set_slot("middle")  # mid-trial: from the next one on
     assert session.task.slot == "lower"
+
+
+def test_a_drag_takes_over_where_the_trust_gain_says_k_is_one():
+    """The browser's rule holds for the trust gain too: a drag drives, k = 0."""
+    from dataclasses import replace
+
+    from teleop.gain import TrustConfig, TrustGain
+    from teleop.tasks.peg import PegSetup
+
+    clock = [0.0]
+    session = peg_session(SessionConfig(slot="upper", seed=0, k="auto", supervisor_min_weight=1.0,
+                                        wait_for_start=False), replace(PegSetup(), trust=TrustConfig()))
+    mouse = MouseSupervisor(max_speed=session.task.sim.config.max_speed, workspace=session.task.sim.config.workspace,
+                            clock=lambda: clock[0])
+    session.set_supervisor(mouse)
+    assert isinstance(session.gain, TrustGain)
+    session.gain.trust = 1.0
+    assert session.status().k_learned == 1.0
+    start = session.task.sim.gripper_xz().copy()
+    mouse.begin_drag(1)
+    for _ in range(11):
+        mouse.set_target(start + [0.08, 0.0], client_id=1)
+        rec = tick(session, clock)
+        assert rec.supervisor_active and rec.k == 0.0 and rec.k_schedule == 1.0
+        np.testing.assert_array_equal(rec.a, rec.a_super)
+    assert session.task.sim.gripper_xz()[0] > start[0] + 0.05

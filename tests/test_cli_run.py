@@ -302,3 +302,21 @@ def test_footnote_2_is_selectable_in_run(tmp_path):
     assert all(0.3 < t["mean_k"] < 0.7 and 0.3 < t["k1_share"] < 0.7 for t in d["trials"])
     r = teleop("run", "--eval", "--stochastic-k", "--trials", "1", "--out", str(tmp_path / "e"), cwd=tmp_path)
     assert r.returncode == 2 and "--stochastic-k does not apply with --eval" in r.stderr
+
+
+def test_k_trust_selects_the_trust_gain_and_an_intervention_takes_over(tmp_path):
+    r = teleop("run", "--trials", "2", "--k", "trust", "--out", str(tmp_path / "a"), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    results = json.loads((tmp_path / "a" / "results.json").read_text())
+    assert results["parameters"]["setup"]["trust"] == {"rise": 0.02, "fall": 0.5, "histogram": True}
+    assert results["parameters"]["session"]["supervisor_min_weight"] == 0.0  # the scripted supervisor blends
+    assert results["trials"][0]["mean_k"] == 0.0 and results["trials"][1]["mean_k"] > 0.0
+    r = teleop("run", "--trials", "1", "--k", "trust", "--supervisor", "intermittent", "--out", str(tmp_path / "b"),
+               cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    results = json.loads((tmp_path / "b" / "results.json").read_text())
+    assert results["parameters"]["session"]["supervisor_min_weight"] == 1.0
+    default = json.loads((tmp_path / "a" / "results.json").read_text())
+    assert default["parameters"]["session"]["k"] == "auto"
+    r = teleop("run", "--trials", "1", "--k", "trusted", cwd=tmp_path)
+    assert r.returncode == 2 and "trust" in r.stderr and "Traceback" not in r.stderr

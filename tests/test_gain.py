@@ -212,3 +212,84 @@ def test_cut_takes_autonomy_back_at_once_where_asked() -> None:
     assert gain.k(s) == 0.0 and gain.k(far) == k_far > 0.3  # only the tiles active at s
     with pytest.raises(ConfigError):
         gain.cut(s, 2.0)
+
+
+# ---------------------------------------------------------------- TrustGain (beyond the paper)
+def test_trust_gain_rises_with_successes_and_falls_with_a_failure() -> None:
+    from teleop.gain import TrustGain
+
+    gain = TrustGain(VisitationGain(_ship_tiles()), rise=0.25, fall=0.5)
+    assert isinstance(gain, GainScheduler)
+    assert gain.k(A) == 0.0 and gain.k(B) == 0.0  # trial 1: the supervisor drives
+    for _ in range(3):
+        gain.observe(A)
+        gain.end_trial(success=True)
+    assert gain.trust == 0.75
+    assert gain.k(B) == 0.75  # B was never visited: the histogram gives 0 there, trust does not
+    assert gain.histogram.k(B) == 0.0
+    assert gain.k(A) == max(gain.histogram.k(A), 0.75)
+    gain.end_trial(success=False)
+    assert gain.trust == 0.375 and gain.k(B) == 0.375
+    for _ in range(10):
+        gain.end_trial(success=True)
+    assert gain.trust == 1.0  # capped at the histogram's k_max
+
+
+def test_trust_gain_takes_the_histogram_where_it_is_higher_and_can_ignore_it() -> None:
+    from teleop.gain import TrustGain
+
+    hist = VisitationGain(_ship_tiles(), increment=0.01)
+    gain = TrustGain(hist, rise=0.01)
+    for _ in range(5):
+        gain.observe(A)
+        gain.end_trial()
+    assert hist.k(A) > gain.trust > 0.0
+    assert gain.k(A) == hist.k(A) and gain.k(B) == gain.trust
+    np.testing.assert_array_equal(gain.k_batch(np.array([A, B])), [hist.k(A), gain.trust])
+    alone = TrustGain(VisitationGain(_ship_tiles(), increment=0.01), rise=0.01, use_histogram=False)
+    for _ in range(5):
+        alone.observe(A)
+        alone.end_trial()
+    assert alone.k(A) == alone.k(B) == alone.trust
+
+
+def test_trust_gain_cut_takes_back_trust_and_the_histogram_there() -> None:
+    from teleop.gain import TrustGain
+
+    gain = TrustGain(VisitationGain(_ship_tiles(), increment=0.01), rise=0.5)
+    gain.observe(A)
+    gain.end_trial()
+    before = gain.histogram.k(A)
+    gain.cut(A, 1.0)
+    assert gain.trust == 0.0 and gain.histogram.k(A) == 0.0 < before
+
+
+def test_trust_gain_state_round_trip_and_a_plain_histograms_state() -> None:
+    from teleop.gain import TrustGain
+
+    gain = TrustGain(VisitationGain(_ship_tiles()), rise=0.3)
+    gain.observe(A)
+    gain.end_trial()
+    d = gain.state_dict()
+    other = TrustGain(VisitationGain(_ship_tiles()), rise=0.3)
+    other.load_state_dict(d)
+    assert other.trust == 0.3 and other.n_trials == 1
+    np.testing.assert_array_equal(other.weights, gain.weights)
+    # A learner saved by --k auto has no trust: it starts at none.
+    plain = VisitationGain(_ship_tiles())
+    plain.observe(A)
+    plain.end_trial()
+    other.load_state_dict(plain.state_dict())
+    assert other.trust == 0.0 and other.k(A) == plain.k(A)
+    with pytest.raises(ConfigError, match="trust"):
+        other.load_state_dict({**d, "trust": np.array(1.5)})
+
+
+@pytest.mark.parametrize("field", ["rise", "fall"])
+def test_trust_config_validation(field: str) -> None:
+    from teleop.gain import TrustConfig
+
+    with pytest.raises(ConfigError):
+        TrustConfig(**{field: 1.5})
+    with pytest.raises(ConfigError):
+        TrustConfig(**{field: float("nan")})

@@ -404,3 +404,46 @@ def test_the_status_says_when_letting_go_would_finish_the_trial():
     assert any(waiting) and not waiting[0] and not waiting[-1]  # the last: the next trial's start
     first = waiting.index(True)
     assert all(waiting[first:-1])  # from deep enough in the slot until the fingers opened
+
+
+def _trusting_session(**kw) -> Session:
+    """A peg session whose gain is the trust gain (``teleop run --k trust``) with full trust earned."""
+    from teleop.gain import TrustConfig, TrustGain
+
+    session = peg_session(SessionConfig(**{"slot": "upper", "k": "auto", "seed": 0, **kw}),
+                          PegSetup(trust=TrustConfig()))
+    assert isinstance(session.gain, TrustGain)
+    session.gain.trust = 1.0  # k(s) = 1 everywhere, visited or not
+    return session
+
+
+def test_an_intermittent_intervention_moves_the_arm_whatever_the_trust():
+    """The human keeps control: `teleop run --supervisor intermittent --k trust` sets the supervisor's
+    least weight to 1, so an intervention takes over although the scheduler says k = 1."""
+    session = _trusting_session(supervisor_min_weight=1.0, exploration=False)
+    session.set_supervisor(IntermittentSupervisor(ScriptedSupervisor(session.task.geometry, session.task.sim.config)))
+    records = [session.step() for _ in range(120)]
+    active = [r for r in records if r.supervisor_active]
+    assert active, "a fresh actor does not move: the supervisor must step in"
+    for r in active:
+        assert r.k_schedule == 1.0 and r.k == 0.0
+        np.testing.assert_array_equal(r.a, r.a_super)
+    assert np.hypot(*(records[-1].s[:2] - records[0].s[:2])) > 0.02  # it moved where the supervisor said
+
+
+def test_trust_gain_is_saved_with_the_learner_and_restored(tmp_path):
+    session = _trusting_session()
+    session.set_supervisor(ScriptedSupervisor(session.task.geometry, session.task.sim.config))
+    session.gain.trust = 0.0
+    for _ in range(2):
+        session.run_trial()
+    assert session.gain.trust == 0.04 and session.gain.n_trials == 2
+    path = tmp_path / "learner.npz"
+    session.save_learner(path)
+    other = _trusting_session()
+    other.load_learner(path)
+    assert other.gain.trust == 0.04 and other.gain.n_trials == 2
+    np.testing.assert_array_equal(other.gain.weights, session.gain.weights)
+    plain = peg_session(SessionConfig(slot="upper", k="auto", seed=0))
+    plain.load_learner(path)  # --k auto reads the histogram part of a trust learner
+    np.testing.assert_array_equal(plain.gain.weights, session.gain.weights)

@@ -255,3 +255,27 @@ def test_ship_config_refuses_what_the_compiled_kernel_cannot_run(make) -> None:
     # a seed region inside the goal redrew starts forever; tiny tiles asked for 1.3 TiB.
     with pytest.raises(ConfigError):
         make()
+
+
+@pytest.mark.parametrize("case", ["sac_trust", "trust_only"])
+def test_kernel_equals_reference_when_trust_falls(case: str) -> None:
+    """A cap just above the supervisor's 1111 s: some trials fail, so trust falls as well as rises."""
+    cfg = ship.ShipConfig(max_time_s=1125.0)
+    ref = ship.run_reference(cfg, case, 0, 30, 4)
+    ker = ship.run_case(cfg, case, 0, 30, 4)
+    assert 0 < int(ref.success.sum()) < 30
+    for field in _FIELDS:
+        np.testing.assert_array_equal(getattr(ker, field), getattr(ref, field), err_msg=field)
+
+
+def test_trust_case_starts_with_the_supervisor_and_its_fall_acts_only_after_a_failure() -> None:
+    cfg = ship.ShipConfig()
+    trust = ship.run_case(cfg, "sac_trust", 0, 80, 0)
+    no_fall = ship.run_case(cfg, "trust_no_fall", 0, 80, 0)
+    assert trust.time_s[0] == 1111.0  # trial 1 is the supervisor's
+    assert trust.success.mean() >= 0.95
+    first_failure = int(np.argmin(trust.success))
+    assert not trust.success[first_failure]
+    # The ablation is the same run up to and including the first failure; the fall changes what follows.
+    np.testing.assert_array_equal(trust.time_s[: first_failure + 1], no_fall.time_s[: first_failure + 1])
+    assert not np.array_equal(trust.time_s, no_fall.time_s)

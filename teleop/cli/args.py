@@ -163,15 +163,15 @@ def learner_file(text: str) -> Path:
 
 
 def k_value(text: str) -> float | str:
-    """argparse type: "auto" or a number in [0, 1]."""
-    if text == "auto":
-        return "auto"
+    """argparse type: "auto", "trust" or a number in [0, 1]."""
+    if text in ("auto", "trust"):
+        return text
     try:
         value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected 'auto' or a number in [0, 1], got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected 'auto', 'trust' or a number in [0, 1], got {text!r}") from None
     if not 0.0 <= value <= 1.0:  # also rejects NaN
-        raise argparse.ArgumentTypeError(f"expected 'auto' or a number in [0, 1], got {text}")
+        raise argparse.ArgumentTypeError(f"expected 'auto', 'trust' or a number in [0, 1], got {text}")
     return value
 
 

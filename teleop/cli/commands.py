@@ -66,7 +66,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--trials", type=run_trials_int, default=None,
                    help=f"trials to run, at most {MAX_RUN_TRIALS} (default 10; with replay:FILE the recorded ones)")
     p.add_argument("--k", type=k_value, default=None,
-                   help="gain while the supervisor acts: auto (visitation histogram) or a value in [0, 1]; "
+                   help="gain while the supervisor acts: auto (visitation histogram), trust (the histogram with a "
+                        "floor of trust earned by successes, docs/scheduler.md) or a value in [0, 1]; "
                         "default auto, but 0 with --supervisor intermittent (it takes over when it steps in)")
     p.add_argument("--seed", type=seed_int, default=None, help="master seed (default 0; with replay:FILE the recorded one)")
     p.add_argument("--stochastic-k", action="store_true", default=None,

@@ -37,7 +37,7 @@ import mujoco
 import numpy as np
 
 from teleop.errors import ConfigError, ModelError, check_count, check_number
-from teleop.gain import HistogramConfig, StallConfig, StallCut
+from teleop.gain import HistogramConfig, StallConfig, StallCut, TrustConfig
 from teleop.learner import LearnerConfig, SupervisedActorCritic
 from teleop.session import Session, SessionConfig
 from teleop.sim import ArmSim, SimConfig, predict
@@ -475,6 +475,9 @@ class PegSetup:
     """The visitation histogram: the ship's 0.0008 would need ~52 trials to hand over control."""
     stall: StallConfig = StallConfig()
     """Beyond the paper: the supervisor takes over where the actor stalls (off by default)."""
+    trust: TrustConfig | None = None
+    """Beyond the paper: k = max(histogram k, earned trust) (``teleop run --k trust``,
+    :class:`teleop.gain.TrustGain`); None = the paper's histogram alone."""
 
     def __post_init__(self) -> None:
         check_number("tile_width_xz", self.tile_width, positive=True)
@@ -523,7 +526,9 @@ def peg_session(config: SessionConfig = SessionConfig(), setup: PegSetup = PegSe
     task = PegTask(sim, first, task_config or PegConfig(), rng=np.random.default_rng(seeds[1]))
     if learner is None:
         learner = make_learner(setup, sim.config, np.random.default_rng(seeds[2]))
-    gain = setup.histogram.build(learner.critic_tiles)
+    gain: Any = setup.histogram.build(learner.critic_tiles)
+    if setup.trust is not None:
+        gain = setup.trust.build(gain)
     extra = [StallCut(gain, setup.stall, sim.config.control_dt)] if setup.stall.cut > 0 else []
     return Session(task, learner, gain, config, supervisor=supervisor, observers=(*extra, *observers),
                    parameters={"setup": asdict(setup)})
@@ -554,7 +559,8 @@ def recorded_configs(parameters: dict[str, Any]) -> tuple[dict[str, Any], PegSet
         st = dict(parameters["setup"])
         learner = LearnerConfig(**{k: tup(v) for k, v in (parameters.get("learner") or st["learner"]).items()})
         setup = PegSetup(learner=learner, tile_width=st.get("tile_width", 0.03), n_tilings=st.get("n_tilings", 25),
-                         histogram=HistogramConfig(**st.get("histogram", {})), stall=StallConfig(**st.get("stall", {})))
+                         histogram=HistogramConfig(**st.get("histogram", {})), stall=StallConfig(**st.get("stall", {})),
+                         trust=TrustConfig(**st["trust"]) if st.get("trust") is not None else None)
     else:  # earlier versions: every parameter in the session's flat dict
         lc = {k: tup(session[k]) for k in _OLD_LEARNER_FIELDS if k in session}
         setup = PegSetup(

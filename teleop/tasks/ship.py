@@ -37,7 +37,7 @@ from typing import Any, Callable, Literal, Sequence
 import numpy as np
 
 from teleop.errors import ConfigError, check_count, check_number
-from teleop.gain import ConstantGain, HistogramConfig, TrialSchedule
+from teleop.gain import ConstantGain, HistogramConfig, TrialSchedule, TrustConfig
 from teleop.learner import LearnerConfig, SupervisedActorCritic
 from teleop.session import Session, SessionConfig
 from teleop.supervisors.base import Supervisor
@@ -98,6 +98,8 @@ class ShipConfig:
     """Figure 2's parameters (the heading is the one action dimension)."""
     histogram: HistogramConfig = HistogramConfig()
     """The visitation histogram (section 3.1: +0.0008 per visited tile, decay 0.999, k <= 1)."""
+    trust: TrustConfig = TrustConfig()
+    """Beyond the paper: the trust floor of the ``sac_trust`` case (docs/scheduler.md)."""
     n_seed_trials: int = 1000
     """Two-phase baseline: supervised seed trials (k = 0) before k = 1."""
     seed_region: tuple[float, float, float, float] = (0.0, 6.0, -2.0, 2.0)
@@ -160,8 +162,9 @@ class ShipCase:
     """Key in results.json."""
     description: str
     """One sentence for the README and results.json."""
-    gain: Literal["visitation", "constant", "schedule"]
-    """How k is set: visitation histogram, constant, or k = 0 then 1 by trial."""
+    gain: Literal["visitation", "constant", "schedule", "trust"]
+    """How k is set: visitation histogram, constant, k = 0 then 1 by trial, or the histogram
+    with a trust floor (:class:`teleop.gain.TrustGain`)."""
     rule: Literal["eq1", "eq2"]
     """Actor update rule."""
     supervised: bool
@@ -170,6 +173,12 @@ class ShipCase:
     """Whether the run starts with config.n_seed_trials supervised seed trials."""
     stochastic: bool = False
     """Footnote 2: k is the probability of the actor's heading instead of a blend."""
+    trust_changes: tuple[tuple[str, Any], ...] = ()
+    """Fields of ``ShipConfig.trust`` this case changes (the ablations of the trust gain)."""
+
+    def trust_config(self, config: ShipConfig) -> TrustConfig:
+        """The trust parameters of this case under ``config``."""
+        return dataclasses.replace(config.trust, **dict(self.trust_changes))
 
 
 CASES: dict[str, ShipCase] = {
@@ -186,6 +195,13 @@ CASES: dict[str, ShipCase] = {
         ShipCase("sac_stochastic", "as sac but footnote 2: each decision takes the actor's heading (with "
                  "exploration) with probability k, else the supervisor's, and learns with that k (0 or 1)",
                  "visitation", "eq1", True, False, stochastic=True),
+        ShipCase("sac_trust", "beyond the paper: as sac but k = max(histogram k, trust), trust rising per "
+                 "successful trial and falling per failed one (teleop.gain.TrustGain)",
+                 "trust", "eq1", True, False),
+        ShipCase("trust_only", "ablation of sac_trust: k = trust everywhere, the histogram unused",
+                 "trust", "eq1", True, False, trust_changes=(("histogram", False),)),
+        ShipCase("trust_no_fall", "ablation of sac_trust: a failure leaves the trust as it is (fall = 0)",
+                 "trust", "eq1", True, False, trust_changes=(("fall", 0.0),)),
     )
 }
 """The experiment's cases, by name."""
@@ -346,7 +362,8 @@ def run_case(config: ShipConfig, case: str, run: int, n_trials: int, seed: int) 
     decisions = np.empty(n_total, dtype=np.int64)
     path = np.empty((config.max_steps + 1, 2))
     gain_mode = {"visitation": ship_kernel.GAIN_VISITATION, "constant": ship_kernel.GAIN_CONSTANT,
-                 "schedule": ship_kernel.GAIN_SCHEDULE}[spec.gain]
+                 "schedule": ship_kernel.GAIN_SCHEDULE, "trust": ship_kernel.GAIN_TRUST}[spec.gain]
+    tc = spec.trust_config(config)
     m = ship_kernel.run_trials(
         rng, starts, theta, w, hist, low, high, widths, n_dim, offsets,
         config.speed, config.dt, config.decision_steps, config.goal_radius,
@@ -355,7 +372,7 @@ def run_case(config: ShipConfig, case: str, run: int, n_trials: int, seed: int) 
         lc.td_scale, lc.sigma[0], lc.trace_cutoff,
         spec.rule == "eq2", spec.supervised, spec.stochastic, gain_mode,
         1.0, config.n_seed_trials if spec.seeded else 0, 1.0,
-        hc.increment, hc.decay, hc.k_max,
+        hc.increment, hc.decay, hc.k_max, tc.rise, tc.fall, tc.histogram,
         time_s, success, returns, decisions, path,
     )  # fmt: skip
     return RunResult(time_s, success, returns, decisions, path[:m].copy(), theta, w, hist,
@@ -473,6 +490,8 @@ def run_reference(config: ShipConfig, case: str, run: int, n_trials: int, seed: 
     scheduler: Any
     if spec.gain == "visitation":
         scheduler = config.histogram.build(tiles)
+    elif spec.gain == "trust":
+        scheduler = spec.trust_config(config).build(config.histogram.build(tiles))
     elif spec.gain == "constant":
         scheduler = ConstantGain(1.0)
     else:
@@ -495,7 +514,7 @@ def run_reference(config: ShipConfig, case: str, run: int, n_trials: int, seed: 
         returns[trial] = result.return_
         decisions[trial] = result.steps
     hist = np.zeros(tiles.n_features)
-    if spec.gain == "visitation":
+    if spec.gain in ("visitation", "trust"):
         hist = np.asarray(scheduler.state_dict()["weights"], dtype=np.float64).copy()
     return RunResult(time_s, success, returns, decisions, np.array(path), learner.critic_weights.copy(),
                      learner.actor_weights[0].copy(), hist, n_seed)

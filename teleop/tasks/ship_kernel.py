@@ -19,7 +19,8 @@ there, so that the two agree bit for bit (a test checks it):
   decision, exactly as ``SupervisedActorCritic.explore``.
 
 Gain modes: 0 = visitation histogram (section 3.1), 1 = constant k,
-2 = trial schedule (k = 0 for the first ``n_sched`` trials, then ``k_after``).
+2 = trial schedule (k = 0 for the first ``n_sched`` trials, then ``k_after``),
+3 = :class:`teleop.gain.TrustGain` (the histogram with an earned floor of trust).
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from numba import njit
 from teleop.kernels import np_sum as _np_sum
 from teleop.kernels import replace_traces
 
-__all__ = ["GAIN_CONSTANT", "GAIN_SCHEDULE", "GAIN_VISITATION", "run_trials"]
+__all__ = ["GAIN_CONSTANT", "GAIN_SCHEDULE", "GAIN_TRUST", "GAIN_VISITATION", "run_trials"]
 
 GAIN_VISITATION = 0
 """k from the state-visitation CMAC (section 3.1)."""
@@ -40,6 +41,8 @@ GAIN_CONSTANT = 1
 """k fixed (RL alone: k = 1)."""
 GAIN_SCHEDULE = 2
 """k = 0 for the first trials, then k_after (the two-phase baseline)."""
+GAIN_TRUST = 3
+"""k = max(histogram k, trust); trust rises per success, falls per failure (beyond the paper)."""
 
 _TWO_PI = 2.0 * math.pi
 
@@ -100,6 +103,9 @@ def run_trials(
     increment: float,
     decay: float,
     k_max: float,
+    trust_rise: float,
+    trust_fall: float,
+    trust_hist: bool,
     time_out: np.ndarray,
     success_out: np.ndarray,
     return_out: np.ndarray,
@@ -146,6 +152,9 @@ def run_trials(
         increment: Histogram increment per visited tile per trial.
         decay: Histogram decay per trial.
         k_max: Cap on k.
+        trust_rise: GAIN_TRUST: trust gained per successful trial.
+        trust_fall: GAIN_TRUST: fraction of trust lost per failed trial.
+        trust_hist: GAIN_TRUST: k = max(histogram k, trust); False: k = trust.
         time_out: Time to goal per trial [s] (max_steps * dt on failure), out.
         success_out: Goal reached per trial, out.
         return_out: Sum of rewards per trial, out.
@@ -166,6 +175,8 @@ def run_trials(
     vis_list = np.empty(hist.shape[0], dtype=np.int64)
     r2 = goal_radius * goal_radius
     path_len = 0
+    trust = 0.0
+    uses_hist = gain_mode == 0 or gain_mode == 3
     for trial in range(n_trials):
         # begin_trial: e <- 0.
         n_live = 0
@@ -189,6 +200,17 @@ def run_trials(
             # Gain scheduler: k(s), then observe(s).
             if gain_mode == 0:
                 k = min(k_max, _np_sum(hist, idx))
+                for j in range(n_tilings):
+                    i = idx[j]
+                    if not visited[i]:
+                        visited[i] = True
+                        vis_list[n_vis] = i
+                        n_vis += 1
+            elif gain_mode == 3:
+                if trust_hist:
+                    k = max(min(k_max, _np_sum(hist, idx)), trust)
+                else:
+                    k = trust
                 for j in range(n_tilings):
                     i = idx[j]
                     if not visited[i]:
@@ -269,13 +291,18 @@ def run_trials(
         for j in range(n_live):
             i = live[j]
             e[i] = 0.0
-        if gain_mode == 0:
+        if uses_hist:
             for i in range(hist.shape[0]):
                 hist[i] *= decay
             for j in range(n_vis):
                 i = vis_list[j]
                 hist[i] += increment
                 visited[i] = False
+        if gain_mode == 3:
+            if ok:
+                trust = min(k_max, trust + trust_rise)
+            else:
+                trust = trust * (1.0 - trust_fall)
         time_out[trial] = steps * dt if ok else max_steps * dt
         success_out[trial] = ok
         return_out[trial] = total

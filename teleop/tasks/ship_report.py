@@ -211,10 +211,12 @@ def plot_figure3(res: ExperimentResult, path: Path) -> None:
     ax0.legend(loc="lower left", fontsize=8, framealpha=0.9)
 
     colors = {"sac": "tab:red", "two_phase": "tab:purple", "rl_alone": "tab:gray", "eq2": "tab:brown",
-              "sac_stochastic": "tab:green"}
+              "sac_stochastic": "tab:green", "sac_trust": "tab:olive", "trust_only": "tab:pink",
+              "trust_no_fall": "tab:cyan"}
     labels = {"sac": "supervised actor-critic", "two_phase": f"two-phase (after {cfg.n_seed_trials} seed trials)",
-              "rl_alone": "RL alone", "eq2": "Eq. 2", "sac_stochastic": "footnote 2: k as a probability"}
-    for name in ("sac", "two_phase", "sac_stochastic"):
+              "rl_alone": "RL alone", "eq2": "Eq. 2", "sac_stochastic": "footnote 2: k as a probability",
+              "sac_trust": "histogram + trust (beyond the paper)"}
+    for name in ("sac", "two_phase", "sac_stochastic", "sac_trust"):
         if name not in res.cases:
             continue
         t = np.array([r.time_s[r.n_seed:] for r in res.cases[name]])
