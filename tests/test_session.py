@@ -447,3 +447,21 @@ def test_trust_gain_is_saved_with_the_learner_and_restored(tmp_path):
     plain = peg_session(SessionConfig(slot="upper", k="auto", seed=0))
     plain.load_learner(path)  # --k auto reads the histogram part of a trust learner
     np.testing.assert_array_equal(plain.gain.weights, session.gain.weights)
+
+
+def test_a_trust_setup_survives_its_recorded_parameters():
+    """A recording of `teleop run --k trust` replays (replay:FILE, train) with the trust gain it had."""
+    import json
+
+    from teleop.gain import TrustConfig
+    from teleop.tasks.peg import recorded_configs
+
+    setup = PegSetup(trust=TrustConfig(rise=0.1, fall=0.25))
+    session = peg_session(SessionConfig(slot="upper", k="auto", seed=0), setup)
+    params = json.loads(json.dumps(session.parameters()))  # as a recording stores them
+    got = recorded_configs(params)[1]  # (the learner's action bounds come filled in)
+    assert got.trust == setup.trust and got.histogram == setup.histogram and got.stall == setup.stall
+    plain = json.loads(json.dumps(peg_session(SessionConfig(slot="upper", k="auto", seed=0)).parameters()))
+    assert recorded_configs(plain)[1].trust is None
+    del plain["setup"]["trust"]  # a recording made before the trust gain existed
+    assert recorded_configs(plain)[1].trust is None
