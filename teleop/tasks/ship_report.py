@@ -114,6 +114,8 @@ def results_dict(res: ExperimentResult) -> dict[str, Any]:
             "decisions": [int(r.decisions.sum()) for r in runs],
             "summary": _summary(runs),
         }
+        if spec.gain == "trust":
+            entry["trust"] = dataclasses.asdict(spec.trust_config(cfg))  # the ablations change it
         if spec.seeded:
             entry["seed_time_to_goal_s"] = [[float(v) for v in r.time_s[: r.n_seed]] for r in runs]
             entry["seed_success"] = [[bool(v) for v in r.success[: r.n_seed]] for r in runs]
