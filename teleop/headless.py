@@ -15,13 +15,14 @@ from typing import Any, Callable
 import numpy as np
 
 from teleop.errors import ConfigError, RecordingError
-from teleop.gain import StallCut, TrustConfig
+from teleop.gain import StallConfig, StallCut, TrustConfig
 from teleop.paths import signals_deferred, write_files
 from teleop.recording.session import recording_of, start_recording, stop_recording
 from teleop.session import Session, SessionConfig, TrialResult
-from teleop.tasks.peg import SLOTS, PegSetup, peg_session, recorded_configs
+from teleop.tasks.peg import PEG_LEARNER, SLOTS, PegSetup, peg_session, recorded_configs
 
 __all__ = [
+    "RUN_SETUP",
     "RunConfig",
     "RunFlags",
     "main",
@@ -33,6 +34,14 @@ __all__ = [
 ]
 
 SUPERVISORS = ("scripted", "intermittent", "replay:FILE", "none")
+
+RUN_SETUP = PegSetup(
+    learner=replace(PEG_LEARNER, lam=1.0, td_scale=0.5, sigma=(0.0075, 0.0075, 0.02), actor_delta_clip=5.0),
+    stall=StallConfig(cut=1.0),
+)
+"""``teleop run``'s defaults with the scripted supervisor: the recipe with which the actor alone
+beats it (docs/peg.md, docs/scheduler.md); ``--paper``, any other supervisor and the browser
+start from :class:`PegSetup`, section 3's parameters."""
 """Valid values of ``--supervisor``."""
 
 
@@ -332,6 +341,9 @@ class RunFlags:
     """Figure 2's parameters given (``LearnerConfig`` fields)."""
     failure_cut: float | None = None
     stall_cut: float | None = None
+    paper: bool = False
+    """With the scripted supervisor, start from section 3's parameters (:class:`PegSetup`) and the
+    paper's histogram instead of :data:`RUN_SETUP` and the trust gain."""
 
 
 def _recorded_config(flags: RunFlags) -> tuple[dict[str, Any], PegSetup | None, Any]:
@@ -364,6 +376,7 @@ def main(flags: RunFlags) -> int:
         moot = [f"--{name.replace('_', '-')}" for name in ("supervisor", "k", "eval_every", "failure_cut",
                                                             "stall_cut", "stochastic_k")
                 if getattr(args, name, None) is not None]
+        moot += ["--paper"] if args.paper else []
         moot += [f"--{name.replace('_', '-')}" for name in (args.learner or {})]
         if moot:
             raise ConfigError(f"{moot[0]} does not apply with --eval (the actor alone: no supervisor, "
@@ -394,13 +407,18 @@ def main(flags: RunFlags) -> int:
     if k is None:
         # An intervention is a takeover (section 2: the supervisor "can set k = 0 whenever
         # it loses confidence"); a blend at the histogram's k would not correct anything.
-        k = recorded.get("k", 0.0 if args.supervisor == "intermittent" else "auto")
+        # With the scripted supervisor the trust gain, else (and with --paper) the paper's histogram.
+        k = recorded.get("k", 0.0 if args.supervisor == "intermittent" else
+                         ("trust" if not args.paper and args.supervisor == "scripted" else "auto"))
     learner_overrides = dict(args.learner or {})
     if args.load_learner is not None and learner_overrides:
         own = next(iter(learner_overrides))
         raise ConfigError(f"--{own.replace('_', '-')} does not apply with --load-learner: a saved learner "
                           "keeps the parameters it was trained with")
-    setup = recorded_setup or PegSetup()
+    # The recipe is for learning from the scripted supervisor's whole demonstrations; with an
+    # intermittent one it learnt worse (docs/scheduler.md), so that and "none" keep section 3's.
+    recipe = not args.paper and args.supervisor == "scripted"
+    setup = recorded_setup or (RUN_SETUP if recipe else PegSetup())
     setup = replace(setup, learner=replace(setup.learner, **learner_overrides))
     if args.failure_cut is not None:
         setup = replace(setup, histogram=replace(setup.histogram, failure_cut=args.failure_cut))

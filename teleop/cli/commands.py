@@ -68,7 +68,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--k", type=k_value, default=None,
                    help="gain while the supervisor acts: auto (visitation histogram), trust (the histogram with a "
                         "floor of trust earned by successes, docs/scheduler.md) or a value in [0, 1]; "
-                        "default auto, but 0 with --supervisor intermittent (it takes over when it steps in)")
+                        "default trust with the scripted supervisor (auto with --paper or --supervisor none), "
+                        "0 with --supervisor intermittent (it takes over when it steps in)")
     p.add_argument("--seed", type=seed_int, default=None, help="master seed (default 0; with replay:FILE the recorded one)")
     p.add_argument("--stochastic-k", action="store_true", default=None,
                    help="footnote 2: k is the probability of the actor's action (with exploration) instead "
@@ -83,10 +84,16 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                    help="record the session to a new .mcap file (an existing folder: a session-YYYYmmdd-HHMMSS.mcap in it)")
     p.add_argument("--model", type=existing_file, default=None, metavar="XML", help="an MJCF scene other than the built-in one")
     from teleop.gain import HistogramConfig, StallConfig
-    from teleop.tasks.peg import PEG_LEARNER, PegSetup
+    from teleop.headless import RUN_SETUP
 
-    _add_learner_flags(p, PEG_LEARNER)
-    setup = PegSetup()
+    p.add_argument("--paper", action="store_true",
+                   help="with the scripted supervisor, start from section 3's parameters as the browser and the "
+                        "other supervisors use them (lam 0.7, td-scale 0.05, sigma 0.005,0.005,0.02, no delta "
+                        "clip, no stall cut, --k auto) instead of the defaults below, the recipe with which the "
+                        "actor alone beats its supervisor (with --k trust); the defaults shown below are the "
+                        "scripted supervisor's, and the flags still apply")
+    setup = RUN_SETUP
+    _add_learner_flags(p, setup.learner)
     p.add_argument("--failure-cut", type=unit_float, default=None, metavar="F",
                    help=_help(HistogramConfig, "failure_cut", setup.histogram.failure_cut))
     p.add_argument("--stall-cut", type=unit_float, default=None, metavar="C",
@@ -103,7 +110,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         out=args.out, supervisor=args.supervisor, slot=args.slot, trials=args.trials, k=args.k, seed=args.seed,
         stochastic_k=args.stochastic_k, eval=args.eval, eval_every=args.eval_every, load_learner=args.load_learner,
         save_learner=args.save_learner, record=args.record, model=args.model, learner=learner,
-        failure_cut=args.failure_cut, stall_cut=args.stall_cut))
+        failure_cut=args.failure_cut, stall_cut=args.stall_cut, paper=args.paper))
 
 
 def _add_learner_flags(p: argparse.ArgumentParser, defaults: object) -> None:
