@@ -16,13 +16,14 @@ import numpy as np
 
 from teleop import progress
 from teleop.errors import ConfigError, RecordingError
-from teleop.gain import StallCut
+from teleop.gain import StallConfig, StallCut, TrustConfig
 from teleop.paths import signals_deferred, write_files
 from teleop.recording.session import recording_of, start_recording, stop_recording
 from teleop.session import Session, SessionConfig, TrialResult
-from teleop.tasks.peg import SLOTS, PegSetup, peg_session, recorded_configs
+from teleop.tasks.peg import PEG_LEARNER, SLOTS, PegSetup, peg_session, recorded_configs
 
 __all__ = [
+    "RUN_SETUP",
     "RunConfig",
     "RunFlags",
     "check_flags",
@@ -35,6 +36,14 @@ __all__ = [
 ]
 
 SUPERVISORS = ("scripted", "intermittent", "replay:FILE", "none")
+
+RUN_SETUP = PegSetup(
+    learner=replace(PEG_LEARNER, lam=1.0, td_scale=0.5, sigma=(0.0075, 0.0075, 0.02), actor_delta_clip=5.0),
+    stall=StallConfig(cut=1.0),
+)
+"""``teleop run``'s defaults with the scripted supervisor: the recipe with which the actor alone
+beats it (docs/peg.md, docs/scheduler.md); ``--paper``, any other supervisor and the browser
+start from :class:`PegSetup`, section 3's parameters."""
 """Valid values of ``--supervisor``."""
 
 
@@ -334,6 +343,9 @@ class RunFlags:
     """Figure 2's parameters given (``LearnerConfig`` fields)."""
     failure_cut: float | None = None
     stall_cut: float | None = None
+    paper: bool = False
+    """With the scripted supervisor, start from section 3's parameters (:class:`PegSetup`) and the
+    paper's histogram instead of :data:`RUN_SETUP` and the trust gain."""
 
 
 def _recorded_config(flags: RunFlags) -> tuple[dict[str, Any], PegSetup | None, Any]:
@@ -364,6 +376,7 @@ def check_flags(flags: RunFlags) -> None:
         moot = [f"--{name.replace('_', '-')}" for name in ("supervisor", "k", "eval_every", "failure_cut",
                                                             "stall_cut", "stochastic_k")
                 if getattr(flags, name, None) is not None]
+        moot += ["--paper"] if flags.paper else []
         moot += [f"--{name.replace('_', '-')}" for name in (flags.learner or {})]
         if moot:
             raise ConfigError(f"{moot[0]} does not apply with --eval (the actor alone: no supervisor, "
@@ -409,14 +422,23 @@ def main(flags: RunFlags) -> int:
     if k is None:
         # An intervention is a takeover (section 2: the supervisor "can set k = 0 whenever
         # it loses confidence"); a blend at the histogram's k would not correct anything.
-        k = recorded.get("k", 0.0 if args.supervisor == "intermittent" else "auto")
+        # With the scripted supervisor the trust gain, else (and with --paper) the paper's histogram.
+        k = recorded.get("k", 0.0 if args.supervisor == "intermittent" else
+                         ("trust" if not args.paper and args.supervisor == "scripted" else "auto"))
     learner_overrides = dict(args.learner or {})
-    setup = recorded_setup or PegSetup()
+    # The recipe is for learning from the scripted supervisor's whole demonstrations; with an
+    # intermittent one it learnt worse (docs/scheduler.md), so that and "none" keep section 3's.
+    recipe = not args.paper and args.supervisor == "scripted"
+    setup = recorded_setup or (RUN_SETUP if recipe else PegSetup())
     setup = replace(setup, learner=replace(setup.learner, **learner_overrides))
     if args.failure_cut is not None:
         setup = replace(setup, histogram=replace(setup.histogram, failure_cut=args.failure_cut))
     if args.stall_cut is not None:
         setup = replace(setup, stall=replace(setup.stall, cut=args.stall_cut))
+    if k == "trust":
+        # The session's "auto" k comes from the gain the setup builds: here the trust gain.
+        k = "auto"
+        setup = replace(setup, trust=setup.trust or TrustConfig())
     given = {name: getattr(args, name) for name in ("slot", "seed", "stochastic_k")
              if getattr(args, name, None) is not None}
     if recorded:
@@ -426,6 +448,9 @@ def main(flags: RunFlags) -> int:
         print(f"teleop run: {', '.join(taken + ['the other session parameters'])}"
               f" as recorded in {_replay_file(args.supervisor)}", file=sys.stderr)
     config = {"slot": "upper", "seed": 0, **recorded, **given, "k": k}
+    if setup.trust is not None and args.supervisor == "intermittent":
+        # The human keeps control: an intervention takes over whatever trust the actor has earned.
+        config["supervisor_min_weight"] = 1.0
     session_config = SessionConfig(**config)
     seed = session_config.seed
     cfg = RunConfig(
