@@ -8,6 +8,7 @@ software WebGL keeps up.
 
 from __future__ import annotations
 
+import signal
 import time
 from dataclasses import dataclass
 from typing import Any, Callable, Iterator, Sequence
@@ -18,6 +19,13 @@ import pytest
 from web.browser import launch
 
 __all__ = ["Viewer", "page_url", "wait_until"]
+
+# A suite started in the background of a shell without job control (`nohup ... &`)
+# inherits SIGINT ignored, and so would every command it starts: the Ctrl-C tests
+# would then test nothing. Python's own handler here is reset to the default in
+# each child at exec, so the children get Ctrl-C as a terminal would give it.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 VIEWPORT = {"width": 640, "height": 480}
 READY_TIMEOUT_MS = 30_000
