@@ -37,10 +37,25 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from teleop.errors import ConfigError
-from teleop.kernels import np_rows_sum, td_update
 from teleop.npzfile import _npz_arrays, _open_npz, check_replaceable
 from teleop.paths import write_together
 from teleop.tiles import TileCoder, TileSpec
+
+# teleop.kernels (numba, ~90 MB and a third of a second to import) is loaded by the
+# first learner that runs compiled, so that commands which never learn (inspect,
+# --help, a refused flag) start light; tests may replace these names.
+td_update: Any = None
+np_rows_sum: Any = None
+
+
+def _load_kernels() -> None:
+    global td_update, np_rows_sum
+    if td_update is None or np_rows_sum is None:
+        from teleop import kernels
+
+        td_update = td_update or kernels.td_update
+        np_rows_sum = np_rows_sum or kernels.np_rows_sum
+
 
 __all__ = ["LearnerConfig", "SupervisedActorCritic"]
 
@@ -228,6 +243,8 @@ class SupervisedActorCritic:
         # follow NumPy's order up to 128 terms, where NumPy starts to split them).
         self._compiled = not (self._critic_hashed or self._actor_hashed) and max(
             critic_tiles.n_tilings, actor_tiles.n_tilings) <= 128
+        if self._compiled:
+            _load_kernels()
         self._no_action = np.zeros(self.n_actions)
 
     def fresh(self, rng: np.random.Generator) -> SupervisedActorCritic:

@@ -35,7 +35,18 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from teleop.errors import ConfigError
-from teleop.kernels import tile_indices
+
+tile_indices: Any = None
+"""teleop.kernels.tile_indices, loaded by the first coder that needs it (numba is heavy to import)."""
+
+
+def _load_kernel() -> None:
+    global tile_indices
+    if tile_indices is None:
+        from teleop.kernels import tile_indices as compiled
+
+        tile_indices = compiled
+
 
 __all__ = ["FNV_OFFSET", "FNV_PRIME", "MAX_FEATURES", "TileCoder", "TileSpec", "hash_coords"]
 
@@ -202,6 +213,7 @@ class TileCoder:
         self._base = t * tiles_per_tiling  # (T,) first index of each tiling
         self._strides_f, self._base_f = strides.astype(np.float64), self._base.astype(np.float64)
         self._compiled = True  # unhashed indices through teleop.kernels.tile_indices (False: NumPy)
+        _load_kernel()
         # FNV-1a state after the tiling number, (T,): the t column never changes.
         self._hash_t = (FNV_OFFSET ^ t.astype(np.uint64)) * FNV_PRIME
         self._mem_u64 = np.uint64(self.memory_size or 1)

@@ -414,7 +414,7 @@ _INTERRUPT_IN_COMPILER = textwrap.dedent("""
             pass
 
     callback = ctypes.CFUNCTYPE(None)(interrupt)
-    compiled = learner.td_update
+    from teleop.kernels import td_update as compiled
     first = []
 
     def td_update(*args):

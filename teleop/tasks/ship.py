@@ -41,7 +41,7 @@ from teleop.gain import ConstantGain, HistogramConfig, TrialSchedule, TrustConfi
 from teleop.learner import LearnerConfig, SupervisedActorCritic
 from teleop.session import Session, SessionConfig
 from teleop.supervisors.base import Supervisor
-from teleop.tasks import ship_kernel, zermelo
+from teleop.tasks import zermelo
 from teleop.tasks.base import Task, Transition
 from teleop.tiles import MAX_FEATURES, TileCoder
 
@@ -361,6 +361,8 @@ def run_case(config: ShipConfig, case: str, run: int, n_trials: int, seed: int) 
     returns = np.empty(n_total)
     decisions = np.empty(n_total, dtype=np.int64)
     path = np.empty((config.max_steps + 1, 2))
+    from teleop.tasks import ship_kernel  # numba: imported by the runs, not by --help
+
     gain_mode = {"visitation": ship_kernel.GAIN_VISITATION, "constant": ship_kernel.GAIN_CONSTANT,
                  "schedule": ship_kernel.GAIN_SCHEDULE, "trust": ship_kernel.GAIN_TRUST}[spec.gain]
     tc = spec.trust_config(config)
