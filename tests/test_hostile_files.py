@@ -16,7 +16,6 @@ import struct
 import subprocess
 import sys
 import textwrap
-import threading
 import time
 import zipfile
 from pathlib import Path
@@ -41,20 +40,26 @@ def teleop(*args: str, cwd: Path, timeout: float = TIMEOUT, code: str | None = N
                           preexec_fn=_limited, **streams)
 
 
+_PEAK = """
+import os, sys
+from teleop.cli import main
+try:
+    code = main(sys.argv[2:])
+finally:
+    # VmHWM is this process's own peak since exec; the rusage a parent gets also counts
+    # the pages a forked child shared with it, here the whole test runner.
+    hwm = next(line for line in open("/proc/self/status") if line.startswith("VmHWM:"))
+    with open(sys.argv[1], "w") as f:
+        f.write(hwm.split()[1])
+sys.exit(code)
+"""
+
+
 def teleop_peak(*args: str, cwd: Path) -> tuple[subprocess.CompletedProcess[str], int]:
     """:func:`teleop` and the peak resident memory of that process alone [KiB]."""
-    proc = subprocess.Popen([sys.executable, "-m", "teleop.cli", *args], cwd=cwd, stderr=subprocess.PIPE,
-                            text=True, preexec_fn=_limited)
-    timer = threading.Timer(TIMEOUT, proc.kill)
-    timer.start()
-    try:
-        err = proc.stderr.read()
-        _, status, usage = os.wait4(proc.pid, 0)
-    finally:
-        timer.cancel()
-        proc.stderr.close()
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    return subprocess.CompletedProcess(proc.args, proc.returncode, "", err), usage.ru_maxrss
+    out = cwd / "peak.kib"
+    r = teleop(str(out), *args, cwd=cwd, code=_PEAK)
+    return r, int(out.read_text())
 
 
 def assert_one_line_error(r: subprocess.CompletedProcess[str], *words: str, status: int = 2) -> str:
