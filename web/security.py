@@ -49,6 +49,7 @@ import hashlib
 import hmac
 import http
 import inspect
+import io
 import ipaddress
 import logging
 import math
@@ -666,7 +667,10 @@ def start_server(guard: Guard, *, host: str, port: int, verbose: bool = False) -
             module hooks it (see :func:`check_viser_internals`); the server is stopped.
     """
     memory.limit_arenas(_ARENAS)
-    with _hooked_serve(guard) as calls:
+    # viser prints a banner with the bare address, which answers 401 without the
+    # token: unless asked for, keep it off the console, where the links are printed.
+    quiet = contextlib.nullcontext() if verbose else contextlib.redirect_stdout(io.StringIO())
+    with _hooked_serve(guard) as calls, quiet:
         server = viser.ViserServer(host=host, port=port, verbose=verbose)
     try:
         missing = check_viser_internals(server, deep=False)
