@@ -503,7 +503,10 @@ def test_memory_returns_to_its_level_after_many_clients_leave(make_app) -> None:
         time.sleep(3.0)  # the trim after the last disconnect
 
     try:
-        round_trip()  # warm-up: caches, the thread pool, lazily built schemas
+        # Warm-up: caches, the thread pool, lazily built schemas; the C heap's own
+        # high-water mark levels off after the second round (docs/benchmarks.md).
+        round_trip()
+        round_trip()
         trim()
         start = resident_mb()
         for _ in range(4):
@@ -512,7 +515,7 @@ def test_memory_returns_to_its_level_after_many_clients_leave(make_app) -> None:
     finally:
         proc.stdin.close()
         proc.wait(30)
-    print(f"RSS {start:.0f} MB after a warm-up round of {n} clients; {growth:+.1f} MB after 4 more rounds")
+    print(f"RSS {start:.0f} MB after two warm-up rounds of {n} clients; {growth:+.1f} MB after 4 more rounds")
     assert growth < 10.0
 
 
