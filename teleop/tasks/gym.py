@@ -18,6 +18,7 @@ trial ends as "terminated" or "truncated".
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from typing import Any, Callable, NamedTuple
 
 import numpy as np
@@ -53,7 +54,7 @@ class GymObservation(NamedTuple):
     """The environment's ``info`` of the reset or the last step."""
 
 
-class SuccessRule:
+class SuccessRule(ABC):
     """Decides at the end of an episode whether it succeeded; sees every step."""
 
     description: str = ""
@@ -65,9 +66,9 @@ class SuccessRule:
     def step(self, obs: np.ndarray, reward: float, terminated: bool, truncated: bool, info: dict) -> None:
         """One step happened."""
 
+    @abstractmethod
     def success(self, terminated: bool, truncated: bool, info: dict) -> bool:
         """The episode that just ended succeeded."""
-        raise NotImplementedError
 
 
 class ReachedGoal(SuccessRule):
