@@ -36,6 +36,7 @@ __all__ = [
 ]
 
 SUPERVISORS = ("scripted", "intermittent", "replay:FILE", "none")
+"""Valid values of ``--supervisor``."""
 
 RUN_SETUP = PegSetup(
     learner=replace(PEG_LEARNER, lam=1.0, td_scale=0.5, sigma=(0.0075, 0.0075, 0.02), actor_delta_clip=5.0),
@@ -44,7 +45,6 @@ RUN_SETUP = PegSetup(
 """``teleop run``'s defaults with the scripted supervisor: the recipe with which the actor alone
 beats it (docs/peg.md, docs/scheduler.md); ``--paper``, any other supervisor and the browser
 start from :class:`PegSetup`, section 3's parameters."""
-"""Valid values of ``--supervisor``."""
 
 
 @dataclass(frozen=True)

@@ -29,6 +29,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -108,6 +109,11 @@ class LearnerConfig:
     actor_delta_clip: float = 0.0
     """Beyond the paper: the actor's update uses clip(delta, -c, c) (the critic the real
     delta), so one large TD error (a failure's charge) cannot throw the actor far; 0 = off."""
+    explore_corr: float = 0.0
+    """Beyond the paper: exploration held over decisions, the correlation rho in [0, 1) of successive draws.
+    a_E,t = rho a_E,t-1 + sqrt(1 - rho^2) N(0, sigma) within a trial (0 at its start): a deviation
+    lasts about (1 + rho) / (1 - rho) decisions with the same spread sigma; 0 = the paper's
+    independent draws."""
 
     def __post_init__(self) -> None:
         # Accept lists/arrays for the tuple fields but store tuples of floats (hashable, frozen).
@@ -117,7 +123,7 @@ class LearnerConfig:
                 continue
             object.__setattr__(self, name, _float_tuple(name, value))
         for name in ("alpha", "beta", "td_scale", "critic_init", "trace_cutoff", "gamma", "lam",
-                     "actor_delta_clip"):
+                     "actor_delta_clip", "explore_corr"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
                 raise ConfigError(f"learner: {name} must be a number, got {value!r}")
@@ -132,6 +138,8 @@ class LearnerConfig:
                 raise ConfigError(f"learner: {name} must be in [0, 1], got {getattr(self, name)}")
         if self.actor_delta_clip < 0:
             raise ConfigError(f"learner: actor_delta_clip must be >= 0 (0 = off), got {self.actor_delta_clip}")
+        if not 0.0 <= self.explore_corr < 1.0:
+            raise ConfigError(f"learner: explore_corr must be in [0, 1), got {self.explore_corr}")
         if not 0.0 <= self.trace_cutoff < 1.0:
             raise ConfigError(f"learner: trace_cutoff must be in [0, 1), got {self.trace_cutoff}")
         if self.rule not in _RULES:
@@ -216,6 +224,9 @@ class SupervisedActorCritic:
         # Rows are features so that w[active(s)] gathers contiguous (n_tilings, n_actions) rows.
         self._w = np.tile(init / actor_tiles.n_tilings, (actor_tiles.n_features, 1))
         self._sigma = np.array(config.sigma, dtype=np.float64)
+        self._rho = config.explore_corr
+        self._rho_c = math.sqrt(1.0 - config.explore_corr * config.explore_corr)
+        self._noise = np.zeros(self.n_actions)  # the held exploration (explore_corr > 0)
         self._low = (
             None
             if config.action_low is None
@@ -290,6 +301,7 @@ class SupervisedActorCritic:
         """Clears the eligibility traces, ``e <- 0`` (start of each trial in Figure 2)."""
         self._e[self._live] = 0.0
         self._n_live = 0
+        self._noise[:] = 0.0
 
     def value(self, s: ArrayLike) -> float:
         """Critic value ``V(s)``.
@@ -328,9 +340,14 @@ class SupervisedActorCritic:
         return self._clip(a)
 
     def explore(self) -> np.ndarray:
-        """Exploratory action ``a_E ~ N(0, sigma)``, shape ``(n_actions,)``."""
+        """Exploratory action ``a_E ~ N(0, sigma)``, shape ``(n_actions,)``; with ``explore_corr``
+        rho > 0, the held draw ``rho a_E,prev + sqrt(1 - rho^2) N(0, sigma)`` (0 at each trial's start)."""
         # Bit-identical to rng.normal(0.0, sigma) (loc + scale * z) at a fifth of the cost.
-        return self.rng.standard_normal(self.n_actions) * self._sigma
+        draw = self.rng.standard_normal(self.n_actions) * self._sigma
+        if self._rho == 0.0:
+            return draw
+        self._noise = self._rho * self._noise + self._rho_c * draw
+        return self._noise.copy()
 
     def composite(
         self,

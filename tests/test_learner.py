@@ -56,6 +56,8 @@ def _run(learner: SupervisedActorCritic, inputs: np.random.Generator, n_steps: i
         ({"beta": float("nan")}, "finite"),
         ({"trace_cutoff": 1.0}, "trace_cutoff"),
         ({"actor_delta_clip": -1.0}, "actor_delta_clip"),
+        ({"explore_corr": 1.0}, r"explore_corr must be in \[0, 1\)"),
+        ({"explore_corr": -0.1}, "explore_corr"),
     ],
 )
 def test_config_validation(kwargs: dict, match: str) -> None:
@@ -338,6 +340,26 @@ def test_exploration_statistics() -> None:
     samples = np.stack([learner.explore() for _ in range(5000)])
     assert samples.shape == (5000, 3)
     np.testing.assert_allclose(samples.std(axis=0), [0.1, 1.0, 0.0], rtol=0.05, atol=1e-12)
+
+
+def test_held_exploration_keeps_sigma_correlates_draws_and_restarts_each_trial() -> None:
+    """explore_corr rho: the same spread, lag-1 correlation rho, and no carry-over between trials."""
+    held = _learner(sigma=(0.1, 1.0), explore_corr=0.8)
+    trials = []
+    for _ in range(400):
+        held.begin_trial()
+        trials.append(np.stack([held.explore() for _ in range(40)]))
+    x = np.stack(trials)  # (trial, decision, action)
+    np.testing.assert_allclose(x[:, 0].std(axis=0), [0.1 * 0.6, 0.6], rtol=0.08)  # sqrt(1 - rho^2) at the start
+    settled = x[:, 10:].reshape(-1, 2)
+    np.testing.assert_allclose(settled.std(axis=0), [0.1, 1.0], rtol=0.05)
+    lag1 = np.corrcoef(x[:, 10:-1, 1].ravel(), x[:, 11:, 1].ravel())[0, 1]  # pooled over trials
+    assert lag1 == pytest.approx(0.8, abs=0.05)
+    # The first draw of a trial does not remember the last one of the trial before.
+    assert abs(np.corrcoef(x[:-1, -1, 1], x[1:, 0, 1])[0, 1]) < 0.15
+    # rho = 0 is the paper's draw, bit for bit.
+    a, b = _learner(seed=3, sigma=(0.1, 1.0)), _learner(seed=3, sigma=(0.1, 1.0), explore_corr=0.0)
+    np.testing.assert_array_equal(np.stack([a.explore() for _ in range(50)]), np.stack([b.explore() for _ in range(50)]))
 
 
 # ------------------------------------------------ determinism and storage

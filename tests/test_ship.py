@@ -279,3 +279,24 @@ def test_trust_case_starts_with_the_supervisor_and_its_fall_acts_only_after_a_fa
     # The ablation is the same run up to and including the first failure; the fall changes what follows.
     np.testing.assert_array_equal(trust.time_s[: first_failure + 1], no_fall.time_s[: first_failure + 1])
     assert not np.array_equal(trust.time_s, no_fall.time_s)
+
+
+def test_the_recipe_is_within_ten_percent_of_the_optimum_and_beats_both_baselines() -> None:
+    """#17's ship targets, 10 runs of 1000 trials (seed 0, as ``teleop ship``): the last 100 trials
+    within 10 % of the optimum, trial 1 the supervisor's, success >= 99 %, and a cumulative reward
+    better than the paper's scheduler's and two-phase's (seed trials included)."""
+    cfg = ship.ShipConfig()
+    res = ship.run_experiment(cfg, ["sac", "two_phase", "sac_recipe"], 10, 1000, 0)
+    recipe = res.cases["sac_recipe"]
+    last = np.mean([r.time_s[-100:].mean() for r in recipe])
+    assert last <= 1.1 * res.optimal.time_s  # 572 s against 590 s
+    assert all(r.time_s[0] == res.supervisor_time_s == 1111.0 for r in recipe)
+    assert np.mean([r.success.mean() for r in recipe]) >= 0.99
+
+    def cumulative(name: str) -> float:
+        return float(np.mean([r.returns.sum() for r in res.cases[name]]))
+
+    assert cumulative("sac_recipe") > cumulative("sac") > cumulative("two_phase")
+    # The held exploration is part of it: without it the same learner ends slower.
+    no_hold = ship.run_experiment(cfg, ["recipe_no_hold"], 10, 1000, 0).cases["recipe_no_hold"]
+    assert np.mean([r.time_s[-100:].mean() for r in no_hold]) > last + 10.0

@@ -210,6 +210,14 @@ def unit_float(text: str) -> float:
     return value
 
 
+def corr_float(text: str) -> float:
+    """argparse type: a correlation in [0, 1)."""
+    value = finite_float(text)
+    if not 0.0 <= value < 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1), got {text}")
+    return value
+
+
 def sigma_triple(text: str) -> tuple[float, float, float]:
     """argparse type: three numbers >= 0 separated by commas (σ of vx, vz, grip)."""
     parts = text.split(",")
@@ -239,7 +247,8 @@ def existing_file(text: str) -> Path:
     return path
 
 
-_LEARNER_FLAGS = ("alpha", "beta", "gamma", "lam", "sigma", "td_scale", "rule", "critic_init", "actor_delta_clip")
+_LEARNER_FLAGS = ("alpha", "beta", "gamma", "lam", "sigma", "td_scale", "rule", "critic_init", "actor_delta_clip",
+                  "explore_corr")
 """The ``LearnerConfig`` fields ``teleop run`` takes as flags (``--td-scale`` for ``td_scale``)."""
 
 

@@ -14,6 +14,7 @@ from teleop.cli.args import (
     _LEARNER_FLAGS,
     MAX_RUN_TRIALS,
     _help,
+    corr_float,
     existing_file,
     finite_float,
     k_value,
@@ -126,7 +127,7 @@ def _add_learner_flags(p: argparse.ArgumentParser, defaults: object) -> None:
 
     types = {"alpha": nonneg_float, "beta": nonneg_float, "gamma": unit_float, "lam": unit_float,
              "sigma": sigma_triple, "td_scale": nonneg_float, "critic_init": finite_float,
-             "actor_delta_clip": nonneg_float}
+             "actor_delta_clip": nonneg_float, "explore_corr": corr_float}
     for name in _LEARNER_FLAGS:
         flag = "--" + name.replace("_", "-")
         default = getattr(defaults, name)

@@ -22,7 +22,8 @@ Two implementations of one algorithm live here:
 Cases (:data:`CASES`): ``sac`` (Figure 2 with the visitation-histogram k),
 ``two_phase`` (1000 supervised seed trials from random starts with k = 0, then
 k = 1), ``rl_alone`` (k = 1 from the first trial, no supervisor) and ``eq2``
-(as ``sac`` but Eq. 2, Benbrahim & Franklin).
+(as ``sac`` but Eq. 2, Benbrahim & Franklin); beyond the paper, ``sac_trust`` and
+``sac_recipe`` with their ablations (docs/scheduler.md).
 """
 
 from __future__ import annotations
@@ -66,6 +67,26 @@ SHIP_LEARNER = LearnerConfig(alpha=0.1, beta=0.3, gamma=1.0, lam=0.7, sigma=(mat
 """Figure 2's parameters for ship steering (section 3.1): exploration 10 deg on the heading;
 footnote 3's scale 1/25 (delta in seconds, a decision lasts 25 s; 1.0 diverges, see
 docs/ship.md); the critic at -1000 s everywhere; the actor steering left (pi)."""
+
+SHIP_RECIPE: tuple[tuple[str, Any], ...] = (
+    ("explore_corr", 0.8), ("sigma", (math.radians(15.0),)), ("beta", 1.0), ("lam", 0.9), ("critic_init", -500.0))
+"""Beyond the paper: the learner changes of the ``sac_recipe`` case (docs/scheduler.md): exploration
+held over about nine decisions and wider, a critic that learns three times faster, with longer
+traces and a start nearer the achievable times. The gain stays the paper's histogram."""
+
+_RECIPE_ABLATIONS = (
+    ("recipe_no_hold", "explore_corr", "independent exploration draws (explore_corr 0)"),
+    ("recipe_paper_sigma", "sigma", "the paper's exploration spread (10 deg)"),
+    ("recipe_paper_beta", "beta", "the paper's critic step (beta 0.3)"),
+    ("recipe_paper_lam", "lam", "the paper's traces (lambda 0.7)"),
+    ("recipe_paper_init", "critic_init", "the paper's critic start (-1000 s)"),
+)
+"""(case, learner field put back to SHIP_LEARNER's value, what that removes)."""
+
+
+def _recipe_without(field: str) -> tuple[tuple[str, Any], ...]:
+    return tuple((f, v) for f, v in SHIP_RECIPE if f != field)
+
 
 MAX_TOTAL_TRIALS = 10_000_000
 """Most trials one experiment runs, over all cases and runs (seed trials included): each
@@ -175,6 +196,12 @@ class ShipCase:
     """Footnote 2: k is the probability of the actor's heading instead of a blend."""
     trust_changes: tuple[tuple[str, Any], ...] = ()
     """Fields of ``ShipConfig.trust`` this case changes (the ablations of the trust gain)."""
+    learner_changes: tuple[tuple[str, Any], ...] = ()
+    """Fields of ``ShipConfig.learner`` this case changes (the recipe and its ablations)."""
+
+    def learner_config(self, config: ShipConfig) -> LearnerConfig:
+        """The learner parameters of this case under ``config``."""
+        return dataclasses.replace(config.learner, **dict(self.learner_changes))
 
     def trust_config(self, config: ShipConfig) -> TrustConfig:
         """The trust parameters of this case under ``config``."""
@@ -202,6 +229,16 @@ CASES: dict[str, ShipCase] = {
                  "trust", "eq1", True, False, trust_changes=(("histogram", False),)),
         ShipCase("trust_no_fall", "ablation of sac_trust: a failure leaves the trust as it is (fall = 0)",
                  "trust", "eq1", True, False, trust_changes=(("fall", 0.0),)),
+        ShipCase("sac_recipe", "beyond the paper: as sac (the histogram k) with exploration held over "
+                 "decisions (explore_corr 0.8, sigma 15 deg) and a faster critic (beta 1, lambda 0.9, "
+                 "starting at -500 s)", "visitation", "eq1", True, False, learner_changes=SHIP_RECIPE),
+        *(ShipCase(name, f"ablation of sac_recipe: {what}", "visitation", "eq1", True, False,
+                   learner_changes=_recipe_without(field))
+          for name, field, what in _RECIPE_ABLATIONS),
+        ShipCase("recipe_trust", "ablation of sac_recipe: the trust gain (sac_trust's) instead of the histogram",
+                 "trust", "eq1", True, False, learner_changes=SHIP_RECIPE),
+        ShipCase("recipe_no_super", "ablation of sac_recipe: no supervisor (k = 1 from the first trial)",
+                 "constant", "eq1", False, False, learner_changes=SHIP_RECIPE),
     )
 }
 """The experiment's cases, by name."""
@@ -352,7 +389,7 @@ def run_case(config: ShipConfig, case: str, run: int, n_trials: int, seed: int) 
     n_t = config.n_tilings
     n_feat = int(n_t * n_dim[0] * n_dim[1])
     offsets = np.arange(n_t, dtype=np.int64) / n_t
-    lc, hc = config.learner, config.histogram
+    lc, hc = spec.learner_config(config), config.histogram
     theta = np.full(n_feat, lc.critic_init / n_t)
     w = np.full(n_feat, lc.actor_init[0] / n_t)
     hist = np.zeros(n_feat)
@@ -375,6 +412,7 @@ def run_case(config: ShipConfig, case: str, run: int, n_trials: int, seed: int) 
         spec.rule == "eq2", spec.supervised, spec.stochastic, gain_mode,
         1.0, config.n_seed_trials if spec.seeded else 0, 1.0,
         hc.increment, hc.decay, hc.k_max, tc.rise, tc.fall, tc.histogram,
+        lc.explore_corr, math.sqrt(1.0 - lc.explore_corr * lc.explore_corr),
         time_s, success, returns, decisions, path,
     )  # fmt: skip
     return RunResult(time_s, success, returns, decisions, path[:m].copy(), theta, w, hist,
@@ -487,7 +525,7 @@ def run_reference(config: ShipConfig, case: str, run: int, n_trials: int, seed: 
     starts = _starts(config, spec, n_trials, start_rng)
     low, high, widths = _tile_coder_args(config)
     tiles = TileCoder(low, high, widths, n_tilings=config.n_tilings, offsets="uniform")
-    learner = SupervisedActorCritic(tiles, tiles, dataclasses.replace(config.learner, rule=spec.rule), rng)
+    learner = SupervisedActorCritic(tiles, tiles, dataclasses.replace(spec.learner_config(config), rule=spec.rule), rng)
     n_seed = config.n_seed_trials if spec.seeded else 0
     scheduler: Any
     if spec.gain == "visitation":

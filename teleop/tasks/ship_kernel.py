@@ -16,7 +16,8 @@ there, so that the two agree bit for bit (a test checks it):
   Eq. 2 with ``td_scale`` on delta, step sizes divided by the number of tilings;
 * exploration ``a_E = rng.normal(0, sigma)`` drawn from the run's own
   ``np.random.Generator`` (numba draws the same numbers as NumPy), one draw per
-  decision, exactly as ``SupervisedActorCritic.explore``.
+  decision, exactly as ``SupervisedActorCritic.explore`` (held over decisions
+  when ``explore_corr`` > 0).
 
 Gain modes: 0 = visitation histogram (section 3.1), 1 = constant k,
 2 = trial schedule (k = 0 for the first ``n_sched`` trials, then ``k_after``),
@@ -106,6 +107,8 @@ def run_trials(
     trust_rise: float,
     trust_fall: float,
     trust_hist: bool,
+    explore_corr: float,
+    explore_c: float,
     time_out: np.ndarray,
     success_out: np.ndarray,
     return_out: np.ndarray,
@@ -155,6 +158,8 @@ def run_trials(
         trust_rise: GAIN_TRUST: trust gained per successful trial.
         trust_fall: GAIN_TRUST: fraction of trust lost per failed trial.
         trust_hist: GAIN_TRUST: k = max(histogram k, trust); False: k = trust.
+        explore_corr: rho of the held exploration (``LearnerConfig.explore_corr``; 0 = independent draws).
+        explore_c: sqrt(1 - rho^2).
         time_out: Time to goal per trial [s] (max_steps * dt on failure), out.
         success_out: Goal reached per trial, out.
         return_out: Sum of rewards per trial, out.
@@ -188,6 +193,7 @@ def run_trials(
         ok = False
         total = 0.0
         n_dec = 0
+        noise = 0.0
         last = trial == n_trials - 1
         if last:
             path_out[0, 0] = x
@@ -197,6 +203,9 @@ def run_trials(
             _active(x, y, low, high, widths, n_dim, offsets, idx)
             a_actor = _np_sum(w, idx)
             a_explore = rng.normal(0.0, sigma)
+            if explore_corr != 0.0:  # as SupervisedActorCritic.explore: the draw held over decisions
+                noise = explore_corr * noise + explore_c * a_explore
+                a_explore = noise
             # Gain scheduler: k(s), then observe(s).
             if gain_mode == 0:
                 k = min(k_max, _np_sum(hist, idx))

@@ -115,6 +115,8 @@ def results_dict(res: ExperimentResult) -> dict[str, Any]:
             "decisions": [int(r.decisions.sum()) for r in runs],
             "summary": _summary(runs),
         }
+        if spec.learner_changes:  # the recipe and its ablations change the learner
+            entry["learner"] = dataclasses.asdict(spec.learner_config(cfg))
         if spec.gain == "trust":
             entry["trust"] = dataclasses.asdict(spec.trust_config(cfg))  # the ablations change it
         if spec.seeded:
@@ -199,6 +201,11 @@ def plot_figure3(res: ExperimentResult, path: Path) -> None:
     ok = bool(run0.success[-1])
     ax0.plot(run0.path[:, 0], run0.path[:, 1], color="tab:red", lw=1.6,
              label=f"{left_case} after {res.trials} trials ({t_last:.0f} s{'' if ok else ', failed'})")
+    if left_case != "sac_recipe" and "sac_recipe" in res.cases:
+        rec = res.cases["sac_recipe"][0]
+        ax0.plot(rec.path[:, 0], rec.path[:, 1], color="darkgreen", lw=1.6,
+                 label=f"sac_recipe after {res.trials} trials ({rec.time_s[-1]:.0f} s"
+                       f"{'' if rec.success[-1] else ', failed'})")
     ax0.add_patch(Circle((0.0, 0.0), cfg.goal_radius, color="tab:green", zorder=5))
     ax0.plot(*cfg.start, "o", color="k", ms=5, zorder=6)
     # The current u = -C y [km/s], drawn as arrows of length 0.5 km per C.
@@ -215,11 +222,12 @@ def plot_figure3(res: ExperimentResult, path: Path) -> None:
 
     colors = {"sac": "tab:red", "two_phase": "tab:purple", "rl_alone": "tab:gray", "eq2": "tab:brown",
               "sac_stochastic": "tab:green", "sac_trust": "tab:olive", "trust_only": "tab:pink",
-              "trust_no_fall": "tab:cyan"}
+              "trust_no_fall": "tab:cyan", "sac_recipe": "darkgreen"}
     labels = {"sac": "supervised actor-critic", "two_phase": f"two-phase (after {cfg.n_seed_trials} seed trials)",
               "rl_alone": "RL alone", "eq2": "Eq. 2", "sac_stochastic": "footnote 2: k as a probability",
-              "sac_trust": "histogram + trust (beyond the paper)"}
-    for name in ("sac", "two_phase", "sac_stochastic", "sac_trust"):
+              "sac_trust": "histogram + trust (beyond the paper)",
+              "sac_recipe": "held exploration, faster critic (beyond the paper)"}
+    for name in ("sac", "two_phase", "sac_stochastic", "sac_trust", "sac_recipe"):
         if name not in res.cases:
             continue
         t = np.array([r.time_s[r.n_seed:] for r in res.cases[name]])
