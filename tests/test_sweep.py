@@ -330,3 +330,14 @@ def test_a_sweep_joins_a_ray_cluster_by_address(tmp_path):
         for line in _session_alive(head.pid):
             os.kill(int(line.split()[1]), signal.SIGKILL)
         shutil.rmtree(temp, ignore_errors=True)
+
+
+@pytest.mark.parametrize("path", sorted((Path(__file__).parent.parent / "sweeps").glob("*.toml")), ids=lambda p: p.name)
+def test_every_shipped_spec_passes_the_checks_a_sweep_makes_before_any_work(path: Path, tmp_path: Path) -> None:
+    """The specs the docs cite as the way to regenerate their tables must at least start."""
+    from teleop.cli.sweep import check_cells
+    from teleop.sweep.spec import load_spec
+
+    spec = load_spec(path)
+    assert spec.cells
+    check_cells(spec, tmp_path / "out")

@@ -268,11 +268,12 @@ def main(*, cases: Sequence[str], runs: int, trials: int, seed: int, out: Path, 
     payload = json.dumps(results_dict(res), indent=1) + "\n"
     write_together(out, {"results.json": lambda p: p.write_text(payload), "fig3.png": lambda p: plot_figure3(res, p)})
     print(f"optimal {res.optimal.time_s:.1f} s, supervisor {res.supervisor_time_s:.0f} s")
+    width = max(10, *(len(n) for n in res.cases))
     for name, case_runs in res.cases.items():
         s = _summary(case_runs)
         w = min(100, trials)
         print(
-            f"{name:10s} mean time last {w}: {s[f'mean_time_last_{w}_s']:7.1f} s, "
+            f"{name:{width}s} mean time last {w}: {s[f'mean_time_last_{w}_s']:7.1f} s, "
             f"first {w}: {s[f'mean_time_first_{w}_s']:7.1f} s, success {s['success_rate']:.3f}, "
             f"cumulative reward {s['mean_cumulative_reward']:.4g}"
         )
