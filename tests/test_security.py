@@ -469,11 +469,33 @@ def test_a_frame_that_fails_to_render_is_logged_once_per_kind(make_app, caplog) 
     assert len(tracebacks) == 1 and app._frame_errors.counts["render: RuntimeError"] >= 10
 
 
-@pytest.mark.slow
-def test_memory_returns_to_its_level_after_many_clients_leave(make_app) -> None:
-    from web.memory import resident_mb, trim
+_MEMORY_SERVER = r"""
+import gc, sys, tempfile
+from web import app as webapp
+from web.memory import resident_mb, trim
+session, mouse = webapp.make_session(wait_for_start=False)
+config = webapp.WebConfig(host="127.0.0.1", port=0, env_map=False, shadows=False, nice=None, max_clients=60)
+tmp = tempfile.mkdtemp()
+app = webapp.TeleopApp(session, mouse, config, record_dir=tmp, learner_dir=tmp)
+app.start()
+print(app.watch_url.replace("http://", "ws://"), flush=True)
+for line in sys.stdin:
+    if line.startswith("count"):
+        print(len(app._panels), app.guard.live, flush=True)
+    elif line.startswith("rss"):  # what is still held, not garbage a later collection would free
+        gc.collect()
+        trim()
+        print(resident_mb(), flush=True)
+app.stop()
+"""
 
-    app = make_app(web={"max_clients": 60})
+
+@pytest.mark.slow
+def test_memory_returns_to_its_level_after_many_clients_leave() -> None:
+    # The server runs in a process of its own: measured inside the test process, the
+    # figure depended on what the tests before it had left in the heap.
+    server = subprocess.Popen([sys.executable, "-c", _MEMORY_SERVER], cwd=ROOT, stdin=subprocess.PIPE,
+                              stdout=subprocess.PIPE, text=True)
     script = textwrap.dedent("""
         import sys
         from web.wsclient import open_raw
@@ -487,19 +509,26 @@ def test_memory_returns_to_its_level_after_many_clients_leave(make_app) -> None:
             print("closed", flush=True)
     """)
     n = 50
-    proc = subprocess.Popen([sys.executable, "-c", script, _ws(app, "watch"), str(n)], cwd=ROOT,
+    assert server.stdin is not None and server.stdout is not None
+    url = server.stdout.readline().strip()
+    proc = subprocess.Popen([sys.executable, "-c", script, url, str(n)], cwd=ROOT,
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     assert proc.stdin is not None and proc.stdout is not None
+
+    def ask(what: str) -> str:
+        server.stdin.write(what + "\n")
+        server.stdin.flush()
+        return server.stdout.readline().strip()
 
     def round_trip() -> None:
         proc.stdin.write("go\n")
         proc.stdin.flush()
         proc.stdout.readline()
-        wait_until(lambda: len(app._panels) == n, timeout=60)
+        wait_until(lambda: ask("count") == f"{n} {n}", timeout=60)
         proc.stdin.write("go\n")
         proc.stdin.flush()
         proc.stdout.readline()
-        wait_until(lambda: not app._panels and app.guard.live == 0, timeout=60)
+        wait_until(lambda: ask("count") == "0 0", timeout=60)
         time.sleep(3.0)  # the trim after the last disconnect
 
     try:
@@ -507,14 +536,15 @@ def test_memory_returns_to_its_level_after_many_clients_leave(make_app) -> None:
         # high-water mark levels off after the second round (docs/benchmarks.md).
         round_trip()
         round_trip()
-        trim()
-        start = resident_mb()
+        start = float(ask("rss"))
         for _ in range(4):
             round_trip()
-        growth = resident_mb() - start
+        growth = float(ask("rss")) - start
     finally:
         proc.stdin.close()
         proc.wait(30)
+        server.stdin.close()
+        server.wait(30)
     print(f"RSS {start:.0f} MB after two warm-up rounds of {n} clients; {growth:+.1f} MB after 4 more rounds")
     assert growth < 10.0
 
