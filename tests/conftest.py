@@ -27,6 +27,18 @@ __all__ = ["Viewer", "page_url", "wait_until"]
 if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
 
+# The longest files first (minutes on two cores, slowest first): scripts/test hands whole files
+# to its workers in collection order, so a long file collected last would run alone at the end.
+LONGEST_FIRST = ("test_sweep.py", "test_web.py", "test_teach_in_browser.py", "test_session.py",
+                 "test_security.py", "test_cli_run.py", "test_replay.py", "test_hostile_files.py",
+                 "test_bench.py", "test_figure4.py", "test_ship.py")
+
+
+def pytest_collection_modifyitems(session: pytest.Session, config: pytest.Config, items: list) -> None:
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: a file's own order kept
+
+
 VIEWPORT = {"width": 640, "height": 480}
 READY_TIMEOUT_MS = 30_000
 
