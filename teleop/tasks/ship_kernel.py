@@ -209,27 +209,19 @@ def run_trials(
             # Gain scheduler: k(s), then observe(s).
             if gain_mode == 0:
                 k = min(k_max, _np_sum(hist, idx))
-                for j in range(n_tilings):
-                    i = idx[j]
-                    if not visited[i]:
-                        visited[i] = True
-                        vis_list[n_vis] = i
-                        n_vis += 1
             elif gain_mode == 3:
-                if trust_hist:
-                    k = max(min(k_max, _np_sum(hist, idx)), trust)
-                else:
-                    k = trust
-                for j in range(n_tilings):
-                    i = idx[j]
-                    if not visited[i]:
-                        visited[i] = True
-                        vis_list[n_vis] = i
-                        n_vis += 1
+                k = max(min(k_max, _np_sum(hist, idx)), trust) if trust_hist else trust
             elif gain_mode == 1:
                 k = k_const
             else:
                 k = 0.0 if trial < n_sched else k_after
+            if uses_hist:
+                for j in range(n_tilings):
+                    i = idx[j]
+                    if not visited[i]:
+                        visited[i] = True
+                        vis_list[n_vis] = i
+                        n_vis += 1
             mine = a_actor + a_explore
             a_super = 0.0
             if has_super:
