@@ -341,3 +341,34 @@ def test_every_shipped_spec_passes_the_checks_a_sweep_makes_before_any_work(path
     spec = load_spec(path)
     assert spec.cells
     check_cells(spec, tmp_path / "out")
+
+
+def test_an_intermittent_supervisors_sweep_is_judged_by_its_share_of_the_last_fifth(tmp_path: Path) -> None:
+    """The hidden-target rows: the final metric is the supervisor's share of the last 20 of 100
+    trials, and the figure gets a curve of that share (a scripted supervisor's, always 1, does not)."""
+    from teleop.sweep import results
+    from teleop.sweep.spec import spec_from_dict
+
+    hidden = spec_from_dict({"experiment": "run", "flags": {"supervisor": "intermittent", "trials": 100},
+                             "grid": {"seed": [0, 1]}})
+    assert results.final_metric_name(hidden) == "last_fifth_supervisor_share"
+    assert results.final_metric_name(spec_from_dict({"experiment": "run", "grid": {"seed": [0]}})) == \
+        "last_tenth_success_time_s"
+    shares = [0.9] * 80 + [0.2] * 10 + [0.4] * 10
+    trials = [{"trial": i + 1, "slot": "upper", "outcome": "success", "time_s": 10.0, "steps": 200, "return": -200.0,
+               "k1_share": 1 - s, "mean_k": 1 - s, "supervisor_active_share": s} for i, s in enumerate(shares)]
+    cell = tmp_path / "cell"
+    cell.mkdir()
+    (cell / "results.json").write_text(json.dumps({
+        "supervisor": "intermittent", "trials": trials, "evaluations": [],
+        "summary": {"success_rate": 1.0, "mean_success_time_s": 10.0, "mean_supervisor_share": float(np.mean(shares)),
+                    "mean_k1_share": 1 - float(np.mean(shares))}}))
+    assert results.final_metric(hidden, cell) == pytest.approx(0.3)
+    curves = results.EXPERIMENTS["run"].curves(results.load(cell))[""]
+    assert curves["supervisor's share of steps"][1].tolist() == shares
+    for t in trials:
+        t["supervisor_active_share"] = 1.0
+    (cell / "results.json").write_text(json.dumps({"supervisor": "scripted", "trials": trials, "evaluations": [],
+                                                   "summary": {"success_rate": 1.0, "mean_success_time_s": 10.0,
+                                                               "mean_supervisor_share": 1.0, "mean_k1_share": 0.0}}))
+    assert "supervisor's share of steps" not in results.EXPERIMENTS["run"].curves(results.load(cell))[""]

@@ -51,7 +51,10 @@ def _run_metrics(r: dict[str, Any]) -> dict[str, dict[str, float]]:
     ok_tail = [t["time_s"] for t in tail if t["outcome"] == "success"]
     m = {"success_rate": s["success_rate"], "mean_success_time_s": _nan(s["mean_success_time_s"]),
          "last_tenth_success_time_s": float(np.mean(ok_tail)) if ok_tail else float("nan"),
-         "mean_supervisor_share": s["mean_supervisor_share"], "mean_k1_share": s["mean_k1_share"]}
+         "mean_supervisor_share": s["mean_supervisor_share"], "mean_k1_share": s["mean_k1_share"],
+         # The README's hidden-target figure: the supervisor's share over the last 20 of 100 trials.
+         "last_fifth_supervisor_share": float(np.mean([t["supervisor_active_share"]
+                                                       for t in trials[-max(1, len(trials) // 5):]]))}
     ev = r.get("evaluations", [])
     if ev:
         last = ev[-1]
@@ -64,17 +67,18 @@ def _run_metrics(r: dict[str, Any]) -> dict[str, dict[str, float]]:
     return {"": m}
 
 
-def _run_final(r: dict[str, Any]) -> tuple[str, dict[str, float]]:
-    m = _run_metrics(r)[""]
-    if "final_eval_ratio" in m:
-        return "final_eval_ratio", {"": m["final_eval_ratio"]}
-    return "last_tenth_success_time_s", {"": m["last_tenth_success_time_s"]}
+def _run_final(r: dict[str, Any], name: str) -> tuple[str, dict[str, float]]:
+    return name, {"": _run_metrics(r)[""].get(name, float("nan"))}
 
 
 def _run_curves(r: dict[str, Any]) -> dict[str, dict[str, tuple[np.ndarray, np.ndarray]]]:
     trials = np.array([t["trial"] for t in r["trials"]], float)
     times = np.array([t["time_s"] if t["outcome"] == "success" else np.nan for t in r["trials"]])
     curves = {"time to insert [s] (training trials)": (trials, times)}
+    share = np.array([t["supervisor_active_share"] for t in r["trials"]], float)
+    if share.size and share.min() < 1.0:
+        # A supervisor that steps in (intermittent, a person): how much of each trial it drove.
+        curves["supervisor's share of steps"] = (trials, share)
     ev = r.get("evaluations", [])
     if ev:
         curves["actor alone / supervisor's time"] = (np.array([e["after_trial"] for e in ev], float),
@@ -112,7 +116,7 @@ def _ship_metrics(r: dict[str, Any]) -> dict[str, dict[str, float]]:
     return out
 
 
-def _ship_final(r: dict[str, Any]) -> tuple[str, dict[str, float]]:
+def _ship_final(r: dict[str, Any], _name: str) -> tuple[str, dict[str, float]]:
     w = min(100, r["trials"])
     name = f"mean_time_last_{w}_s"
     return name, {case: m[name] for case, m in _ship_metrics(r).items()}
@@ -131,7 +135,8 @@ def _ship_curves(r: dict[str, Any]) -> dict[str, dict[str, tuple[np.ndarray, np.
 class Experiment:
     rows: Callable[[dict[str, Any]], list[dict[str, Any]]]
     metrics: Callable[[dict[str, Any]], dict[str, dict[str, float]]]
-    final: Callable[[dict[str, Any]], tuple[str, dict[str, float]]]
+    final: Callable[[dict[str, Any], str], tuple[str, dict[str, float]]]
+    """A cell's final metric per group, given :func:`final_metric_name`'s choice."""
     curves: Callable[[dict[str, Any]], dict[str, dict[str, tuple[np.ndarray, np.ndarray]]]]
 
 
@@ -148,15 +153,19 @@ def load(folder: Path) -> dict[str, Any]:
 
 def final_metric(spec: SweepSpec, folder: Path) -> float | None:
     """A finished cell's final metric (its first group's), lower is better; None if undefined."""
-    _, values = EXPERIMENTS[spec.experiment].final(load(folder))
+    _, values = EXPERIMENTS[spec.experiment].final(load(folder), final_metric_name(spec))
     value = next(iter(values.values()), None)
     return None if value is None or not math.isfinite(value) else value
 
 
 def final_metric_name(spec: SweepSpec) -> str:
     if spec.experiment == "run":
-        return "final_eval_ratio" if "eval-every" in spec.flags or "eval-every" in spec.grid else \
-            "last_tenth_success_time_s"
+        if "eval-every" in spec.flags or "eval-every" in spec.grid:
+            return "final_eval_ratio"
+        # A supervisor that steps in only when needed is judged by how little it had to.
+        if spec.flags.get("supervisor") == "intermittent" and "supervisor" not in spec.grid:
+            return "last_fifth_supervisor_share"
+        return "last_tenth_success_time_s"
     return "mean_time_last_100_s"
 
 
@@ -310,7 +319,7 @@ def plot(spec: SweepSpec, out: Path, summary_: dict[str, Any], path: Path) -> No
             tag = " ".join(p for p in key if p and p != "all") or "all"
             ax.fill_between(x, lo, hi, color=color[key], alpha=0.2, lw=0)
             ax.plot(x, mean, color=color[key], lw=1.3, label=f"{tag} ({len(seeds)} seeds)")
-        if "supervisor" in label and spec.experiment == "run":
+        if label == "actor alone / supervisor's time" and spec.experiment == "run":
             ax.axhline(0.85, color="k", ls=":", lw=1, label="0.85 of the supervisor's time")
         ax.set_xlabel("trial")
         ax.set_ylabel(label)
@@ -334,6 +343,9 @@ def plot(spec: SweepSpec, out: Path, summary_: dict[str, Any], path: Path) -> No
         ticks.append((i, " ".join(p for p in key if p and p != "all") or "all"))
     if metric == "final_eval_ratio":
         ax.axhline(0.85, color="k", ls=":", lw=1)
+    elif metric == "last_fifth_supervisor_share":
+        ax.axhline(0.28, color="k", ls=":", lw=1, label="the README's 28 % (section 3's parameters, seed 0)")
+        ax.legend(fontsize=7)
     ax.set_xticks([t for t, _ in ticks], [s for _, s in ticks], rotation=30, ha="right", fontsize=7)
     ax.set_xlim(-0.6, max(len(series), 1) - 0.4)
     ax.set_ylabel(metric)
