@@ -23,6 +23,7 @@ from teleop.session import Session, SessionConfig, TrialResult
 from teleop.tasks.peg import PEG_LEARNER, SLOTS, PegSetup, peg_session, recorded_configs
 
 __all__ = [
+    "HIDDEN_SETUP",
     "RUN_SETUP",
     "RunConfig",
     "RunFlags",
@@ -43,8 +44,15 @@ RUN_SETUP = PegSetup(
     stall=StallConfig(cut=1.0),
 )
 """``teleop run``'s defaults with the scripted supervisor: the recipe with which the actor alone
-beats it (docs/peg.md, docs/scheduler.md); ``--paper``, any other supervisor and the browser
-start from :class:`PegSetup`, section 3's parameters."""
+beats it (docs/peg.md, docs/scheduler.md); ``--paper``, ``--supervisor none`` and the browser
+start from :class:`PegSetup`, section 3's parameters, the intermittent supervisor from
+:data:`HIDDEN_SETUP`."""
+
+HIDDEN_SETUP = PegSetup(learner=replace(PEG_LEARNER, critic_init=-250.0))
+"""``teleop run --supervisor intermittent``'s defaults: section 3's parameters with the critic
+starting near minus the length of a trial under that supervisor (about 225 steps, where the
+scripted one's 150 gives -150), which lowers the supervisor's share over 10 seeds from 29.8 %
+to 27.0 % (docs/scheduler.md); ``--paper`` restores -150."""
 
 
 @dataclass(frozen=True)
@@ -344,8 +352,9 @@ class RunFlags:
     failure_cut: float | None = None
     stall_cut: float | None = None
     paper: bool = False
-    """With the scripted supervisor, start from section 3's parameters (:class:`PegSetup`) and the
-    paper's histogram instead of :data:`RUN_SETUP` and the trust gain."""
+    """Start from section 3's parameters (:class:`PegSetup`) and, with the scripted supervisor,
+    the paper's histogram instead of :data:`RUN_SETUP` and the trust gain (with the intermittent
+    one, instead of :data:`HIDDEN_SETUP`)."""
 
 
 def _recorded_config(flags: RunFlags) -> tuple[dict[str, Any], PegSetup | None, Any]:
@@ -427,9 +436,14 @@ def main(flags: RunFlags) -> int:
                          ("trust" if not args.paper and args.supervisor == "scripted" else "auto"))
     learner_overrides = dict(args.learner or {})
     # The recipe is for learning from the scripted supervisor's whole demonstrations; with an
-    # intermittent one it learnt worse (docs/scheduler.md), so that and "none" keep section 3's.
-    recipe = not args.paper and args.supervisor == "scripted"
-    setup = recorded_setup or (RUN_SETUP if recipe else PegSetup())
+    # intermittent one it learnt worse (docs/scheduler.md), so that one gets section 3's with a
+    # critic start fitted to its trials, and "none" keeps section 3's.
+    if recorded_setup is not None:
+        setup = recorded_setup
+    elif args.paper or args.supervisor not in ("scripted", "intermittent"):
+        setup = PegSetup()
+    else:
+        setup = RUN_SETUP if args.supervisor == "scripted" else HIDDEN_SETUP
     setup = replace(setup, learner=replace(setup.learner, **learner_overrides))
     if args.failure_cut is not None:
         setup = replace(setup, histogram=replace(setup.histogram, failure_cut=args.failure_cut))

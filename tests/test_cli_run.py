@@ -323,7 +323,7 @@ def test_k_trust_selects_the_trust_gain_and_an_intervention_takes_over(tmp_path)
 
 
 def test_run_defaults_are_the_beat_the_supervisor_recipe_and_paper_restores_section_3(tmp_path):
-    from teleop.headless import RUN_SETUP
+    from teleop.headless import HIDDEN_SETUP, RUN_SETUP
     from teleop.tasks.peg import PEG_LEARNER
 
     r = teleop("run", "--trials", "1", "--out", str(tmp_path / "a"), cwd=tmp_path)
@@ -339,12 +339,19 @@ def test_run_defaults_are_the_beat_the_supervisor_recipe_and_paper_restores_sect
     assert p["setup"]["trust"] is None and p["setup"]["stall"]["cut"] == 0.0 and p["session"]["k"] == "auto"
     assert p["learner"]["lam"] == 0.9 and p["learner"]["td_scale"] == PEG_LEARNER.td_scale  # flags still apply
     assert list(p["learner"]["sigma"]) == list(PEG_LEARNER.sigma)
-    # The recipe is the scripted supervisor's: an intermittent one keeps section 3's parameters.
+    # The recipe is the scripted supervisor's: an intermittent one gets section 3's parameters with
+    # its own critic start, which --paper puts back to section 3's.
     r = teleop("run", "--trials", "1", "--supervisor", "intermittent", "--out", str(tmp_path / "c"), cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     p = json.loads((tmp_path / "c" / "results.json").read_text())["parameters"]
     assert p["setup"]["trust"] is None and p["setup"]["stall"]["cut"] == 0.0 and p["session"]["k"] == 0.0
     assert p["learner"]["lam"] == PEG_LEARNER.lam and p["learner"]["td_scale"] == PEG_LEARNER.td_scale
+    assert p["learner"]["critic_init"] == HIDDEN_SETUP.learner.critic_init == -250.0
+    r = teleop("run", "--trials", "1", "--supervisor", "intermittent", "--paper", "--out", str(tmp_path / "d"),
+               cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    p = json.loads((tmp_path / "d" / "results.json").read_text())["parameters"]
+    assert p["learner"]["critic_init"] == PEG_LEARNER.critic_init == -150.0 and p["session"]["k"] == 0.0
     r = teleop("run", "--eval", "--paper", "--trials", "1", cwd=tmp_path)
     assert r.returncode == 2 and "--paper does not apply with --eval" in r.stderr
 

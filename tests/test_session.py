@@ -70,15 +70,22 @@ def test_visitation_histogram_hands_over_control_and_keeps_success():
 
 
 def test_intermittent_supervisor_with_hidden_random_target():
-    """The target slot is hidden from the actor; the supervisor steps in only when needed."""
-    session = peg_session(SessionConfig(slot="random", k=0.0, seed=0))
+    """The target slot is hidden from the actor; the supervisor steps in only when needed.
+
+    With `teleop run --supervisor intermittent`'s defaults its share over the last 20 of 100
+    trials is below the paper-scheduler's 28 %: on this seed 26.9 %, where section 3's parameters
+    give 32.5 % (over seeds 0-9: 27.0 % against 29.8 %, docs/scheduler.md).
+    """
+    from teleop.headless import HIDDEN_SETUP
+
+    session = peg_session(SessionConfig(slot="random", k=0.0, seed=3), HIDDEN_SETUP)
     session.set_supervisor(IntermittentSupervisor(ScriptedSupervisor(session.task.geometry, session.task.sim.config)))
     trials = [session.run_trial() for _ in range(100)]
     assert {r.slot for r in trials} == set(SLOTS)
     assert np.mean([r.outcome == "success" for r in trials]) >= 0.95
     first = trials[0].supervisor_active_share
     last = np.mean([r.supervisor_active_share for r in trials[-20:]])
-    assert last < 0.5 * first
+    assert last < 0.5 * first and last < 0.28
 
 
 def test_same_seed_same_trajectory_bit_for_bit():

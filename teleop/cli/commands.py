@@ -88,11 +88,12 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     from teleop.headless import RUN_SETUP
 
     p.add_argument("--paper", action="store_true",
-                   help="with the scripted supervisor, start from section 3's parameters as the browser and the "
-                        "other supervisors use them (lam 0.7, td-scale 0.05, sigma 0.005,0.005,0.02, no delta "
-                        "clip, no stall cut, --k auto) instead of the defaults below, the recipe with which the "
-                        "actor alone beats its supervisor (with --k trust); the defaults shown below are the "
-                        "scripted supervisor's, and the flags still apply")
+                   help="start from section 3's parameters as the browser uses them (lam 0.7, td-scale 0.05, "
+                        "sigma 0.005,0.005,0.02, critic-init -150, no delta clip, no stall cut, --k auto with "
+                        "the scripted supervisor) instead of the defaults below, the recipe with which the "
+                        "actor alone beats its supervisor (with --k trust), or with --supervisor intermittent "
+                        "instead of its critic-init -250; the defaults shown below are the scripted "
+                        "supervisor's, and the flags still apply")
     setup = RUN_SETUP
     _add_learner_flags(p, setup.learner)
     p.add_argument("--failure-cut", type=unit_float, default=None, metavar="F",
