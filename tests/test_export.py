@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import minari
@@ -12,6 +13,7 @@ from teleop.cli import main
 from teleop.export import OUTCOME_CODES, ExportConfig, export
 from teleop.headless import RunConfig, run
 from teleop.recording import read_recording
+from teleop.recording import session as recording_session
 from teleop.recording.session import start_recording, stop_recording
 from teleop.session import SessionConfig
 from teleop.tasks.peg import PegConfig, peg_session
@@ -24,7 +26,11 @@ def recordings(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     (so from the third on, as the task applies a limit at its next reset)."""
     d = tmp_path_factory.mktemp("export")
     a, b = d / "scripted.mcap", d / "alone.mcap"
-    run(RunConfig(session=SessionConfig(slot="random", seed=1), trials=3, record=a), progress=False)
+    with pytest.MonkeyPatch.context() as mp:
+        # Chunks of 16 kB rather than the flush timer's: where a cut at 70 % falls must not depend on
+        # how fast the machine ran the trials (an idle one wrote them all in one timed chunk).
+        mp.setattr(recording_session, "Recorder", functools.partial(recording_session.Recorder, chunk_size=16 << 10))
+        run(RunConfig(session=SessionConfig(slot="random", seed=1), trials=3, record=a), progress=False)
     s = peg_session(SessionConfig(slot="upper", seed=2), task_config=PegConfig(max_time=3.0), visual=False)
     start_recording(s, b)
     s.run_trial()
