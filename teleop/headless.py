@@ -51,8 +51,8 @@ start from :class:`PegSetup`, section 3's parameters, the intermittent superviso
 HIDDEN_SETUP = PegSetup(learner=replace(PEG_LEARNER, critic_init=-250.0))
 """``teleop run --supervisor intermittent``'s defaults: section 3's parameters with the critic
 starting near minus the length of a trial under that supervisor (about 225 steps, where the
-scripted one's 150 gives -150), which lowers the supervisor's share over 10 seeds from 29.8 %
-to 27.0 % (docs/scheduler.md); ``--paper`` restores -150."""
+scripted one's 150 gives -150), which lowers the supervisor's share over 20 seeds from 29.7 %
+to 27.7 %, a small gain (docs/scheduler.md); ``--paper`` restores -150."""
 
 
 @dataclass(frozen=True)

@@ -74,7 +74,7 @@ def test_intermittent_supervisor_with_hidden_random_target():
 
     With `teleop run --supervisor intermittent`'s defaults its share over the last 20 of 100
     trials is below the paper-scheduler's 28 %: on this seed 26.9 %, where section 3's parameters
-    give 32.5 % (over seeds 0-9: 27.0 % against 29.8 %, docs/scheduler.md).
+    give 32.5 % (over seeds 0-19: 27.7 % against 29.7 %, docs/scheduler.md).
     """
     from teleop.headless import HIDDEN_SETUP
 
