@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import json
 import sys
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, Callable
 
@@ -20,6 +20,7 @@ from teleop.gain import StallConfig, StallCut, TrustConfig
 from teleop.paths import signals_deferred, write_files
 from teleop.recording.session import recording_of, start_recording, stop_recording
 from teleop.session import Session, SessionConfig, TrialResult
+from teleop.supervisors.scripted import PAPER_SCRIPTED, ScriptedConfig
 from teleop.tasks.peg import PEG_LEARNER, SLOTS, PegSetup, peg_session, recorded_configs
 
 __all__ = [
@@ -40,19 +41,21 @@ SUPERVISORS = ("scripted", "intermittent", "replay:FILE", "none")
 """Valid values of ``--supervisor``."""
 
 RUN_SETUP = PegSetup(
-    learner=replace(PEG_LEARNER, lam=1.0, td_scale=0.5, sigma=(0.0075, 0.0075, 0.02), actor_delta_clip=5.0),
+    learner=replace(PEG_LEARNER, lam=1.0, td_scale=0.6, sigma=(0.0075, 0.0075, 0.02), actor_delta_clip=5.0),
     stall=StallConfig(cut=1.0),
 )
 """``teleop run``'s defaults with the scripted supervisor: the recipe with which the actor alone
-beats it (docs/peg.md, docs/scheduler.md); ``--paper``, ``--supervisor none`` and the browser
+beats it (docs/peg.md, docs/scheduler.md; ``td_scale`` 0.6, not peg.md's 0.5, since the scripted
+supervisor no longer breaks a faster actor: :class:`teleop.supervisors.ScriptedConfig`);
+``--paper``, ``--supervisor none`` and the browser
 start from :class:`PegSetup`, section 3's parameters, the intermittent supervisor from
 :data:`HIDDEN_SETUP`."""
 
-HIDDEN_SETUP = PegSetup(learner=replace(PEG_LEARNER, critic_init=-250.0))
-"""``teleop run --supervisor intermittent``'s defaults: section 3's parameters with the critic
-starting near minus the length of a trial under that supervisor (about 225 steps, where the
-scripted one's 150 gives -150), which lowers the supervisor's share over 20 seeds from 29.7 %
-to 27.7 %, a small gain (docs/scheduler.md); ``--paper`` restores -150."""
+HIDDEN_SETUP = PegSetup()
+"""``teleop run --supervisor intermittent``'s defaults: section 3's parameters. A critic start
+near minus this supervisor's trial length (-250) lowered its share with the supervisor as it was
+(29.7 to 27.7 % over 20 seeds) but not with the scripted supervisor's later changes, with which
+section 3's give 27.2 % against -250's 28.1 % (docs/scheduler.md)."""
 
 
 @dataclass(frozen=True)
@@ -80,6 +83,8 @@ class RunConfig:
     eval_every: int = 0
     """Every this many trials and after the last, one trial of the actor alone on a copy of
     the learner (as ``eval`` runs it); 0 = never."""
+    scripted: ScriptedConfig = ScriptedConfig()
+    """The scripted supervisor's parameters (also inside the intermittent one)."""
 
 
 @dataclass(frozen=True)
@@ -108,7 +113,7 @@ def check_supervisor_name(name: str) -> str:
     raise ConfigError(f"unknown supervisor {name!r}; valid: {', '.join(SUPERVISORS)}")
 
 
-def make_supervisor(name: str, session: Session):
+def make_supervisor(name: str, session: Session, scripted: ScriptedConfig = ScriptedConfig()):
     """Build the supervisor named on the command line for ``session``'s task."""
     from teleop import supervisors
 
@@ -120,10 +125,10 @@ def make_supervisor(name: str, session: Session):
         from teleop.replay import replayed_supervisor
 
         return replayed_supervisor(path)
-    scripted = supervisors.ScriptedSupervisor(session.task.geometry, session.task.sim.config)
+    script = supervisors.ScriptedSupervisor(session.task.geometry, session.task.sim.config, scripted)
     if name == "scripted":
-        return scripted
-    return supervisors.IntermittentSupervisor(scripted)
+        return script
+    return supervisors.IntermittentSupervisor(script)
 
 
 def _alone(config: SessionConfig) -> SessionConfig:
@@ -147,7 +152,7 @@ def _build_session(cfg: RunConfig) -> Session:
     if cfg.load_learner is not None:
         session.load_gain(cfg.load_learner)  # where the saved session had handed over control
     if not cfg.eval:
-        session.set_supervisor(make_supervisor(cfg.supervisor, session))
+        session.set_supervisor(make_supervisor(cfg.supervisor, session, cfg.scripted))
     return session
 
 
@@ -248,13 +253,14 @@ def run(cfg: RunConfig, *, progress: bool = True, on_trial: Callable[[TrialResul
     return session, results
 
 
-def supervisor_times(model_path: Path | None = None, seed: int = 0) -> dict[str, float]:
+def supervisor_times(model_path: Path | None = None, seed: int = 0,
+                     scripted: ScriptedConfig = ScriptedConfig()) -> dict[str, float]:
     """The scripted supervisor's own time to insert for each slot (k = 0, no learning) [s]."""
     times: dict[str, float] = {}
     for slot in SLOTS:
         cfg = RunConfig(
             session=SessionConfig(slot=slot, k=0.0, learning=False, exploration=False, seed=seed),
-            supervisor="scripted", trials=1, model_path=model_path,
+            supervisor="scripted", trials=1, model_path=model_path, scripted=scripted,
         )
         _, results = run(cfg, progress=False)
         r = results[0]
@@ -478,6 +484,7 @@ def main(flags: RunFlags) -> int:
         save_learner=args.save_learner,
         record=args.record,
         model_path=args.model,
+        scripted=PAPER_SCRIPTED if args.paper else ScriptedConfig(),
     )
     if not cfg.eval:
         check_supervisor_name(cfg.supervisor)  # before any work
@@ -492,7 +499,7 @@ def main(flags: RunFlags) -> int:
 
     session, results = run(cfg, on_trial=trial_done, evaluations=evaluations, recording_faults=faults, save=False,
                            recorded=recorded)
-    times = supervisor_times(args.model, seed=seed)
+    times = supervisor_times(args.model, seed=seed, scripted=cfg.scripted)
     out: Path = args.out
     payload = {
         "command": "run",
@@ -520,7 +527,7 @@ def main(flags: RunFlags) -> int:
             for e in evaluations
         ],
         "supervisor_time_s": {s: _finite_or_none(t) for s, t in times.items()},
-        "parameters": session.parameters(),
+        "parameters": {**session.parameters(), "scripted_supervisor": asdict(cfg.scripted)},
         "run": {
             "load_learner": cfg.load_learner, "save_learner": cfg.save_learner,
             "record": cfg.record, "model": cfg.model_path,

@@ -323,7 +323,10 @@ def test_k_trust_selects_the_trust_gain_and_an_intervention_takes_over(tmp_path)
 
 
 def test_run_defaults_are_the_beat_the_supervisor_recipe_and_paper_restores_section_3(tmp_path):
+    from dataclasses import asdict
+
     from teleop.headless import HIDDEN_SETUP, RUN_SETUP
+    from teleop.supervisors import PAPER_SCRIPTED, ScriptedConfig
     from teleop.tasks.peg import PEG_LEARNER
 
     r = teleop("run", "--trials", "1", "--out", str(tmp_path / "a"), cwd=tmp_path)
@@ -333,37 +336,44 @@ def test_run_defaults_are_the_beat_the_supervisor_recipe_and_paper_restores_sect
     assert p["setup"]["stall"]["cut"] == RUN_SETUP.stall.cut == 1.0
     for name in ("lam", "td_scale", "actor_delta_clip"):
         assert p["learner"][name] == getattr(RUN_SETUP.learner, name) != getattr(PEG_LEARNER, name)
+    assert p["scripted_supervisor"] == asdict(ScriptedConfig()) != asdict(PAPER_SCRIPTED)
     r = teleop("run", "--trials", "1", "--paper", "--lam", "0.9", "--out", str(tmp_path / "b"), cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     p = json.loads((tmp_path / "b" / "results.json").read_text())["parameters"]
     assert p["setup"]["trust"] is None and p["setup"]["stall"]["cut"] == 0.0 and p["session"]["k"] == "auto"
     assert p["learner"]["lam"] == 0.9 and p["learner"]["td_scale"] == PEG_LEARNER.td_scale  # flags still apply
     assert list(p["learner"]["sigma"]) == list(PEG_LEARNER.sigma)
-    # The recipe is the scripted supervisor's: an intermittent one gets section 3's parameters with
-    # its own critic start, which --paper puts back to section 3's.
+    assert p["scripted_supervisor"] == asdict(PAPER_SCRIPTED)  # the supervisor as it was, too
+    # The recipe is the scripted supervisor's: an intermittent one gets section 3's parameters, and
+    # --paper the supervisor as it was inside it.
     r = teleop("run", "--trials", "1", "--supervisor", "intermittent", "--out", str(tmp_path / "c"), cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     p = json.loads((tmp_path / "c" / "results.json").read_text())["parameters"]
     assert p["setup"]["trust"] is None and p["setup"]["stall"]["cut"] == 0.0 and p["session"]["k"] == 0.0
     assert p["learner"]["lam"] == PEG_LEARNER.lam and p["learner"]["td_scale"] == PEG_LEARNER.td_scale
-    assert p["learner"]["critic_init"] == HIDDEN_SETUP.learner.critic_init == -250.0
+    assert p["learner"]["critic_init"] == HIDDEN_SETUP.learner.critic_init == PEG_LEARNER.critic_init
+    assert p["scripted_supervisor"] == asdict(ScriptedConfig())
     r = teleop("run", "--trials", "1", "--supervisor", "intermittent", "--paper", "--out", str(tmp_path / "d"),
                cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     p = json.loads((tmp_path / "d" / "results.json").read_text())["parameters"]
     assert p["learner"]["critic_init"] == PEG_LEARNER.critic_init == -150.0 and p["session"]["k"] == 0.0
+    assert p["scripted_supervisor"] == asdict(PAPER_SCRIPTED)
     r = teleop("run", "--eval", "--paper", "--trials", "1", cwd=tmp_path)
     assert r.returncode == 2 and "--paper does not apply with --eval" in r.stderr
 
 
 def test_paper_runs_what_the_defaults_ran_before_the_recipe(tmp_path):
-    """`--paper` is PegSetup() and the histogram: the same trials as a RunConfig built from them."""
+    """`--paper` is PegSetup(), the histogram and the earlier supervisor: the same trials as a
+    RunConfig built from them."""
     from teleop.headless import RunConfig, run
     from teleop.session import SessionConfig
+    from teleop.supervisors import PAPER_SCRIPTED
 
     r = teleop("run", "--trials", "3", "--paper", "--seed", "2", "--out", str(tmp_path / "a"), cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     got = [(t["outcome"], t["steps"], t["return"]) for t in
            json.loads((tmp_path / "a" / "results.json").read_text())["trials"]]
-    _, results = run(RunConfig(session=SessionConfig(slot="upper", k="auto", seed=2), trials=3), progress=False)
+    _, results = run(RunConfig(session=SessionConfig(slot="upper", k="auto", seed=2), trials=3,
+                               scripted=PAPER_SCRIPTED), progress=False)
     assert got == [(t.outcome, t.steps, t.return_) for t in results]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -38,7 +40,8 @@ def test_scripted_is_a_supervisor(sim: ArmSim) -> None:
         sup.reset("sideways")
 
 
-@pytest.mark.parametrize("kwargs", [{"speed_fraction": 0.0}, {"speed_fraction": 1.5}, {"gain": -1.0}])
+@pytest.mark.parametrize("kwargs", [{"speed_fraction": 0.0}, {"speed_fraction": 1.5}, {"gain": -1.0}, {"push_speed": -0.01},
+                                    {"push_speed": float("nan")}, {"push_speed": True}])
 def test_bad_scripted_config(kwargs: dict) -> None:
     with pytest.raises(ConfigError):
         ScriptedConfig(**kwargs)
@@ -142,6 +145,57 @@ def test_puts_back_and_regrasps_a_peg_that_slipped_in_the_hand(sim: ArmSim) -> N
     assert outcome == "success" and "place" in phases
 
 
+def test_pushes_the_peg_home_at_a_pace_and_lets_go(sim: ArmSim) -> None:
+    """Inside the slot the push never falls below push_speed until the fingers open.
+
+    A proportional approach eases in towards zero speed, and an actor whose tiles blur the
+    last centimetres came to rest there with the fingers still shut (docs/scheduler.md)."""
+    for slot in SLOTS:
+        task = PegTask(sim, slot)
+        sup = ScriptedSupervisor(task.geometry, sim.config)
+        _, phases, actions, _ = _trial(task, sup)
+        pushes = [a[0] for p, a in zip(phases, actions) if p == "insert"]
+        assert pushes and min(pushes) >= sup.config.push_speed > 0, (slot, min(pushes))
+        eased = ScriptedSupervisor(task.geometry, sim.config, ScriptedConfig(push_speed=0.0))
+        _, phases, actions, _ = _trial(PegTask(sim, slot), eased)
+        assert min(a[0] for p, a in zip(phases, actions) if p == "insert") < 0.02  # what it replaces
+
+
+def test_puts_a_slipped_peg_back_alone_and_unlearnt(sim: ArmSim) -> None:
+    """While putting back it caps k at 0 and pauses learning, and resumes both after it."""
+    task = PegTask(sim, "middle")
+    sup = ScriptedSupervisor(task.geometry, sim.config)
+    settings = SimpleNamespace(learning=True)
+    sup.bind(SimpleNamespace(task=task, settings=settings))  # what it reads of a session
+    obs = task.observe()
+    while not (obs.held and sup.phase == "transport"):
+        assert sup.settings_change() is None
+        obs, _, _, _ = task.step(sup.act(obs))
+        assert sup.k_limit is None
+    for _ in range(60):  # ram the board between two slots, as above: the peg slips
+        dz = 0.36 - obs.gripper_xz[1]
+        obs, _, _, _ = task.step(np.array([0.25 if abs(dz) < 0.01 else 0.0, 4.0 * dz, 1.0]))
+    changes, placed = [], 0
+    for _ in range(1000):
+        change = sup.settings_change()  # asked before the step, as the session does
+        if change:
+            settings.learning = change["learning"]
+        a = sup.act(obs)
+        assert sup.k_limit == (0.0 if sup.phase == "place" else None), sup.phase
+        assert settings.learning == (sup.phase != "place"), sup.phase  # the same step, no lag
+        placed += sup.phase == "place"
+        if change:
+            changes.append(change["learning"])
+        obs, _, outcome, _ = task.step(a)
+        if outcome is not None:
+            break
+    assert outcome == "success" and placed > 10
+    assert changes[:2] == [False, True] and len(changes) % 2 == 0
+    blended = ScriptedSupervisor(task.geometry, sim.config, ScriptedConfig(hands_off_place=False))
+    blended.bind(SimpleNamespace(task=task, settings=settings))
+    assert blended.settings_change() is None and blended.k_limit is None
+
+
 @pytest.mark.parametrize("kwargs", [{"stall_steps": -5}, {"stall_steps": 2.5}, {"stall_distance": "x"},
                                     {"stall_distance": -1.0}, {"hold_steps": 0}, {"slot_reach": float("nan")}])
 def test_intermittent_supervisor_refuses_bad_settings(kwargs) -> None:
@@ -150,3 +204,31 @@ def test_intermittent_supervisor_refuses_bad_settings(kwargs) -> None:
     s = peg_session(SessionConfig())
     with pytest.raises(ConfigError, match="intermittent supervisor"):
         IntermittentSupervisor(ScriptedSupervisor(s.task.geometry, s.task.sim.config), **kwargs)
+
+
+def test_backs_off_a_misaligned_peg_and_aligns_it_on_the_way(sim: ArmSim) -> None:
+    """Inside the stand-off, a tip too low for the opening is pulled back *and* raised.
+
+    An actor that cuts the corner to the upper slot arrives low; a retreat along x alone
+    taught it nothing about the height, and blended with the actor's push it cancelled out
+    in front of the board (docs/scheduler.md, part 3).
+    """
+    task = PegTask(sim, "upper")
+    sup = ScriptedSupervisor(task.geometry, sim.config)
+    geo, cfg = task.geometry, sup.config
+    obs = task.observe()
+    while not (obs.held and sup.phase == "transport"):
+        obs, _, _, _ = task.step(sup.act(obs))
+    low = geo.slot_z["upper"] - 0.004  # 4 mm low: outside the opening's hysteresis band
+    for _ in range(400):  # up to that height, then forward into the stand-off
+        dz = low - obs.peg_tip[2]
+        inside = geo.depth(obs.peg_tip[0]) > -cfg.standoff + 2 * cfg.tolerance
+        if inside and abs(dz) < 0.0005:
+            break
+        obs, _, outcome, _ = task.step(np.array([0.0 if inside or abs(dz) > 0.0005 else 0.1, 8.0 * dz, 1.0]))
+        assert outcome is None
+    assert inside and geo.depth(obs.peg_tip[0]) < 0
+    phase, action = waypoint_action(obs, geo, sim.config, cfg)
+    assert phase == "retract" and action[0] < 0 and action[1] > 0, (phase, action)
+    outcome, phases, _, _ = _trial(task, sup, obs)
+    assert outcome == "success"

@@ -90,9 +90,10 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--paper", action="store_true",
                    help="start from section 3's parameters as the browser uses them (lam 0.7, td-scale 0.05, "
                         "sigma 0.005,0.005,0.02, critic-init -150, no delta clip, no stall cut, --k auto with "
-                        "the scripted supervisor) instead of the defaults below, the recipe with which the "
-                        "actor alone beats its supervisor (with --k trust), or with --supervisor intermittent "
-                        "instead of its critic-init -250; the defaults shown below are the scripted "
+                        "the scripted supervisor) and the scripted supervisor as it was before docs/scheduler.md "
+                        "part 3 (easing the peg in, backing off along x only, putting a slipped peg back "
+                        "blended), instead of the defaults below, the recipe with which the actor alone beats "
+                        "its supervisor (with --k trust); the defaults shown below are the scripted "
                         "supervisor's, and the flags still apply")
     setup = RUN_SETUP
     _add_learner_flags(p, setup.learner)

@@ -14,7 +14,7 @@ from teleop.supervisors.mountain_car import MountainCarSupervisor
 from teleop.supervisors.mouse import MouseSupervisor
 from teleop.supervisors.pendulum import PendulumSupervisor
 from teleop.supervisors.replayed import ReplayedSupervisor
-from teleop.supervisors.scripted import PHASES, ScriptedConfig, ScriptedSupervisor, waypoint_action
+from teleop.supervisors.scripted import PAPER_SCRIPTED, PHASES, ScriptedConfig, ScriptedSupervisor, waypoint_action
 
 __all__ = [
     "IntermittentSupervisor",
@@ -23,6 +23,7 @@ __all__ = [
     "PHASES",
     "PendulumSupervisor",
     "ReplayedSupervisor",
+    "PAPER_SCRIPTED",
     "ScriptedConfig",
     "ScriptedSupervisor",
     "Supervisor",

@@ -10,10 +10,11 @@ the actor left.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from teleop.errors import ConfigError
+from teleop.errors import ConfigError, check_number
 from teleop.sim import SimConfig
 from teleop.supervisors.base import Supervisor
 from teleop.tasks.peg import Observation, PegGeometry, check_slot
@@ -59,6 +60,17 @@ class ScriptedConfig:
     """Waypoint reached within this distance per axis [m]."""
     align_tolerance: float = 0.0015
     """Largest height error of the peg's tip for entering the slot [m]."""
+    push_speed: float = 0.05
+    """Least speed of the push into the slot [m/s]: the peg is pushed home and let go, not eased
+    in, so that an actor's blurred copy of the push does not come to rest short of the letting go
+    (0: the proportional approach alone)."""
+    retract_aligns: bool = True
+    """Backing off a peg too high or low for the opening also corrects its height, so that an
+    actor which arrives misaligned is shown the height as well (False: back off along x only)."""
+    hands_off_place: bool = True
+    """Putting a slipped peg back on its stand is done alone (k = 0) and not learnt from: the
+    actor's state does not show the grip that makes it needed, and the way back runs over its
+    way to the board (False: blended and learnt from as any other action)."""
     close_above: float = 0.012
     """Start closing the fingers this far above the grasp height on the way down [m].
 
@@ -71,10 +83,17 @@ class ScriptedConfig:
             raise ConfigError(f"speed_fraction must be in (0, 1], got {self.speed_fraction!r}")
         if not self.gain > 0:
             raise ConfigError(f"gain must be positive [1/s], got {self.gain!r}")
+        check_number("push_speed", self.push_speed, lo=0)
         if not (self.tolerance > 0 and self.align_tolerance > 0):
             raise ConfigError(
                 f"tolerances must be positive [m], got {self.tolerance!r}, {self.align_tolerance!r}"
             )
+
+
+PAPER_SCRIPTED = ScriptedConfig(push_speed=0.0, retract_aligns=False, hands_off_place=False)
+"""The scripted supervisor as it was before the changes of docs/scheduler.md part 3
+(``teleop run --paper``): it eases the peg in, backs off along x only, and puts a slipped
+peg back blended with the actor and learnt from."""
 
 
 def waypoint_action(
@@ -127,6 +146,9 @@ def _waypoint(
     def p(err: float) -> float:
         return min(max(gain * err, -speed), speed)
 
+    def push(err: float) -> float:  # into the slot: proportional, but never slower than push_speed
+        return min(max(gain * err, config.push_speed), speed)
+
     gx, gz = obs.gripper_xz.tolist()
     px, _, pz = obs.peg_pos.tolist()
     tip_x, _, tip_z = obs.peg_tip.tolist()
@@ -172,7 +194,7 @@ def _waypoint(
     if depth > 0:
         # The tip is in the board: push on inside the target slot, else pull out.
         if in_target and not bad_grip:
-            return "insert", (p(config.insert_depth - depth), p(dz), 1.0)
+            return "insert", (push(config.insert_depth - depth), p(dz), 1.0)
         return "retract", (-speed, 0.0, 1.0)
     if bad_grip:
         # Put the peg back on its stand and let go; the branch above then grasps
@@ -191,8 +213,8 @@ def _waypoint(
         # Between the stand-off and the board: go on while the tip stays well inside
         # the opening (hysteresis over the tighter alignment tolerance), else back off.
         if abs(dz) < clearance - 0.0005:
-            return "insert", (p(config.insert_depth - depth), p(dz), 1.0)
-        return "retract", (p(-config.standoff - depth), 0.0, 1.0)
+            return "insert", (push(config.insert_depth - depth), p(dz), 1.0)
+        return "retract", (p(-config.standoff - depth), p(dz) if config.retract_aligns else 0.0, 1.0)
     near_stand = abs(gx - geometry.rest[0]) < geometry.peg_half_length + 0.02
     if near_stand and gz < lift_z - 3 * tol:  # 3 tol: no relapse when the load sags
         return "lift", (0.0, p(lift_z - gz), 1.0)
@@ -200,7 +222,7 @@ def _waypoint(
         return "transport", (p(-config.standoff - depth), 0.0, 1.0)
     if abs(dz) > config.align_tolerance:
         return "align", (0.0, p(dz), 1.0)
-    return "insert", (p(config.insert_depth - depth), p(dz), 1.0)
+    return "insert", (push(config.insert_depth - depth), p(dz), 1.0)
 
 
 class ScriptedSupervisor(Supervisor):
@@ -230,6 +252,8 @@ class ScriptedSupervisor(Supervisor):
         self.config = config
         self.slot: str | None = None
         self.phase = PHASES[0]
+        self._paused = False  # learning is off because of a putting-back
+        self._session: Any = None
 
     def reset(self, slot: str | None = None) -> None:
         """Starts a trial aimed at ``slot`` (None: follow the observation's slot)."""
@@ -239,4 +263,27 @@ class ScriptedSupervisor(Supervisor):
     def act(self, observation: Observation) -> np.ndarray:
         """The waypoint action (3,) = [vx, vz, grip] for this observation."""
         self.phase, action = waypoint_action(observation, self.geometry, self.sim_config, self.config, self.slot)
+        if self.config.hands_off_place:
+            self.k_limit = 0.0 if self.phase == "place" else None
         return action
+
+    def bind(self, session: Any) -> None:
+        """Remembers ``session``, whose observation :meth:`settings_change` reads."""
+        self._session = session
+
+    def settings_change(self) -> dict[str, Any] | None:
+        """Learning off for a step in which it will put a slipped peg back, on again after
+        (``ScriptedConfig.hands_off_place``); asked before the step, so the phase is the one
+        :meth:`act` is about to find. As settings changes they are recorded and replayed."""
+        if not self.config.hands_off_place or self._session is None:
+            return None
+        phase, _ = waypoint_action(self._session.task.observe(), self.geometry, self.sim_config, self.config,
+                                   self.slot)
+        placing = phase == "place"
+        if placing and not self._paused and self._session.settings.learning:
+            self._paused = True
+            return {"learning": False}
+        if self._paused and not placing:
+            self._paused = False
+            return {"learning": True}  # only where it turned learning off itself
+        return None
