@@ -114,6 +114,10 @@ class LearnerConfig:
     a_E,t = rho a_E,t-1 + sqrt(1 - rho^2) N(0, sigma) within a trial (0 at its start): a deviation
     lasts about (1 + rho) / (1 - rho) decisions with the same spread sigma; 0 = the paper's
     independent draws."""
+    td_anneal: tuple[float, float, float] | None = None
+    """Beyond the paper: td_scale falls linearly to FACTOR times itself from START to END trials learnt from.
+    (start, end, factor), a trial counted once the learner has updated in it; the late steps of the
+    reinforcement term are then small. None (or ()) = constant, the paper's."""
 
     def __post_init__(self) -> None:
         # Accept lists/arrays for the tuple fields but store tuples of floats (hashable, frozen).
@@ -158,6 +162,14 @@ class LearnerConfig:
                 raise ConfigError(
                     f"learner: {name} must have 1 or {n} entries (len(sigma)), got {len(value)}: {value}"
                 )
+        if self.td_anneal is not None and len(self.td_anneal) == 0:
+            object.__setattr__(self, "td_anneal", None)
+        if self.td_anneal is not None:
+            anneal = _float_tuple("td_anneal", self.td_anneal)
+            if len(anneal) != 3 or not (0.0 <= anneal[0] < anneal[1]) or not 0.0 <= anneal[2] <= 1.0:
+                raise ConfigError(f"learner: td_anneal must be (start, end, factor) with 0 <= start < end "
+                                  f"and factor in [0, 1], got {self.td_anneal}")
+            object.__setattr__(self, "td_anneal", anneal)
         if self.action_low is not None and self.action_high is not None:
             lo, hi = np.broadcast_arrays(np.array(self.action_low), np.array(self.action_high))
             if np.any(lo >= hi):
@@ -257,6 +269,10 @@ class SupervisedActorCritic:
         if self._compiled:
             _load_kernels()
         self._no_action = np.zeros(self.n_actions)
+        # Trials learnt from before this one, and whether this one has updated yet: what
+        # td_anneal counts (a trial without an update, an evaluation's, does not count).
+        self._trials = 0
+        self._updated = False
 
     def fresh(self, rng: np.random.Generator) -> SupervisedActorCritic:
         """A learner with these tile coders and parameters, as it was before any learning."""
@@ -297,8 +313,25 @@ class SupervisedActorCritic:
         return self._n_live
 
     # ---------------------------------------------------------- Figure 2
+    @property
+    def trials_learnt(self) -> int:
+        """Trials in which the learner updated at least once (the current one included)."""
+        return self._trials + self._updated
+
+    def td_scale_now(self) -> float:
+        """Footnote 3's scale for the current trial: ``td_scale``, annealed by ``td_anneal``."""
+        cfg = self.config
+        if cfg.td_anneal is None:
+            return cfg.td_scale
+        start, end, factor = cfg.td_anneal
+        done = min(max(self._trials - start, 0.0) / (end - start), 1.0)
+        return cfg.td_scale * (1.0 + (factor - 1.0) * done)
+
     def begin_trial(self) -> None:
         """Clears the eligibility traces, ``e <- 0`` (start of each trial in Figure 2)."""
+        if self._updated:
+            self._trials += 1
+            self._updated = False
         self._e[self._live] = 0.0
         self._n_live = 0
         self._noise[:] = 0.0
@@ -445,6 +478,7 @@ class SupervisedActorCritic:
         # act() encoded s already, and s_next is the next step's s: TileCoder.active
         # remembers its last two inputs, so a control step encodes each state once.
         phi = self.critic_tiles.active(s)
+        self._updated = True
         phi_actor = phi if self.actor_tiles is self.critic_tiles else self.actor_tiles.active(s)
         if self._compiled:
             return self._update_compiled(phi, phi_actor, a_actor, a_explore, a_super, k_used, r, s_next, terminal)
@@ -458,6 +492,7 @@ class SupervisedActorCritic:
         is an accelerator tested bit-identical against it.
         """
         cfg, theta, e, w = self.config, self._theta, self._e, self._w
+        td_scale = self.td_scale_now()
         # TD error: delta = r + gamma V(s') - V(s), with V(s') = 0 at a terminal s'.
         v_next = 0.0 if terminal else float(theta[self.critic_tiles.active(s_next)].sum())
         delta = float(r) + cfg.gamma * v_next - float(theta[phi].sum())
@@ -473,9 +508,9 @@ class SupervisedActorCritic:
         # scale on delta; Eq. 2 scales the supervised term by delta too. A CMAC's gradient is 1 on
         # its active tiles. Beyond the paper, actor_delta_clip > 0 clips the actor's delta.
         d = delta if cfg.actor_delta_clip <= 0.0 else min(max(delta, -cfg.actor_delta_clip), cfg.actor_delta_clip)
-        grad = (k * cfg.td_scale * d) * np.asarray(a_explore, dtype=np.float64)
+        grad = (k * td_scale * d) * np.asarray(a_explore, dtype=np.float64)
         if a_super is not None and k != 1.0:
-            c_super = 1.0 - k if cfg.rule == "eq1" else (1.0 - k) * cfg.td_scale * d
+            c_super = 1.0 - k if cfg.rule == "eq1" else (1.0 - k) * td_scale * d
             grad = grad + c_super * (np.asarray(a_super, dtype=np.float64) - np.asarray(a_actor, dtype=np.float64))
         np.add.at(w, phi_actor, self._alpha_n * grad)  # a hashed tile may repeat within phi
         self._live = np.flatnonzero(e)
@@ -493,7 +528,7 @@ class SupervisedActorCritic:
             cfg.gamma, self._gl, cfg.trace_cutoff, self._beta_n, self._w, a_idx,
             np.asarray(a_explore, dtype=f64), a_super is not None,
             self._no_action if a_super is None else np.asarray(a_super, dtype=f64),
-            np.asarray(a_actor, dtype=f64), float(k_used), cfg.td_scale, cfg.actor_delta_clip,
+            np.asarray(a_actor, dtype=f64), float(k_used), self.td_scale_now(), cfg.actor_delta_clip,
             cfg.rule != "eq1", self._alpha_n,
         )
         return delta
@@ -519,6 +554,8 @@ class SupervisedActorCritic:
             "actor_tiles": dataclasses.asdict(self.actor_tiles.spec),
             "same_tiles": self.critic_tiles is self.actor_tiles,
             "rng": _rng_state(self.rng),
+            "trials": self._trials,  # td_anneal's count, restored exactly (a snapshot may be mid-trial)
+            "updated": self._updated,
         }
         buf = io.BytesIO()
         np.savez(
@@ -605,6 +642,11 @@ class SupervisedActorCritic:
         learner._w[:] = arrays["actor_weights"]
         learner._e[:] = traces
         learner._live = live
+        trials, updated = meta.get("trials", 0), meta.get("updated", False)
+        if isinstance(trials, bool) or not isinstance(trials, int) or trials < 0 or not isinstance(updated, bool):
+            raise ConfigError(f"{where}: trials must be a count >= 0 and updated true or false, "
+                              f"got {trials!r} and {updated!r}")
+        learner._trials, learner._updated = trials, updated
         return learner
 
     # ------------------------------------------------------------ helpers

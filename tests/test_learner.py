@@ -58,6 +58,9 @@ def _run(learner: SupervisedActorCritic, inputs: np.random.Generator, n_steps: i
         ({"actor_delta_clip": -1.0}, "actor_delta_clip"),
         ({"explore_corr": 1.0}, r"explore_corr must be in \[0, 1\)"),
         ({"explore_corr": -0.1}, "explore_corr"),
+        ({"td_anneal": (150, 100, 0.3)}, "start < end"),
+        ({"td_anneal": (0, 100, 1.5)}, r"factor in \[0, 1\]"),
+        ({"td_anneal": (0, 100)}, "td_anneal must be"),
     ],
 )
 def test_config_validation(kwargs: dict, match: str) -> None:
@@ -275,6 +278,27 @@ def test_actor_delta_clip_bounds_the_actor_step_not_the_critic() -> None:
     np.testing.assert_array_equal(a.act(s), b.act(s))
 
 
+def test_td_anneal_shrinks_the_reinforcement_step_after_start_trials_learnt_from() -> None:
+    s = np.array([0.5, 0.5, 0.0])
+    a_e = np.array([0.2, -0.1, 0.05])
+    learner = _learner(alpha=0.1, td_scale=0.6, td_anneal=(2, 6, 0.25))
+    seen = []
+    for trial in range(8):
+        learner.begin_trial()
+        seen.append(learner.td_scale_now())
+        before = learner.act(s).copy()
+        delta = learner.update(s, learner.act(s), a_e, None, 1.0, 2.0, s, True)
+        # Eq. 1 at k = 1: w += (alpha / n) td_scale delta a_E, with this trial's scale.
+        np.testing.assert_allclose(learner.act(s) - before, 0.1 * seen[-1] * delta * a_e, rtol=1e-12, atol=1e-15)
+        # A trial with no update (an evaluation's, learning off) does not count.
+        learner.begin_trial()
+    np.testing.assert_allclose(seen, [0.6, 0.6, 0.6, 0.4875, 0.375, 0.2625, 0.15, 0.15])
+    assert learner.trials_learnt == 8
+    assert _learner(td_scale=0.6).td_scale_now() == 0.6  # None: constant, the paper's
+    assert LearnerConfig(td_anneal=()).td_anneal is None
+    assert LearnerConfig(td_anneal=[1, 2, 0.5]).td_anneal == (1.0, 2.0, 0.5)
+
+
 def test_eq2_pushes_away_from_supervisor_when_delta_negative() -> None:
     s = np.array([0.5, 0.5, 0.0])
     a_s = np.array([1.0, 1.0, 1.0])
@@ -393,13 +417,15 @@ def test_hashed_tables_learn_the_same_way() -> None:
 
 
 def test_save_load_continues_bit_identically(tmp_path: Path) -> None:
-    learner = _learner(seed=2, stochastic_k=True, critic_init=-3.0, actor_init=(0.1, 0.2, 0.3))
+    learner = _learner(seed=2, stochastic_k=True, critic_init=-3.0, actor_init=(0.1, 0.2, 0.3),
+                       td_scale=0.5, td_anneal=(1, 5, 0.5))
     _run(learner, np.random.default_rng(9), 130)  # stops mid-trial: traces are live
     assert learner.n_live_traces > 0
     path = tmp_path / "learner.npz"
     learner.save(path)
     loaded = SupervisedActorCritic.load(path)
     assert loaded.config == learner.config
+    assert loaded.trials_learnt == learner.trials_learnt == 4  # the anneal's count, mid-trial
     np.testing.assert_array_equal(loaded.traces, learner.traces)
     tail_a = _run(learner, np.random.default_rng(10), 200)
     tail_b = _run(loaded, np.random.default_rng(10), 200)

@@ -435,6 +435,30 @@ def test_training_on_a_fresh_learners_recording_rebuilds_that_learner(tmp_path: 
         train_from([], tmp_path / "none.npz")
 
 
+def test_an_annealed_step_is_rebuilt_from_the_recording(tmp_path: Path) -> None:
+    """td_anneal counts trials learnt from: training on the recording counts them the same way and
+    ends at the session's learner bit for bit, with the step already smaller in trials 2 and 3."""
+    from dataclasses import replace
+
+    from teleop.tasks.peg import PEG_LEARNER, PegSetup
+
+    path = tmp_path / "annealed.mcap"
+    setup = PegSetup(learner=replace(PEG_LEARNER, td_scale=0.5, td_anneal=(0.0, 2.0, 0.2)))
+    session, _ = run(RunConfig(session=SessionConfig(slot="middle", seed=4, k=0.5), setup=setup, trials=3,
+                               record=path), progress=False)
+    assert session.learner.trials_learnt == 3 and session.learner.td_scale_now() == pytest.approx(0.1)
+    train_from([path], tmp_path / "l.npz")
+    trained = SupervisedActorCritic.load(tmp_path / "l.npz")
+    assert trained.config.td_anneal == (0.0, 2.0, 0.2) and trained.trials_learnt == 3
+    assert np.array_equal(trained.actor_weights, session.learner.actor_weights)
+    assert np.array_equal(trained.critic_weights, session.learner.critic_weights)
+    plain, _ = run(RunConfig(session=SessionConfig(slot="middle", seed=4, k=0.5),
+                             setup=replace(setup, learner=replace(setup.learner, td_anneal=None)), trials=3),
+                   progress=False)
+    assert not np.array_equal(plain.learner.actor_weights, session.learner.actor_weights)  # the anneal acted
+    assert resim.verify(path).max_deviation == 0.0
+
+
 # -- browser playback (teleop replay FILE --serve) -------------------------------------------
 
 _PEG_JS = """(name) => {

@@ -174,6 +174,8 @@ def test_config_validation_names_the_value() -> None:
         ship.ShipConfig(region=(0.0, 10.0, -3.0, 3.0))
     with pytest.raises(ConfigError, match="unknown case 'bogus'"):
         ship.run_case(ship.ShipConfig(), "bogus", 0, 3, 0)
+    with pytest.raises(ConfigError, match="td_anneal is not supported"):  # the kernel would ignore it
+        ship.ShipConfig(learner=replace(ship.SHIP_LEARNER, td_anneal=(10, 20, 0.5)))
 
 
 # ------------------------------------------------------------------- CLI

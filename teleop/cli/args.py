@@ -226,6 +226,19 @@ def sigma_triple(text: str) -> tuple[float, float, float]:
     return tuple(nonneg_float(p.strip()) for p in parts)  # type: ignore[return-value]
 
 
+def anneal_triple(text: str) -> tuple[float, float, float] | tuple[()]:
+    """argparse type: START,END,FACTOR (trials, trials, a number in [0, 1]), or ``off`` (returned as ())."""
+    if text.strip().lower() == "off":
+        return ()
+    parts = text.split(",")
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError(f"expected START,END,FACTOR or off, got {text!r}")
+    start, end, factor = nonneg_float(parts[0].strip()), nonneg_float(parts[1].strip()), unit_float(parts[2].strip())
+    if not start < end:
+        raise argparse.ArgumentTypeError(f"expected START < END, got {text!r}")
+    return (start, end, factor)
+
+
 def existing_file(text: str) -> Path:
     """argparse type: a path to an existing regular file (never a FIFO or a device, whose
     reading can block or never end)."""
@@ -248,7 +261,7 @@ def existing_file(text: str) -> Path:
 
 
 _LEARNER_FLAGS = ("alpha", "beta", "gamma", "lam", "sigma", "td_scale", "rule", "critic_init", "actor_delta_clip",
-                  "explore_corr")
+                  "explore_corr", "td_anneal")
 """The ``LearnerConfig`` fields ``teleop run`` takes as flags (``--td-scale`` for ``td_scale``)."""
 
 
@@ -274,6 +287,8 @@ def _help(cls: type, name: str, default: object) -> str:
     """A flag's help: the field's docstring and the default in force."""
     if isinstance(default, tuple):
         default = ",".join(f"{v:g}" for v in default)
+    elif default is None:
+        default = "off"
     return f"{field_docs(cls).get(name, name)} (default {default})".replace("%", "%%")
 
 

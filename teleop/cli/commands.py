@@ -14,6 +14,7 @@ from teleop.cli.args import (
     _LEARNER_FLAGS,
     MAX_RUN_TRIALS,
     _help,
+    anneal_triple,
     corr_float,
     existing_file,
     finite_float,
@@ -89,8 +90,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
 
     p.add_argument("--paper", action="store_true",
                    help="start from section 3's parameters as the browser uses them (lam 0.7, td-scale 0.05, "
-                        "sigma 0.005,0.005,0.02, critic-init -150, no delta clip, no stall cut, --k auto with "
-                        "the scripted supervisor) and the scripted supervisor as it was before docs/scheduler.md "
+                        "sigma 0.005,0.005,0.02, critic-init -150, no delta clip, no td-anneal, no stall cut, "
+                        "--k auto with the scripted supervisor) and the scripted supervisor as it was before docs/scheduler.md "
                         "part 3 (easing the peg in, backing off along x only, putting a slipped peg back "
                         "blended), instead of the defaults below, the recipe with which the actor alone beats "
                         "its supervisor (with --k trust); the defaults shown below are the scripted "
@@ -129,14 +130,15 @@ def _add_learner_flags(p: argparse.ArgumentParser, defaults: object) -> None:
 
     types = {"alpha": nonneg_float, "beta": nonneg_float, "gamma": unit_float, "lam": unit_float,
              "sigma": sigma_triple, "td_scale": nonneg_float, "critic_init": finite_float,
-             "actor_delta_clip": nonneg_float, "explore_corr": corr_float}
+             "actor_delta_clip": nonneg_float, "explore_corr": corr_float, "td_anneal": anneal_triple}
     for name in _LEARNER_FLAGS:
         flag = "--" + name.replace("_", "-")
         default = getattr(defaults, name)
         if name == "rule":
             p.add_argument(flag, choices=["eq1", "eq2"], default=None, help=_help(LearnerConfig, name, default))
         else:
-            p.add_argument(flag, type=types[name], default=None, metavar="VX,VZ,GRIP" if name == "sigma" else None,
+            metavar = {"sigma": "VX,VZ,GRIP", "td_anneal": "START,END,FACTOR"}.get(name)
+            p.add_argument(flag, type=types[name], default=None, metavar=metavar,
                            help=_help(LearnerConfig, name, default))
 
 

@@ -140,6 +140,8 @@ class ShipConfig:
         check_number("max_time_s", self.max_time_s, lo=0, where=w)
         if self.learner.n_actions != 1:
             raise ConfigError(f"ship: the learner has one action (the heading), got sigma {self.learner.sigma}")
+        if self.learner.td_anneal is not None:  # the kernel's footnote-3 scale is one number per run
+            raise ConfigError(f"ship: td_anneal is not supported by the ship's runs, got {self.learner.td_anneal}")
         check_count("decision_steps", self.decision_steps, 1, where=w)
         check_count("n_tilings", self.n_tilings, 1, where=w)
         check_count("n_seed_trials", self.n_seed_trials, 0, where=w)
