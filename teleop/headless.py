@@ -41,12 +41,14 @@ SUPERVISORS = ("scripted", "intermittent", "replay:FILE", "none")
 """Valid values of ``--supervisor``."""
 
 RUN_SETUP = PegSetup(
-    learner=replace(PEG_LEARNER, lam=1.0, td_scale=0.6, sigma=(0.0075, 0.0075, 0.02), actor_delta_clip=5.0),
+    learner=replace(PEG_LEARNER, lam=1.0, td_scale=0.75, td_anneal=(200.0, 300.0, 0.4), sigma=(0.0075, 0.0075, 0.02),
+                    actor_delta_clip=5.0),
     stall=StallConfig(cut=1.0),
 )
 """``teleop run``'s defaults with the scripted supervisor: the recipe with which the actor alone
-beats it (docs/peg.md, docs/scheduler.md; ``td_scale`` 0.6, not peg.md's 0.5, since the scripted
-supervisor no longer breaks a faster actor: :class:`teleop.supervisors.ScriptedConfig`);
+beats it (docs/peg.md, docs/scheduler.md; ``td_scale`` 0.75 falling to 0.3 over trials 200-300,
+not peg.md's constant 0.5: the scripted supervisor no longer breaks a faster actor,
+:class:`teleop.supervisors.ScriptedConfig`, and the smaller late step keeps it from collapsing);
 ``--paper``, ``--supervisor none`` and the browser
 start from :class:`PegSetup`, section 3's parameters, the intermittent supervisor from
 :data:`HIDDEN_SETUP`."""

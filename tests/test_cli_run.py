@@ -79,6 +79,9 @@ def test_replayed_supervisor_starts_with_the_recorded_slot_seed_and_parameters(t
         (["--sigma", "0.01,-1,0"], ">= 0"),
         (["--stall-cut", "2"], "[0, 1]"),
         (["--actor-delta-clip", "-5"], ">= 0"),
+        (["--td-anneal", "150,300"], "expected START,END,FACTOR or off"),
+        (["--td-anneal", "300,150,0.3"], "START < END"),
+        (["--td-anneal", "150,300,2"], "[0, 1]"),
         (["--eval-every", "0"], "positive integer"),
         (["--seed", "-1"], "integer >= 0"),
         (["--save-learner", "/proc/forbidden.npz"], "cannot write to '/proc/forbidden.npz'"),
@@ -336,12 +339,18 @@ def test_run_defaults_are_the_beat_the_supervisor_recipe_and_paper_restores_sect
     assert p["setup"]["stall"]["cut"] == RUN_SETUP.stall.cut == 1.0
     for name in ("lam", "td_scale", "actor_delta_clip"):
         assert p["learner"][name] == getattr(RUN_SETUP.learner, name) != getattr(PEG_LEARNER, name)
+    assert tuple(p["learner"]["td_anneal"]) == RUN_SETUP.learner.td_anneal and PEG_LEARNER.td_anneal is None
+    r = teleop("run", "--trials", "1", "--td-anneal", "off", "--out", str(tmp_path / "e"), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    p = json.loads((tmp_path / "e" / "results.json").read_text())["parameters"]
+    assert p["learner"]["td_anneal"] is None and p["learner"]["td_scale"] == RUN_SETUP.learner.td_scale
     assert p["scripted_supervisor"] == asdict(ScriptedConfig()) != asdict(PAPER_SCRIPTED)
     r = teleop("run", "--trials", "1", "--paper", "--lam", "0.9", "--out", str(tmp_path / "b"), cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     p = json.loads((tmp_path / "b" / "results.json").read_text())["parameters"]
     assert p["setup"]["trust"] is None and p["setup"]["stall"]["cut"] == 0.0 and p["session"]["k"] == "auto"
     assert p["learner"]["lam"] == 0.9 and p["learner"]["td_scale"] == PEG_LEARNER.td_scale  # flags still apply
+    assert p["learner"]["td_anneal"] is None
     assert list(p["learner"]["sigma"]) == list(PEG_LEARNER.sigma)
     assert p["scripted_supervisor"] == asdict(PAPER_SCRIPTED)  # the supervisor as it was, too
     # The recipe is the scripted supervisor's: an intermittent one gets section 3's parameters, and

@@ -230,8 +230,9 @@ def _cuts(session: Session) -> int:
 def test_teleop_runs_defaults_beat_the_supervisor():
     """Issue goal: within 300 trials the actor alone takes at most 0.8 of the scripted supervisor's time.
 
-    `teleop run`'s defaults (the recipe, td_scale 0.6, the trust gain, the scripted supervisor's
-    defaults), upper slot, seed 0: 0.745 (docs/scheduler.md part 3, 20 seeds per slot).
+    `teleop run`'s defaults (the recipe, td_scale 0.75 annealed to 0.3 over trials 200-300, the trust
+    gain, the scripted supervisor's defaults), upper slot, seed 0: 0.711 (docs/scheduler.md part 3,
+    30 seeds per slot).
     """
     from teleop.gain import TrustConfig
     from teleop.headless import RUN_SETUP, RunConfig, run, supervisor_times
