@@ -91,8 +91,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--paper", action="store_true",
                    help="start from section 3's parameters as the browser uses them (lam 0.7, td-scale 0.05, "
                         "sigma 0.005,0.005,0.02, critic-init -150, no delta clip, no td-anneal, no stall cut, "
-                        "--k auto with the scripted supervisor) and the scripted supervisor as it was before docs/scheduler.md "
-                        "part 3 (easing the peg in, backing off along x only, putting a slipped peg back "
+                        "--k auto with the scripted supervisor) and the scripted supervisor as it was before "
+                        "docs/scheduler.md part 3 (easing the peg in, backing off along x only, putting a slipped peg back "
                         "blended), instead of the defaults below, the recipe with which the actor alone beats "
                         "its supervisor (with --k trust); the defaults shown below are the scripted "
                         "supervisor's, and the flags still apply")
